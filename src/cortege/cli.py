@@ -1,0 +1,199 @@
+"""The ``cortege`` command.
+
+User mistakes (a malformed scenario, an infeasible design, a diverging run) end in one
+line on stderr and exit status 2; set ``CORTEGE_DEBUG=1`` to see the traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import click
+import numpy as np
+
+from . import __version__
+from .errors import CortegeError
+
+EXIT_USER_ERROR = 2
+
+
+class _Group(click.Group):
+    """Turns cortege's own errors into one line on stderr."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except (CortegeError, ValueError) as exc:
+            if os.environ.get("CORTEGE_DEBUG"):
+                raise
+            click.echo(f"cortege: error: {exc}", err=True)
+            ctx.exit(EXIT_USER_ERROR)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="cortege")
+def main() -> None:
+    """Design, certify and simulate formation control of unicycle platoons (LMI synthesis)."""
+
+
+# --------------------------------------------------------------------------- run / validate
+@main.command()
+@click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output folder (default: runs/<scenario name>).")
+@click.option("--no-figures", is_flag=True, help="Write summary.json and run.nc only.")
+def run(scenario: Path, out: Path | None, no_figures: bool) -> None:
+    """Design the scenario's controller, simulate it, write summary.json, run.nc and figures."""
+    from .pipeline import run_scenario, write_run
+    from .scenario import load_scenario
+
+    t0 = time.perf_counter()
+    sc = load_scenario(scenario)
+    result = run_scenario(sc)
+    out = out or Path("runs") / sc.name
+    write_run(result, out, figures=not no_figures)
+    cert = result.certificate
+    click.echo(cert.summary_line())
+    m = result.metrics
+    click.echo(
+        f"max ‖u‖ = {max(m['max_u_norm']):.4g}, max ‖Ke‖ = {max(m['max_feedback_norm']):.4g}, "
+        f"final ‖e‖ = {max(m['final_error_norm']):.3g}, steady-state ‖e_p‖ = {max(m['steady_state_position_error']):.3g}"
+    )
+    if result.bound_check.get("applicable"):
+        click.echo(
+            f"certified envelope {'respected' if result.bound_check['envelope_respected'] else 'VIOLATED'} "
+            f"(max ratio {result.bound_check['max_error_to_envelope_ratio']:.3g})"
+        )
+    click.echo(f"wrote {out}/ in {time.perf_counter() - t0:.2f} s (simulation {result.timings['simulate']:.2f} s)")
+
+
+@main.command()
+@click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
+def validate(scenario: Path) -> None:
+    """Check a scenario file without running it."""
+    from .scenario import load_scenario
+
+    sc = load_scenario(scenario)
+    click.echo(
+        f"{scenario}: valid — {len(sc.robots)} robot(s), {sc.simulation.n_steps} steps, "
+        f"theorem {sc.design.theorem}, {'given' if sc.design.gain else 'synthesised'} gain"
+    )
+
+
+# --------------------------------------------------------------------------- design / certify
+def _print_certificate(cert, as_json: bool, extra: dict | None = None) -> None:
+    payload = cert.to_dict() | (extra or {})
+    if as_json:
+        from .results import dumps
+
+        click.echo(dumps(payload))
+        return
+    click.echo(cert.summary_line())
+    click.echo(f"K =\n{np.array2string(cert.K, precision=6, suppress_small=True)}")
+    click.echo(f"P =\n{np.array2string(cert.P, precision=6)}")
+    eig = cert.closed_loop_eigenvalues
+    click.echo(f"closed-loop eigenvalues: {', '.join(f'{z.real:.4g}{z.imag:+.4g}j' for z in eig)}")
+    for c in cert.verification.checks:
+        click.echo(
+            f"  [{'ok' if c.passed else 'FAIL'}] {c.equation}: λ_min = {c.min_eigenvalue:.4g} (needs ≥ {c.threshold:.2g})"
+        )
+    for k, v in cert.guarantees().items():
+        click.echo(f"  guarantee {k}: {v}")
+    for k, v in (extra or {}).items():
+        click.echo(f"  {k}: {v}")
+
+
+def _spec_options(f):
+    f = click.option("--mu2", type=float, default=None, help="Velocity-error envelope μ₂ [m/s] (Thm 2.2).")(f)
+    f = click.option("--mu1", type=float, default=None, help="Position-error envelope μ₁ [m] (Thm 2.2).")(f)
+    f = click.option("--eta", type=float, default=None, help="Bound η on ‖Ke‖ [m/s²]: selects Theorem 2.2.")(f)
+    f = click.option("--alpha", type=float, required=True, help="Decay rate α of V = eᵀPe [1/s].")(f)
+    f = click.option("--solver", type=click.Choice(["CLARABEL", "SCS"], case_sensitive=False), default="CLARABEL")(f)
+    f = click.option("--margin", type=float, default=1e-6, show_default=True, help="Strictness margin of the LMIs.")(f)
+    f = click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")(f)
+    return f
+
+
+@main.group()
+def design() -> None:
+    """Synthesise a gain with the LMIs of a theorem."""
+
+
+@design.command("tracking")
+@_spec_options
+def design_tracking_cmd(alpha, eta, mu1, mu2, solver, margin, as_json) -> None:
+    """Theorem 2.1 (--alpha) or 2.2 (--alpha --eta --mu1 --mu2)."""
+    from .design import TrackingSpec, design_tracking
+
+    cert = design_tracking(TrackingSpec(alpha, eta, mu1, mu2), solver=solver.upper(), margin=margin)
+    _print_certificate(cert, as_json)
+    if not cert.certified:
+        sys.exit(1)
+
+
+def _parse_gain(text: str) -> np.ndarray:
+    try:
+        values = [float(v) for v in text.replace(";", ",").split(",") if v.strip()]
+    except ValueError:
+        raise click.BadParameter(f"{text!r} is not a comma-separated list of numbers", param_hint="--gain") from None
+    if len(values) == 2:
+        return np.hstack((values[0] * np.eye(2), values[1] * np.eye(2)))
+    if len(values) == 8:
+        return np.array(values).reshape(2, 4)
+    raise click.BadParameter(
+        f"give 2 numbers 'k1,k2' (K = [k1·I, k2·I]) or 8 numbers (K row by row); got {len(values)}",
+        param_hint="--gain",
+    )
+
+
+@main.group()
+def certify() -> None:
+    """Check whether a given gain satisfies a theorem's inequalities."""
+
+
+@certify.command("tracking")
+@click.option("--gain", "gain", required=True, help="'k1,k2' for K = [k1·I, k2·I], or 8 numbers row by row.")
+@_spec_options
+def certify_tracking_cmd(gain, alpha, eta, mu1, mu2, solver, margin, as_json) -> None:
+    """Is K certified by Theorem 2.1/2.2 at this α, and what is the largest α it certifies?"""
+    from .design import TrackingSpec, certify_gain, max_certified_alpha, spectral_alpha
+
+    K = _parse_gain(gain)
+    spec = TrackingSpec(alpha, eta, mu1, mu2)
+    cert = certify_gain(K, spec, solver=solver.upper(), margin=margin)
+    extra = {
+        "max_alpha_theorem_2_1": spectral_alpha(K),
+        f"max_alpha_theorem_{spec.theorem.replace('.', '_')}_lmi": max_certified_alpha(K, spec, solver=solver.upper()),
+    }
+    _print_certificate(cert, as_json, extra)
+    if not cert.certified:
+        sys.exit(1)
+
+
+# --------------------------------------------------------------------------- reproduce
+@main.command()
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("reproduction"),
+              show_default=True)
+@click.option("--only", "only", multiple=True, help="Example id (e.g. 2.1a); repeat for several.")
+def reproduce(out: Path, only: tuple[str, ...]) -> None:
+    """Run the thesis's examples and write report.md: its numbers beside cortege's."""
+    from .reproduce import EXAMPLES
+    from .reproduce import reproduce as run_all
+
+    unknown = [i for i in only if i not in EXAMPLES]
+    if unknown:
+        raise click.BadParameter(f"unknown example {unknown[0]!r}; available: {', '.join(EXAMPLES)}", param_hint="--only")
+    t0 = time.perf_counter()
+    reports = run_all(out, list(only) or None)
+    for rep in reports:
+        counts = {v: sum(r.verdict == v for r in rep.rows) for v in ("matched", "differs", "beyond")}
+        click.echo(f"{rep.title}: " + ", ".join(f"{n} {v}" for v, n in counts.items()))
+    click.echo(f"wrote {out / 'report.md'} in {time.perf_counter() - t0:.1f} s")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

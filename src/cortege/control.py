@@ -1,0 +1,63 @@
+"""Control laws as pure functions of measured errors (thesis (2.7)) and input saturation.
+
+Every function broadcasts over leading axes ``(batch, robot)``; gains may be shared,
+shape (2, 4), or per robot, shape (robot, 2, 4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def feedback(K: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """``K e`` for errors of shape (..., robot, 4) and K of shape (2, 4) or (robot, 2, 4)."""
+    return np.matmul(K, e[..., None])[..., 0]
+
+
+def tracking_law(K: np.ndarray, e: np.ndarray, a_ref: np.ndarray) -> np.ndarray:
+    """The tracking law (2.7): ``u = K e + a_r``; returns shape (..., robot, 2)."""
+    return feedback(K, e) + a_ref
+
+
+@dataclass(frozen=True)
+class Saturation:
+    """Actuator limits, each optional (None: no limit).
+
+    u_max     : bound on ‖u‖, the planar acceleration of (2.5) [m/s²]; u is scaled
+                along its own direction when it exceeds the bound.
+    a_max     : bound on |a|, the tangential acceleration of (2.1) [m/s²].
+    omega_max : bound on |ω|, the turn rate [rad/s].
+    """
+
+    u_max: float | None = None
+    a_max: float | None = None
+    omega_max: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("u_max", "a_max", "omega_max"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value) and value > 0):
+                raise ValueError(f"saturation `{name}` must be positive and finite; got {value!r}.")
+
+    @property
+    def active(self) -> bool:
+        return any(x is not None for x in (self.u_max, self.a_max, self.omega_max))
+
+
+def saturate_norm(u: np.ndarray, bound: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """Scale each vector u[..., :] down to norm ``bound``; returns (u_sat, clipped mask)."""
+    if bound is None:
+        return u, np.zeros(u.shape[:-1], dtype=bool)
+    norm = np.sqrt(np.sum(u * u, axis=-1))
+    clipped = norm > bound
+    scale = np.where(clipped, bound / np.where(clipped, norm, 1.0), 1.0)
+    return u * scale[..., None], clipped
+
+
+def saturate_abs(x: np.ndarray, bound: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """Clip x to [−bound, bound]; returns (x_sat, clipped mask)."""
+    if bound is None:
+        return x, np.zeros(x.shape, dtype=bool)
+    return np.clip(x, -bound, bound), np.abs(x) > bound

@@ -1,0 +1,369 @@
+"""Scenario files (TOML), validated with pydantic; every error names its field.
+
+A scenario says what to design, what to simulate and how to record it.  The schema,
+section by section (units SI, angles in radians)::
+
+    name = "example-2.1a"            # required, used in file names
+    description = "..."              # optional
+    thesis = "Example 2.1(a)"        # optional: the thesis example it states
+
+    [reference]                      # kind = circle | figure_eight | ramp | harmonic | waypoints
+    kind = "circle"
+    radius = 2.0
+    angular_rate = 0.025
+
+    [[robots]]                       # one table per robot; theta/v default to the
+    x = 1.9                          # reference's heading and speed at t = 0
+    y = 0.1
+
+    [design]                         # theorem = "2.1" | "2.2"
+    theorem = "2.2"
+    alpha = 0.04
+    eta = 0.04
+    mu1 = 4.0
+    mu2 = 0.3
+    gain = [-0.0007, -0.0469]        # optional: certify this K = [k1 I, k2 I] (or a 2x4 K)
+                                     # instead of synthesising one
+
+    [simulation]
+    dt = 0.05
+    t_final = 500.0
+    record_interval = 0.5
+
+    [saturation]                     # optional: u_max, a_max, omega_max
+
+Unknown keys are rejected with the closest valid key suggested; :func:`load_scenario`
+raises :class:`~cortege.errors.ScenarioError` with ``file: section.field: problem``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from . import references as refs
+from .control import Saturation
+from .errors import ScenarioError
+
+#: Largest number of recorded floats a run may allocate (8 bytes each: 2 GiB).
+MAX_RECORDED_VALUES = 2**28
+#: Largest number of integration steps a scenario may ask for.
+MAX_STEPS = 10**9
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Pair = tuple[Finite, Finite]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# --------------------------------------------------------------------------- references
+class CircleRef(_Model):
+    """``x = c_x + r cos(Ωt + φ), y = c_y + r sin(Ωt + φ)``."""
+
+    kind: Literal["circle"]
+    radius: Positive = 2.0
+    angular_rate: Finite = 0.025
+    center: Pair = (0.0, 0.0)
+    phase: Finite = 0.0
+
+    def build(self) -> refs.Reference:
+        return refs.circle(self.radius, self.angular_rate, self.center, self.phase)
+
+
+class FigureEightRef(_Model):
+    """``x = A_x sin(ωt), y = A_y sin(2ωt)``."""
+
+    kind: Literal["figure_eight"]
+    amplitude: Pair = (1.0, 1.0)
+    frequency: Positive = 0.1
+    center: Pair = (0.0, 0.0)
+
+    def build(self) -> refs.Reference:
+        return refs.figure_eight(self.amplitude, self.frequency, self.center)
+
+
+class RampRef(_Model):
+    """``p = start + velocity · t``."""
+
+    kind: Literal["ramp"]
+    velocity: Pair
+    start: Pair = (0.0, 0.0)
+
+    def build(self) -> refs.Reference:
+        return refs.Ramp(self.velocity, self.start)
+
+
+class HarmonicRef(_Model):
+    """Per-axis ``offset + amplitude · cos(frequency · t + phase)``."""
+
+    kind: Literal["harmonic"]
+    amplitude: Pair
+    frequency: Pair
+    phase: Pair = (0.0, 0.0)
+    offset: Pair = (0.0, 0.0)
+
+    def build(self) -> refs.Reference:
+        return refs.Harmonic(self.amplitude, self.frequency, self.phase, self.offset)
+
+
+class WaypointsRef(_Model):
+    """Cubic spline through ``points`` at ``times``."""
+
+    kind: Literal["waypoints"]
+    times: list[Finite] = Field(min_length=2)
+    points: list[Pair] = Field(min_length=2)
+    bc_type: Literal["natural", "clamped", "not-a-knot"] = "natural"
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        if len(self.points) != len(self.times):
+            raise ValueError(f"needs one point per time: {len(self.times)} times but {len(self.points)} points")
+        if any(b <= a for a, b in zip(self.times, self.times[1:])):
+            raise ValueError("times must be strictly increasing")
+        return self
+
+    def build(self) -> refs.Reference:
+        return refs.Waypoints(self.times, self.points, self.bc_type)
+
+
+ReferenceSpec = Annotated[
+    Union[CircleRef, FigureEightRef, RampRef, HarmonicRef, WaypointsRef], Field(discriminator="kind")
+]
+_REFERENCE_KINDS = {
+    "circle": CircleRef,
+    "figure_eight": FigureEightRef,
+    "ramp": RampRef,
+    "harmonic": HarmonicRef,
+    "waypoints": WaypointsRef,
+}
+
+
+# --------------------------------------------------------------------------- other sections
+class RobotSpec(_Model):
+    """Initial state of one robot; ``theta``/``v`` default to the reference's at t = 0."""
+
+    x: Finite
+    y: Finite
+    theta: Finite | None = None
+    v: Finite | None = None
+
+
+class DesignSpec(_Model):
+    theorem: Literal["2.1", "2.2"]
+    alpha: Positive
+    eta: Positive | None = None
+    mu1: Positive | None = None
+    mu2: Positive | None = None
+    gain: list[Finite] | list[list[Finite]] | None = None
+    solver: Literal["CLARABEL", "SCS"] = "CLARABEL"
+    margin: Annotated[float, Field(gt=0, lt=0.1)] = 1e-6
+
+    @model_validator(mode="after")
+    def _theorem_fields(self):
+        extra = [n for n in ("eta", "mu1", "mu2") if getattr(self, n) is not None]
+        if self.theorem == "2.2" and len(extra) != 3:
+            missing = [n for n in ("eta", "mu1", "mu2") if getattr(self, n) is None]
+            raise ValueError(f"theorem 2.2 needs eta, mu1 and mu2; missing {', '.join(missing)}")
+        if self.theorem == "2.1" and extra:
+            raise ValueError(f"theorem 2.1 takes only alpha; remove {', '.join(extra)} or set theorem = \"2.2\"")
+        if self.gain is not None:
+            self.gain_matrix()  # raises on a bad shape
+        return self
+
+    def gain_matrix(self) -> np.ndarray | None:
+        """The given K as a (2, 4) array, or None when K is to be synthesised."""
+        if self.gain is None:
+            return None
+        g = np.asarray(self.gain, dtype=float)
+        if g.shape == (2,):
+            return np.hstack((g[0] * np.eye(2), g[1] * np.eye(2)))
+        if g.shape == (2, 4):
+            return g
+        raise ValueError(f"gain must be [k1, k2] (K = [k1 I, k2 I]) or a 2x4 matrix; got shape {g.shape}")
+
+
+class SimulationSpec(_Model):
+    dt: Positive = 0.01
+    t_final: Positive
+    record_interval: Positive | None = None
+    batch: Annotated[int, Field(ge=1, le=10**6)] = 1
+    seed: Annotated[int, Field(ge=0)] = 0
+    initial_spread: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+    v_min: Positive = 1e-3
+    divergence_bound: Positive = 1e6
+    steady_state_fraction: Annotated[float, Field(gt=0, le=1)] = 0.1
+
+    @model_validator(mode="after")
+    def _grid(self):
+        steps = self.t_final / self.dt
+        if abs(steps - round(steps)) > 1e-9 * max(1.0, steps) or round(steps) < 1:
+            raise ValueError(f"t_final ({self.t_final:g}) must be a whole multiple of dt ({self.dt:g})")
+        if round(steps) > MAX_STEPS:
+            raise ValueError(f"t_final/dt = {steps:.3g} steps exceeds the limit of {MAX_STEPS:.0e}; raise dt or shorten t_final")
+        if self.record_interval is not None:
+            k = self.record_interval / self.dt
+            if abs(k - round(k)) > 1e-9 * max(1.0, k) or round(k) < 1:
+                raise ValueError(f"record_interval ({self.record_interval:g}) must be a whole multiple of dt ({self.dt:g})")
+            if round(steps) % round(k):
+                raise ValueError(
+                    f"t_final ({self.t_final:g}) must be a whole multiple of record_interval ({self.record_interval:g})"
+                )
+        return self
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.t_final / self.dt))
+
+    @property
+    def n_records(self) -> int:
+        every = 1 if self.record_interval is None else int(round(self.record_interval / self.dt))
+        return self.n_steps // every + 1
+
+
+class SaturationSpec(_Model):
+    u_max: Positive | None = None
+    a_max: Positive | None = None
+    omega_max: Positive | None = None
+
+    def build(self) -> Saturation:
+        return Saturation(self.u_max, self.a_max, self.omega_max)
+
+
+class Scenario(_Model):
+    name: Annotated[str, Field(min_length=1, max_length=80, pattern=r"^[A-Za-z0-9_.\-]+$")]
+    description: str = ""
+    thesis: str | None = None
+    reference: ReferenceSpec
+    robots: list[RobotSpec] = Field(min_length=1)
+    design: DesignSpec
+    simulation: SimulationSpec
+    saturation: SaturationSpec = SaturationSpec()
+
+    @model_validator(mode="after")
+    def _sizes(self):
+        values = self.simulation.n_records * self.simulation.batch * len(self.robots) * 14
+        if values > MAX_RECORDED_VALUES:
+            raise ValueError(
+                f"the recorded samples would need {values * 8 / 2**30:.1f} GiB; raise simulation.record_interval, "
+                "or lower simulation.batch or the number of robots"
+            )
+        if isinstance(self.reference, WaypointsRef) and self.simulation.t_final > self.reference.times[-1]:
+            raise ValueError(
+                f"simulation.t_final ({self.simulation.t_final:g}) is past the last waypoint time "
+                f"({self.reference.times[-1]:g}); add waypoints or shorten t_final"
+            )
+        return self
+
+    # -- built objects ---------------------------------------------------------------
+    def build_reference(self) -> refs.Reference:
+        return self.reference.build()
+
+    def initial_states(self) -> np.ndarray:
+        """Initial states, shape (batch, robot, 4).
+
+        Batch member 0 is the nominal state of the file; the others add Gaussian
+        position noise of standard deviation ``simulation.initial_spread`` [m], drawn
+        from ``numpy.random.default_rng(simulation.seed)``.
+        """
+        ref = self.build_reference()
+        pos0, vel0, _ = ref.evaluate(0.0)
+        heading = math.atan2(vel0[1], vel0[0]) if np.hypot(*vel0) > 0 else 0.0
+        speed = float(np.hypot(*vel0))
+        nominal = np.array(
+            [[r.x, r.y, heading if r.theta is None else r.theta, speed if r.v is None else r.v] for r in self.robots]
+        )
+        sim = self.simulation
+        x0 = np.broadcast_to(nominal, (sim.batch,) + nominal.shape).copy()
+        if sim.batch > 1 and sim.initial_spread > 0:
+            rng = np.random.default_rng(sim.seed)
+            x0[1:, :, :2] += rng.normal(0.0, sim.initial_spread, size=x0[1:, :, :2].shape)
+        return x0
+
+
+# --------------------------------------------------------------------------- loading
+def _fields_at(loc: tuple, data: Any) -> list[str]:
+    """Valid keys of the model reached by following ``loc`` through ``Scenario``."""
+    model: Any = Scenario
+    node = data
+    for part in loc:
+        if isinstance(part, int):
+            node = node[part] if isinstance(node, list) and part < len(node) else None
+            continue
+        if model is None:
+            return []
+        field = model.model_fields.get(part)
+        if field is None:
+            if part in _REFERENCE_KINDS:
+                model = _REFERENCE_KINDS[part]
+                continue
+            return []
+        node = node.get(part) if isinstance(node, dict) else None
+        ann = field.annotation
+        model = None
+        for cand in (ann, *getattr(ann, "__args__", ())):
+            for sub in (cand, *getattr(cand, "__args__", ())):
+                if isinstance(sub, type) and issubclass(sub, BaseModel):
+                    model = sub
+        if part == "reference" and isinstance(node, dict) and node.get("kind") in _REFERENCE_KINDS:
+            model = _REFERENCE_KINDS[node["kind"]]
+    return list(model.model_fields) if model is not None else []
+
+
+def _format_error(err: dict, data: dict) -> str:
+    loc = tuple(err["loc"])
+    shown = ""
+    for i, part in enumerate(loc):
+        if isinstance(part, int):
+            shown += f"[{part}]"
+        elif not (i == 1 and loc[0] == "reference" and part in _REFERENCE_KINDS):
+            shown += ("." if shown else "") + str(part)
+    if err["type"] == "extra_forbidden":
+        key = str(loc[-1])
+        valid = _fields_at(loc[:-1], data)
+        near = difflib.get_close_matches(key, valid, n=1, cutoff=0.5)
+        hint = f"; did you mean '{near[0]}'?" if near else (f"; valid keys: {', '.join(valid)}" if valid else "")
+        return f"{shown}: unknown key '{key}'{hint}"
+    if err["type"] == "missing":
+        return f"{shown}: required field is missing"
+    if err["type"] == "union_tag_invalid":
+        return f"{shown}: unknown kind {err.get('input', {}).get('kind')!r}; use one of {', '.join(_REFERENCE_KINDS)}"
+    msg = err["msg"].removeprefix("Value error, ")
+    got = err.get("input")
+    suffix = f" (got {got!r})" if got is not None and not isinstance(got, (dict, list)) else ""
+    return f"{shown}: {msg}{suffix}" if shown else f"{msg}{suffix}"
+
+
+def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
+    """Validate a scenario given as a dict (e.g. parsed TOML)."""
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")  # typos first
+        messages = [_format_error(e, data) for e in errors]
+        more = f" (and {len(messages) - 1} more: {'; '.join(messages[1:])})" if len(messages) > 1 else ""
+        raise ScenarioError(f"{source}: {messages[0]}{more}") from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a TOML scenario file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such scenario file") from None
+    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read the scenario file ({exc.__class__.__name__})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    return parse_scenario(data, str(path))

@@ -1,0 +1,98 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import xarray as xr
+from click.testing import CliRunner
+
+from cortege.cli import main
+
+ROOT = Path(__file__).parents[1]
+
+
+def _run(*args):
+    return CliRunner().invoke(main, list(args), catch_exceptions=False)
+
+
+def test_design_tracking_json_has_the_documented_keys():
+    res = _run("design", "tracking", "--alpha", "0.04", "--eta", "0.04", "--mu1", "4", "--mu2", "0.3", "--json")
+    assert res.exit_code == 0, res.output
+    cert = json.loads(res.output)
+    assert {"K", "P", "status", "guarantees", "verification"} <= set(cert)
+    assert cert["status"] == "optimal" and cert["verification"]["passed"] and cert["certified"]
+    assert cert["guarantees"]["feedback_input_bound"] == 0.04
+
+
+def test_certify_thesis_gain():
+    res = _run("certify", "tracking", "--gain", "-0.0007,-0.0469", "--alpha", "0.04", "--eta", "0.04",
+               "--mu1", "4", "--mu2", "0.3")
+    assert res.exit_code == 0, res.output
+    assert "CERTIFIED" in res.output and "NOT CERTIFIED" not in res.output
+    assert "max_alpha_theorem_2_1: 0.0469" in res.output
+
+
+def test_certify_an_unstable_gain_exits_one_and_says_so():
+    res = _run("certify", "tracking", "--gain", "0.1,0.2", "--alpha", "0.04", "--json")
+    assert res.exit_code == 1
+    out = json.loads(res.output)
+    assert out["certified"] is False and out["guarantees"] == {} and out["max_alpha_theorem_2_1"] is None
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["design", "tracking", "--alpha", "0.1", "--eta", "0.04", "--mu1", "4", "--mu2", "0.3"], "Theorem 2.2 is infeasible"),
+        (["design", "tracking", "--alpha", "-1"], "`alpha` must be positive"),
+        (["design", "tracking", "--alpha", "0.1", "--eta", "1"], "needs all of"),
+        (["run", "missing.toml"], "no such scenario file"),
+        (["certify", "tracking", "--gain", "1,2,3", "--alpha", "0.1"], "give 2 numbers"),
+        (["reproduce", "--only", "9.9"], "unknown example '9.9'"),
+    ],
+)
+def test_user_errors_are_one_line_without_traceback(args, message):
+    proc = subprocess.run([sys.executable, "-m", "cortege.cli", *args], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr
+    if args[0] != "reproduce" and "give 2" not in message:
+        assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_run_writes_summary_dataset_and_figures(tmp_path):
+    text = (ROOT / "scenarios" / "example-2.1a.toml").read_text().replace("t_final = 500.0", "t_final = 50.0")
+    sc = tmp_path / "short.toml"
+    sc.write_text(text)
+    out = tmp_path / "out"
+    res = _run("run", str(sc), "--out", str(out))
+    assert res.exit_code == 0, res.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["certificate"]["certified"] and summary["bound_check"]["envelope_respected"]
+    for key in ("max_u_norm", "saturation", "final_error_norm", "steady_state_position_error"):
+        assert key in summary["measured"]
+    ds = xr.open_dataset(out / "run.nc", engine="scipy")
+    for var in ("x", "y", "theta", "v", "ex", "ey", "evx", "evy", "u_norm"):
+        assert var in ds and ds[var].dims == ("time", "batch", "robot")
+    assert ds.sizes["time"] == 101
+    ds.close()
+    assert {p.name for p in out.glob("*.png")} >= {"x_tracking.png", "u_norm.png", "error_envelope.png"}
+    assert not list(out.glob(".*part"))
+
+
+def test_run_of_a_diverging_scenario_writes_nothing(tmp_path):
+    text = (ROOT / "scenarios" / "example-2.1a.toml").read_text().replace(
+        "gain = [-0.0007, -0.0469]", "gain = [0.5, 0.5]"
+    ).replace("[simulation]", "[simulation]\ndivergence_bound = 100.0")
+    sc = tmp_path / "bad.toml"
+    sc.write_text(text)
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "cortege.cli", "run", str(sc), "--out", str(out)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "simulation diverged" in proc.stderr
+    assert not out.exists()
+
+
+def test_validate():
+    res = _run("validate", str(ROOT / "scenarios" / "example-2.1b.toml"))
+    assert res.exit_code == 0 and "valid" in res.output

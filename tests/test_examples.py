@@ -1,0 +1,57 @@
+"""Example 2.1 as the thesis states it: the numbers its figures claim, asserted."""
+
+import numpy as np
+import pytest
+
+from cortege.pipeline import run_scenario
+from cortege.reproduce import load_example_scenario, reproduce
+
+
+@pytest.fixture(scope="module", params=["2.1a", "2.1b"])
+def run(request):
+    return run_scenario(load_example_scenario(request.param))
+
+
+def test_thesis_gain_is_certified_and_feedback_stays_below_eta(run):
+    assert run.certificate.certified
+    check = run.bound_check
+    assert check["initial_error_admitted"]  # e₀ᵀPe₀ < 1 (2.18)
+    assert check["max_feedback_norm"] < 0.04  # ‖Ke(t)‖ < η, Theorem 2.2
+    assert check["feedback_bound_respected"]
+
+
+def test_tracking_error_decays_inside_the_certified_envelope(run):
+    m = run.metrics
+    assert m["final_error_norm"][0] < 1e-4 * m["initial_error_norm"][0]
+    assert run.bound_check["envelope_respected"]
+    assert run.bound_check["max_error_to_envelope_ratio"] <= 1.0
+    # the error components stay inside Theorem 2.2's envelope μ₁, μ₂
+    assert m["max_abs_position_error_component"][0] <= 4.0
+    assert m["max_abs_velocity_error_component"][0] <= 0.3
+
+
+def test_input_norm_against_eta(run):
+    """‖u‖ < η holds on the circle; on the eight ‖a_r‖ alone exceeds η (docs/thesis-notes.md)."""
+    max_u = run.metrics["max_u_norm"][0]
+    if run.scenario.name.endswith("2.1a"):
+        assert max_u < 0.04
+    else:
+        a_max = run.scenario.build_reference().acceleration_bound()
+        assert max_u > 0.04
+        ar = np.linalg.norm(run.scenario.build_reference().evaluate(run.dataset["time"].values)[2], axis=-1)
+        assert ar.max() > 0.04 and ar.max() <= a_max
+        assert max_u <= ar.max() + run.metrics["max_feedback_norm"][0] + 1e-12
+
+
+def test_reproduce_writes_the_report_with_figures(tmp_path):
+    reports = reproduce(tmp_path, ["2.1a"])
+    text = (tmp_path / "report.md").read_text()
+    assert "| quantity | thesis | cortege | verdict | reason |" in text
+    for n in range(3, 8):
+        assert f"Fig. 2.{n} equivalent" in text
+    for path in reports[0].figures.values():
+        assert (tmp_path / "2.1a" / path).stat().st_size > 10_000
+    verdicts = {r.quantity: r.verdict for r in reports[0].rows}
+    assert verdicts["‖u‖ < η = 0.04 (Fig. 2.7)"] == "matched"
+    assert all(v in ("matched", "differs", "beyond") for v in verdicts.values())
+    assert (tmp_path / "report.json").exists()

@@ -1,0 +1,41 @@
+import json
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from cortege.results import dumps, write_atomic, write_dataset, write_json
+
+
+def test_atomic_write_leaves_nothing_when_interrupted(tmp_path):
+    target = tmp_path / "out" / "file.txt"
+    write_atomic(target, lambda p: p.write_text("old"))
+
+    def broken(p):
+        p.write_text("half")
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        write_atomic(target, broken)
+    assert target.read_text() == "old"
+    assert [p.name for p in target.parent.iterdir()] == ["file.txt"]  # no temporary left behind
+    assert (target.stat().st_mode & 0o777) != 0o600
+
+
+def test_non_finite_values_are_never_written(tmp_path):
+    with pytest.raises(ValueError):
+        dumps({"x": float("nan")})
+    ds = xr.Dataset({"x": ("time", np.array([1.0, np.inf]))})
+    with pytest.raises(ValueError, match="non-finite values of `x`"):
+        write_dataset(tmp_path / "run.nc", ds)
+    assert not (tmp_path / "run.nc").exists()
+
+
+def test_json_and_netcdf_round_trip(tmp_path):
+    write_json(tmp_path / "s.json", {"a": np.float64(1.5), "b": np.arange(3)})
+    assert json.loads((tmp_path / "s.json").read_text()) == {"a": 1.5, "b": [0, 1, 2]}
+    ds = xr.Dataset({"x": (("time", "robot"), np.ones((3, 2)))}, coords={"time": [0.0, 1.0, 2.0], "robot": [1, 2]})
+    write_dataset(tmp_path / "run.nc", ds)
+    back = xr.open_dataset(tmp_path / "run.nc", engine="scipy")
+    xr.testing.assert_allclose(back.load(), ds)
+    back.close()

@@ -1,0 +1,99 @@
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cortege.errors import ScenarioError
+from cortege.scenario import load_scenario, parse_scenario
+
+SCENARIOS = sorted((Path(__file__).parents[1] / "scenarios").glob("*.toml"))
+
+BASE = {
+    "name": "t",
+    "reference": {"kind": "circle"},
+    "robots": [{"x": 1.9, "y": 0.1}],
+    "design": {"theorem": "2.2", "alpha": 0.04, "eta": 0.04, "mu1": 4.0, "mu2": 0.3},
+    "simulation": {"dt": 0.05, "t_final": 10.0},
+}
+
+
+def _with(**changes):
+    d = copy.deepcopy(BASE)
+    for path, value in changes.items():
+        keys = path.split("__")
+        node = d
+        for k in keys[:-1]:
+            node = node[int(k)] if k.isdigit() else node[k]
+        if value is KeyError:
+            node.pop(keys[-1])
+        else:
+            node[int(keys[-1]) if keys[-1].isdigit() else keys[-1]] = value
+    return d
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
+def test_shipped_scenarios_load(path):
+    sc = load_scenario(path)
+    assert sc.simulation.n_steps > 0 and sc.thesis
+
+
+def test_defaults_take_the_reference_heading_and_speed():
+    sc = parse_scenario(_with())
+    np.testing.assert_allclose(sc.initial_states()[0, 0], [1.9, 0.1, np.pi / 2, 0.05])
+
+
+# Each malformed case and the error it documents (docs/scenarios.md).
+CASES = [
+    (_with(simulaton={}), r"simulaton: unknown key 'simulaton'; did you mean 'simulation'\?"),
+    (_with(reference__radus=3.0), r"reference\.radus: unknown key 'radus'; did you mean 'radius'\?"),
+    (_with(robots__0__thta=1.0), r"robots\[0\]\.thta: unknown key 'thta'; did you mean 'theta'\?"),
+    (_with(design__alpah=1.0), r"design\.alpah: unknown key 'alpah'; did you mean 'alpha'\?"),
+    (_with(simulation__dt=-0.1), r"simulation\.dt: Input should be greater than 0 \(got -0\.1\)"),
+    (_with(simulation__dt=float("nan")), r"simulation\.dt: Input should be a finite number"),
+    (_with(simulation__dt=0.03), r"simulation: t_final \(10\) must be a whole multiple of dt \(0\.03\)"),
+    (_with(simulation__record_interval=0.07), r"record_interval \(0\.07\) must be a whole multiple of dt"),
+    (_with(reference__kind="squre"), r"reference: unknown kind 'squre'; use one of circle"),
+    (_with(design__eta=KeyError), r"design: theorem 2\.2 needs eta, mu1 and mu2; missing eta"),
+    (_with(design__theorem="2.1"), r"theorem 2\.1 takes only alpha; remove eta, mu1, mu2"),
+    (_with(design__gain=[1.0, 2.0, 3.0]), r"design: gain must be \[k1, k2\]"),
+    (_with(design__theorem="3.1"), r"design\.theorem: Input should be '2\.1' or '2\.2'"),
+    (_with(simulation__t_final=1e9), r"steps exceeds the limit"),
+    (_with(simulation__t_final=1e5, simulation__dt=0.001), r"recorded samples would need .* GiB; raise simulation\.record_interval"),
+    (_with(robots=[]), r"robots: List should have at least 1 item"),
+    (_with(robots__0__x="abc"), r"robots\[0\]\.x: Input should be a valid number"),
+    (_with(simulation=KeyError), r"simulation: required field is missing"),
+    (_with(name="bad name!"), r"name: String should match pattern"),
+    (_with(saturation={"u_max": 0.0}), r"saturation\.u_max: Input should be greater than 0"),
+    (
+        _with(reference={"kind": "waypoints", "times": [0, 1], "points": [[0, 0], [1, 1]]}),
+        r"t_final \(10\) is past the last waypoint time \(1\)",
+    ),
+    (_with(reference={"kind": "waypoints", "times": [0, 10, 20], "points": [[0, 0], [1, 1]]}), r"one point per time"),
+]
+
+
+@pytest.mark.parametrize("data, message", CASES, ids=[m[:40] for _, m in CASES])
+def test_malformed_scenarios_give_their_documented_error(data, message):
+    with pytest.raises(ScenarioError, match=message):
+        parse_scenario(data)
+
+
+def test_file_level_errors(tmp_path):
+    with pytest.raises(ScenarioError, match="no such scenario file"):
+        load_scenario(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = \n")
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load_scenario(bad)
+    with pytest.raises(ScenarioError, match="cannot read"):
+        load_scenario(tmp_path)
+
+
+def test_batch_members_are_seeded_perturbations():
+    d = _with(simulation__batch=4, simulation__initial_spread=0.1, simulation__seed=7)
+    a = parse_scenario(d).initial_states()
+    b = parse_scenario(d).initial_states()
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(a[0, 0], [1.9, 0.1, np.pi / 2, 0.05])
+    assert np.all(a[1:, 0, :2] != a[0, 0, :2])
