@@ -35,7 +35,8 @@ def _with(**changes):
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
 def test_shipped_scenarios_load(path):
     sc = load_scenario(path)
-    assert sc.simulation.n_steps > 0 and sc.thesis
+    assert sc.simulation.n_steps > 0
+    assert sc.thesis or not path.stem.startswith("example-")
 
 
 def test_defaults_take_the_reference_heading_and_speed():

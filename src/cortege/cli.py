@@ -48,14 +48,18 @@ def main() -> None:
 @click.option("--no-figures", is_flag=True, help="Write summary.json and run.nc only.")
 def run(scenario: Path, out: Path | None, no_figures: bool) -> None:
     """Design the scenario's controller, simulate it, write summary.json, run.nc and figures."""
-    from .pipeline import run_scenario, write_run
+    from .pipeline import run_any, write_any
     from .scenario import load_scenario
 
     t0 = time.perf_counter()
     sc = load_scenario(scenario)
-    result = run_scenario(sc)
+    result = run_any(sc)
     out = out or Path("runs") / sc.name
-    write_run(result, out, figures=not no_figures)
+    write_any(result, out, figures=not no_figures)
+    if sc.followers is not None:
+        _echo_platoon(result)
+        click.echo(f"wrote {out}/ in {time.perf_counter() - t0:.2f} s (simulation {result.timings['simulate']:.2f} s)")
+        return
     cert = result.certificate
     click.echo(cert.summary_line())
     m = result.metrics
@@ -71,6 +75,27 @@ def run(scenario: Path, out: Path | None, no_figures: bool) -> None:
     click.echo(f"wrote {out}/ in {time.perf_counter() - t0:.2f} s (simulation {result.timings['simulate']:.2f} s)")
 
 
+def _echo_platoon(result) -> None:
+    click.echo("leader: " + result.leader.summary_line())
+    click.echo("followers: " + result.follower.summary_line().replace("Theorem 2.", "Theorem 3."))
+    rows = result.checks["robots"]
+    n = len(rows)
+    show = rows if n <= 8 else rows[:4] + rows[-2:]
+    click.echo(f"ρ rule: {result.design.rule}; robot  ρ  guaranteed‖u‖  measured‖u‖")
+    for r in show:
+        flag = "ok" if r["input_bound_respected"] else "EXCEEDED"
+        click.echo(f"  {r['robot']:>4}  {r['rho']:.4g}  {r['guaranteed_max_u_norm']:.4g}  {r['measured_max_u_norm']:.4g}  {flag}")
+    if n > len(show):
+        click.echo(f"  … {n - len(show)} more in summary.json")
+    click.echo(f"all certified envelopes respected: {result.checks['all_envelopes_respected']}")
+    st = result.stability
+    click.echo(f"string stability: {st['verdict']} (peak {st['analysis']['peak_gain']:.4g} at "
+               f"{st['analysis']['peak_frequency_rad_s']:.4g} rad/s)")
+    for row in st.get("simulation", {}).get("amplification", []):
+        click.echo(f"  simulated amplification follower 2 → {row['n']}: {row['simulated_amplification']:.4g} "
+                   f"(linear prediction {row['linear_prediction']:.4g})")
+
+
 @main.command()
 @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
 def validate(scenario: Path) -> None:
@@ -78,8 +103,9 @@ def validate(scenario: Path) -> None:
     from .scenario import load_scenario
 
     sc = load_scenario(scenario)
+    kind = f"platoon of {sc.n_robots}" if sc.followers is not None else f"{sc.n_robots} robot(s)"
     click.echo(
-        f"{scenario}: valid — {len(sc.robots)} robot(s), {sc.simulation.n_steps} steps, "
+        f"{scenario}: valid — {kind}, {sc.simulation.n_steps} steps, "
         f"theorem {sc.design.theorem}, {'given' if sc.design.gain else 'synthesised'} gain"
     )
 

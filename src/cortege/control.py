@@ -61,3 +61,22 @@ def saturate_abs(x: np.ndarray, bound: float | None) -> tuple[np.ndarray, np.nda
     if bound is None:
         return x, np.zeros(x.shape, dtype=bool)
     return np.clip(x, -bound, bound), np.abs(x) > bound
+
+
+def robust_term(BtPe: np.ndarray, rho: np.ndarray, layer: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The switching part of (3.8), ``−ρ BᵀPe/‖BᵀPe‖``, with a continuous boundary layer.
+
+    Remark 3.1 replaces the term near ``BᵀPe = 0`` by ``Ke + ϑ``, which is not
+    dimensionally sensible (DESIGN.md); cortege uses the standard continuous layer
+
+        −ρ · w / max(‖w‖, ϑ),   w = BᵀPe,
+
+    i.e. ``−ρ w/‖w‖`` outside ``‖w‖ < ϑ`` and the linear ``−ρ w/ϑ`` inside; both agree
+    on ``‖w‖ = ϑ`` and the norm never exceeds ρ.
+
+    BtPe : shape (..., robot, 2); rho, layer : shape (robot,).
+    Returns (term, outside) where ``outside`` marks ‖w‖ ≥ ϑ, shape (..., robot).
+    """
+    norm = np.sqrt(np.sum(BtPe * BtPe, axis=-1))
+    outside = norm >= layer
+    return -(rho / np.maximum(norm, layer))[..., None] * BtPe, outside

@@ -83,8 +83,27 @@ class RunResult:
         }
 
 
+def run_any(scenario: Scenario):
+    """Run a single-robot tracking scenario or a platoon scenario ([followers] present)."""
+    if scenario.followers is not None:
+        from .platoon_run import run_platoon
+
+        return run_platoon(scenario)
+    return run_scenario(scenario)
+
+
+def write_any(result, out: str | Path, figures: bool = True) -> list[Path]:
+    if isinstance(result, RunResult):
+        return write_run(result, out, figures)
+    from .platoon_run import write_platoon_run
+
+    return write_platoon_run(result, out, figures)
+
+
 def run_scenario(scenario: Scenario, certificate: TrackingCertificate | None = None) -> RunResult:
-    """Design (or take ``certificate``), simulate and measure one scenario."""
+    """Design (or take ``certificate``), simulate and measure one single-robot scenario."""
+    if scenario.followers is not None:
+        raise ValueError(f"{scenario.name} is a platoon scenario; use cortege.platoon_run.run_platoon")
     t0 = time.perf_counter()
     cert = certificate if certificate is not None else certificate_for(scenario.design)
     t1 = time.perf_counter()

@@ -109,3 +109,104 @@ def save_figure(fig, path: str | Path) -> Path:
         return write_atomic(path, lambda p: fig.savefig(p, format="png", dpi=110))
     finally:
         plt.close(fig)
+
+
+# --------------------------------------------------------------------------- platoons
+def relative_position(ds: xr.Dataset, axis: str, title: str):
+    """pᵢ − pᵢ₋₁ along ``axis`` for every follower against dⁱ (Figs 3.2/3.3, 3.7)."""
+    fig, ax = _figure(title)
+    t = ds["time"].values
+    p = _nominal(ds, axis)
+    d = ds[f"d{axis}"].values
+    for i in range(1, min(p.shape[1], 6)):
+        (line,) = ax.plot(t, p[:, i] - p[:, i - 1], lw=1.4, label=f"{axis}{i + 1} − {axis}{i}")
+        ax.plot(t, d[:, i], "--", color=line.get_color(), lw=1.0, label=f"d{axis} of robot {i + 1}")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(f"relative {axis} [m]")
+    ax.legend(fontsize=7, ncol=2)
+    return fig
+
+
+def follower_velocity_error(ds: xr.Dataset, title: str):
+    """e_v of each follower (Figs 3.4, 3.8)."""
+    fig, ax = _figure(title)
+    t = ds["time"].values
+    for i in range(1, min(ds.sizes["robot"], 6)):
+        ax.plot(t, _nominal(ds, "evx")[:, i], lw=1.2, label=f"e_vx robot {i + 1}")
+        ax.plot(t, _nominal(ds, "evy")[:, i], lw=1.2, ls=":", label=f"e_vy robot {i + 1}")
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("velocity error [m/s]")
+    ax.legend(fontsize=7, ncol=2)
+    return fig
+
+
+def formation_motion(ds: xr.Dataset, title: str, instants: int = 5):
+    """Paths of all robots with markers and headings at a few instants (Figs 3.5, 3.9)."""
+    fig, ax = _figure(title)
+    x, y, th = _nominal(ds, "x"), _nominal(ds, "y"), _nominal(ds, "theta")
+    n = x.shape[1]
+    ax.plot(ds["x_ref"].values, ds["y_ref"].values, "k--", lw=1.0, label="leader reference")
+    for r in range(n):
+        ax.plot(x[:, r], y[:, r], lw=0.9 if n > 10 else 1.3, color="C3" if r == 0 else f"C{r % 9 + (r % 9 >= 3)}",
+                label=("leader" if r == 0 else f"robot {r + 1}") if n <= 6 else None)
+    idx = np.linspace(0, x.shape[0] - 1, instants).astype(int)
+    span = max(np.ptp(x), np.ptp(y), 1e-6)
+    for k in idx:
+        ax.plot(x[k], y[k], "-", color="0.5", lw=0.6)
+        if n > 12:  # markers only: arrows of a long column hide each other
+            ax.plot(x[k], y[k], ".", color="k", ms=2)
+            continue
+        ax.quiver(x[k], y[k], np.cos(th[k]), np.sin(th[k]), angles="xy", scale_units="xy", scale=25 / span,
+                  width=0.004, color=["C3"] + ["k"] * (n - 1))
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=7)
+    return fig
+
+
+def input_norms(ds: xr.Dataset, bounds: np.ndarray, title: str):
+    """‖uⁱ‖ of the leader and the followers with their guaranteed bounds (Fig. 3.6)."""
+    fig, ax = _figure(title)
+    t = ds["time"].values
+    u = _nominal(ds, "u_norm")
+    n = u.shape[1]
+    show = range(n) if n <= 6 else [0, 1, n // 2, n - 1]
+    for r in show:
+        (line,) = ax.plot(t, u[:, r], lw=1.2, label=f"‖u‖ {'leader' if r == 0 else f'robot {r + 1}'}")
+        ax.axhline(bounds[r], color=line.get_color(), ls="--", lw=0.8)
+    ax.set_yscale("log")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("[m/s²] (dashed: guaranteed bound)")
+    ax.legend(fontsize=7)
+    return fig
+
+
+def follower_errors(ds: xr.Dataset, envelope_p: np.ndarray, title: str):
+    """‖e_pⁱ(t)‖ of every robot against its certified bound (log scale)."""
+    fig, ax = _figure(title)
+    t = ds["time"].values
+    ep = np.hypot(_nominal(ds, "ex"), _nominal(ds, "ey"))
+    n = ep.shape[1]
+    show = range(n) if n <= 6 else [0, 1, n // 2, n - 1]
+    for r in show:
+        (line,) = ax.semilogy(t, np.maximum(ep[:, r], 1e-16), lw=1.2, label=f"{'leader' if r == 0 else f'robot {r + 1}'}")
+        ax.semilogy(t, np.maximum(envelope_p[:, r], 1e-16), "--", color=line.get_color(), lw=0.9)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("‖e_p‖ [m] (dashed: certified bound)")
+    ax.legend(fontsize=7)
+    return fig
+
+
+def amplification(amplitudes: np.ndarray, peak: float, title: str):
+    """Steady disturbance amplitude of ‖uⁱ‖ along the chain, with the linear growth peak^(i−2)."""
+    fig, ax = _figure(title)
+    i = np.arange(1, amplitudes.size + 1)
+    ax.semilogy(i[1:], amplitudes[1:] / amplitudes[1], "o-", ms=2, label="simulated, relative to robot 2")
+    ax.semilogy(i[1:], peak ** (i[1:] - 2.0), "--", label=f"linear worst case peak^(i−2), peak = {peak:.4g}")
+    ax.axhline(1.0, color="k", lw=0.6)
+    ax.set_xlabel("robot i")
+    ax.set_ylabel("amplitude ratio")
+    ax.legend(fontsize=8)
+    return fig

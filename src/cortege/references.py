@@ -10,7 +10,8 @@ A reference is any object with ``evaluate(t) -> (pos, vel, acc)``, each of shape
 Both sinusoidal ones are :class:`Harmonic` (per-axis ``c + A cos(ωt + φ)``).  Beyond the
 thesis: :class:`Waypoints` (a cubic spline through timed points; its derivatives are the
 spline's own, exact) and :class:`Custom` (a user's smooth position function; velocity
-and acceleration by the user or by 4th-order central differences).
+and acceleration by the user or by 4th-order central differences), and :class:`Sum`
+of references (e.g. a ramp with a sinusoidal disturbance).
 """
 
 from __future__ import annotations
@@ -220,3 +221,23 @@ class Custom:
 
     def acceleration_bound(self) -> float | None:
         return self.accel_bound
+
+
+@dataclass(frozen=True)
+class Sum:
+    """The superposition of references: positions, velocities and accelerations add."""
+
+    terms: tuple
+
+    def __post_init__(self) -> None:
+        if len(self.terms) < 1:
+            raise ValueError("a Sum reference needs at least one term.")
+        object.__setattr__(self, "terms", tuple(self.terms))
+
+    def evaluate(self, t):
+        parts = [r.evaluate(t) for r in self.terms]
+        return tuple(sum(p[k] for p in parts) for k in range(3))
+
+    def acceleration_bound(self) -> float | None:
+        bounds = [r.acceleration_bound() for r in self.terms]
+        return None if any(b is None for b in bounds) else float(sum(bounds))

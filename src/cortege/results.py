@@ -61,7 +61,7 @@ def to_dataset(traj: Trajectory, ref_pos: np.ndarray | None = None, attrs: dict 
     if ref_pos is not None:
         data["x_ref"] = (("time",), ref_pos[:, 0], {"units": "m"})
         data["y_ref"] = (("time",), ref_pos[:, 1], {"units": "m"})
-    for name, counts in traj.saturation_counts.items():
+    for name, counts in traj.counts.items():
         data[f"clipped_{name}"] = (("batch", "robot"), counts.astype(np.int32), {"long_name": f"steps with {name} active"})
     ds = xr.Dataset(data, coords=coords)
     ds.attrs.update({"dt": traj.dt, "n_steps": traj.n_steps, "record_every": traj.record_every})

@@ -191,6 +191,125 @@ class DesignSpec(_Model):
         raise ValueError(f"gain must be [k1, k2] (K = [k1 I, k2 I]) or a 2x4 matrix; got shape {g.shape}")
 
 
+class ShapeSpec(_Model):
+    """A formation shape given as positions relative to the leader (see cortege.formation)."""
+
+    shape: Literal["column", "line_abreast", "wedge"]
+    spacing: Positive
+    heading: Finite = 0.0
+    half_angle: Annotated[float, Field(gt=0, lt=math.pi / 2)] = math.pi / 6
+
+    def relative(self, n_robots: int) -> np.ndarray:
+        from . import formation
+
+        if self.shape == "wedge":
+            return formation.wedge(n_robots, self.spacing, self.heading, self.half_angle)
+        return formation.SHAPES[self.shape](n_robots, self.spacing, self.heading)
+
+
+class FormationSpec(_Model):
+    """Desired offsets dⁱ(t): constant (``start`` only) or ``start → end`` at ``rate`` λ.
+
+    ``frame = "predecessor"``: rows are dⁱ = pᵢ − pᵢ₋₁ (the thesis's form);
+    ``frame = "leader"``: rows are positions of robots 2..n relative to the leader.
+    A shape table replaces the rows (``start = {shape = "column", spacing = 1.0}``).
+    """
+
+    frame: Literal["predecessor", "leader"] = "predecessor"
+    start: list[Pair] | ShapeSpec
+    end: list[Pair] | ShapeSpec | None = None
+    rate: Positive | None = None
+
+    @model_validator(mode="after")
+    def _rate(self):
+        if (self.end is None) != (self.rate is None):
+            raise ValueError("a formation change needs both `end` and `rate` (λ); give neither for constant offsets")
+        if isinstance(self.start, list) and isinstance(self.end, list) and len(self.start) != len(self.end):
+            raise ValueError(f"start has {len(self.start)} offsets but end has {len(self.end)}")
+        return self
+
+    def _predecessor(self, rows, n_followers: int) -> np.ndarray:
+        from .formation import predecessor_offsets
+
+        if isinstance(rows, ShapeSpec):
+            return predecessor_offsets(rows.relative(n_followers + 1))
+        arr = np.asarray(rows, dtype=float)
+        if arr.shape[0] != n_followers:
+            raise ValueError(f"formation has {arr.shape[0]} rows for {n_followers} followers")
+        if self.frame == "leader":
+            return predecessor_offsets(np.vstack((np.zeros(2), arr)))
+        return arr
+
+    def n_followers(self, default: int | None) -> int | None:
+        for rows in (self.start, self.end):
+            if isinstance(rows, list):
+                return len(rows)
+        return default
+
+    def build(self, n_followers: int):
+        from .formation import ConstantOffsets, TransitionOffsets
+
+        start = self._predecessor(self.start, n_followers)
+        if self.end is None:
+            return ConstantOffsets(start)
+        return TransitionOffsets(start, self._predecessor(self.end, n_followers), self.rate)
+
+
+class FollowersSpec(_Model):
+    """Design of every follower: Theorem 3.1 (alpha) or 3.2 (alpha, eta, mu1, mu2)."""
+
+    theorem: Literal["3.1", "3.2"]
+    alpha: Positive
+    eta: Positive | None = None
+    mu1: Positive | None = None
+    mu2: Positive | None = None
+    gain: list[Finite] | list[list[Finite]] | None = None
+    solver: Literal["CLARABEL", "SCS"] = "CLARABEL"
+    margin: Annotated[float, Field(gt=0, lt=0.1)] = 1e-6
+    count: Annotated[int, Field(ge=1, le=10**6)] | None = None
+    boundary_layer: Positive | None = None
+    layer_gain: Positive | None = None
+    rho_rule: Literal["thesis", "certified"] | None = None
+
+    @model_validator(mode="after")
+    def _check(self):
+        DesignSpec.model_validate(
+            {"theorem": {"3.1": "2.1", "3.2": "2.2"}[self.theorem], "alpha": self.alpha, "eta": self.eta,
+             "mu1": self.mu1, "mu2": self.mu2, "gain": self.gain}
+        )
+        if self.boundary_layer is not None and self.layer_gain is not None:
+            raise ValueError("give one of boundary_layer (ϑ) and layer_gain (ϑ = ρ/gain), not both")
+        if self.rho_rule == "thesis" and self.theorem == "3.1":
+            raise ValueError("rho_rule 'thesis' needs η (theorem 3.2); use rho_rule = \"certified\"")
+        return self
+
+    def as_design(self) -> "DesignSpec":
+        return DesignSpec(
+            theorem={"3.1": "2.1", "3.2": "2.2"}[self.theorem], alpha=self.alpha, eta=self.eta, mu1=self.mu1,
+            mu2=self.mu2, gain=self.gain, solver=self.solver, margin=self.margin,
+        )
+
+    @property
+    def rule(self) -> str:
+        return self.rho_rule or ("thesis" if self.theorem == "3.2" else "certified")
+
+    @property
+    def layer(self) -> tuple[float | None, float | None]:
+        if self.boundary_layer is None and self.layer_gain is None:
+            return 0.01, None
+        return self.boundary_layer, self.layer_gain
+
+
+class StringStabilitySpec(_Model):
+    """Simulated amplification of a sinusoidal leader disturbance along a long chain."""
+
+    robots: list[Annotated[int, Field(ge=3, le=5000)]] = [10, 50, 200]
+    amplitude: Positive = 0.01
+    frequency: Positive | Literal["peak"] = "peak"
+    periods: Annotated[float, Field(ge=2, le=200)] = 6.0
+    dt: Positive | None = None
+
+
 class SimulationSpec(_Model):
     dt: Positive = 0.01
     t_final: Positive
@@ -247,10 +366,43 @@ class Scenario(_Model):
     design: DesignSpec
     simulation: SimulationSpec
     saturation: SaturationSpec = SaturationSpec()
+    followers: FollowersSpec | None = None
+    formation: FormationSpec | None = None
+    string_stability: StringStabilitySpec | None = None
+
+    @model_validator(mode="after")
+    def _platoon(self):
+        if (self.followers is None) != (self.formation is None):
+            raise ValueError("a platoon needs both [followers] and [formation]; give both or neither")
+        if self.string_stability is not None and self.followers is None:
+            raise ValueError("[string_stability] needs a platoon ([followers] and [formation])")
+        if self.followers is None:
+            return self
+        n_f = self.formation.n_followers(self.followers.count)
+        if n_f is None:
+            if len(self.robots) == 1:
+                raise ValueError("followers.count is needed when the formation is a shape and only the leader is listed")
+            n_f = len(self.robots) - 1
+        if self.followers.count is not None and self.followers.count != n_f:
+            raise ValueError(f"followers.count = {self.followers.count} but the formation has {n_f} offsets")
+        if len(self.robots) not in (1, n_f + 1):
+            raise ValueError(f"list only the leader, or all {n_f + 1} robots, under [[robots]]; got {len(self.robots)}")
+        self.formation.build(n_f)  # raises on inconsistent rows
+        return self
+
+    @property
+    def n_robots(self) -> int:
+        if self.followers is None:
+            return len(self.robots)
+        n_f = self.formation.n_followers(self.followers.count)
+        return (n_f if n_f is not None else len(self.robots) - 1) + 1
+
+    def build_offsets(self):
+        return self.formation.build(self.n_robots - 1) if self.formation is not None else None
 
     @model_validator(mode="after")
     def _sizes(self):
-        values = self.simulation.n_records * self.simulation.batch * len(self.robots) * 14
+        values = self.simulation.n_records * self.simulation.batch * self.n_robots * 16
         if values > MAX_RECORDED_VALUES:
             raise ValueError(
                 f"the recorded samples would need {values * 8 / 2**30:.1f} GiB; raise simulation.record_interval, "
@@ -281,6 +433,13 @@ class Scenario(_Model):
         nominal = np.array(
             [[r.x, r.y, heading if r.theta is None else r.theta, speed if r.v is None else r.v] for r in self.robots]
         )
+        if self.followers is not None and len(self.robots) == 1:
+            # Followers start in formation (dⁱ(0)) with the leader's heading and speed: eⁱ(0) = 0.
+            d0 = self.build_offsets().evaluate(0.0)[0]
+            positions = nominal[0, :2] + np.vstack((np.zeros(2), np.cumsum(d0, axis=0)))
+            nominal = np.column_stack(
+                (positions, np.full(len(positions), nominal[0, 2]), np.full(len(positions), nominal[0, 3]))
+            )
         sim = self.simulation
         x0 = np.broadcast_to(nominal, (sim.batch,) + nominal.shape).copy()
         if sim.batch > 1 and sim.initial_spread > 0:

@@ -98,12 +98,12 @@ def test_saturation_limits_hold_and_are_counted():
     applied = np.linalg.norm(traj.outputs["u"][:, 0, 0], axis=-1)
     assert applied.max() <= 0.3 + 1e-12  # … the applied u never does
     assert np.abs(traj.outputs["inputs"][:, 0, 0, 1]).max() <= 0.8 + 1e-12
-    counts = traj.saturation_counts
+    counts = traj.counts
     assert counts["u_max"][0, 0] > 0 and counts["omega_max"][0, 0] > 0
     assert counts["u_max"][0, 0] <= traj.n_steps
     # without limits nothing is counted
     free = simulate(TrackingLoop(circle(), K), x0, dt=0.01, t_final=1.0)
-    assert all(int(c.sum()) == 0 for c in free.saturation_counts.values())
+    assert all(int(c.sum()) == 0 for c in free.counts.values())
 
 
 def test_divergence_stops_with_a_clear_error():

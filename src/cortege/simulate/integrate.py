@@ -30,16 +30,20 @@ class Trajectory:
     time    : shape (T,), recorded instants [s].
     state   : shape (T, batch, robot, 4), ``(x, y, θ, v)``.
     outputs : name → shape (T, batch, robot, k) (e.g. ``e``, ``u``, ``u_fb``, ``inputs``).
-    saturation_counts : name → shape (batch, robot), steps at which the limit acted.
+    counts  : name → shape (batch, robot), steps at which a mask of the loop was set
+              (saturation limits ``u_max``/``a_max``/``omega_max``, ``outside_layer``).
+    variation : name → shape (batch, robot), total variation ``Σ‖y_k − y_{k−1}‖`` of each
+              output in ``loop.varying`` at step resolution (measures chattering).
     """
 
     time: np.ndarray
     state: np.ndarray
     outputs: dict[str, np.ndarray]
-    saturation_counts: dict[str, np.ndarray]
+    counts: dict[str, np.ndarray]
     dt: float
     n_steps: int
     record_every: int
+    variation: dict[str, np.ndarray] = field(default_factory=dict)
     wall_time: float = field(default=0.0, compare=False)
 
     @property
@@ -113,6 +117,9 @@ def simulate(
     state_rec = np.empty((n_rec,) + x0.shape)
     out_rec = {k: np.empty((n_rec, batch, robots, m)) for k, m in loop.output_sizes.items()}
     counts: dict[str, np.ndarray] = {}
+    varying = tuple(getattr(loop, "varying", ()))
+    variation = {k: np.zeros((batch, robots)) for k in varying}
+    previous: dict[str, np.ndarray] = {}
 
     def record(i: int, X: np.ndarray, out: dict, t: float) -> None:
         state_rec[i] = X
@@ -140,11 +147,17 @@ def simulate(
             X_next, out = rk4_step(rhs, X, dt, e0, eh, e1)
             if k % record_every == 0:
                 record(k // record_every, X, out, k * dt)
-            for name, mask in out["clipped"].items():
+            for name, mask in out["counts"].items():
                 if name in counts:
                     counts[name] += mask
                 else:
                     counts[name] = mask.astype(np.int64)
+            for name in varying:
+                y = out[name]
+                if name in previous:
+                    d = y - previous[name]
+                    variation[name] += np.sqrt(np.sum(d * d, axis=-1))
+                previous[name] = y
             X = X_next
     _, out = rhs(X, tuple(a[-1] for a in loop.exogenous(np.array([n_steps * dt]))))
     record(n_rec - 1, X, out, n_steps * dt)
@@ -153,7 +166,8 @@ def simulate(
         time=np.arange(n_rec) * (record_every * dt),
         state=state_rec,
         outputs=out_rec,
-        saturation_counts=counts,
+        counts=counts,
+        variation=variation,
         dt=dt,
         n_steps=n_steps,
         record_every=record_every,

@@ -9,7 +9,8 @@ A loop provides
 ``rhs(X, exo) -> (dX, outputs)``
     the state derivative for states ``X`` of shape (batch, robot, 4) and the exogenous
     values at one instant, plus the recorded outputs (each of shape (batch, robot, k))
-    and the saturation masks under ``outputs["clipped"]``.
+    and boolean masks under ``outputs["counts"]`` that the simulator counts per step
+    (saturation limits active, the robust term outside its boundary layer).
 
 The simulator knows nothing else about a loop, so new laws (platoons, delay, noise)
 plug in without touching the integrator.
@@ -21,12 +22,34 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..control import Saturation, feedback, saturate_abs, saturate_norm
-from ..model import DEFAULT_V_MIN, effective_speed
+from ..control import Saturation, feedback, robust_term, saturate_abs, saturate_norm
+from ..model import DEFAULT_V_MIN, effective_speed, planar_velocity
 from ..references import Reference
 
 #: Names of the outputs a tracking loop records, each with its trailing size.
 TRACKING_OUTPUTS = {"e": 4, "u": 2, "u_fb": 2, "inputs": 2}
+
+
+def realise(X: np.ndarray, vel: np.ndarray, u: np.ndarray, v_min: float, saturation: Saturation):
+    """Turn demanded planar accelerations u into the state derivative of (2.1).
+
+    Applies ‖u‖ ≤ u_max, the inverse of (2.5) (finite at v = 0 through ``v_min``), then
+    |a| ≤ a_max and |ω| ≤ ω_max.  Returns ``(dX, u_applied, inputs, counts)``; ``u_applied``
+    is the planar acceleration the robot really gets (equal to u without saturation).
+    """
+    c = np.cos(X[..., 2])
+    s = np.sin(X[..., 2])
+    v = X[..., 3]
+    u, clip_u = saturate_norm(u, saturation.u_max)
+    a = c * u[..., 0] + s * u[..., 1]
+    w = (c * u[..., 1] - s * u[..., 0]) / effective_speed(v, v_min)
+    a, clip_a = saturate_abs(a, saturation.a_max)
+    w, clip_w = saturate_abs(w, saturation.omega_max)
+    dX = np.concatenate((vel, w[..., None], a[..., None]), axis=-1)
+    if saturation.active:
+        u = np.stack((c * a - v * s * w, s * a + v * c * w), axis=-1)
+    counts = {"u_max": clip_u, "a_max": clip_a, "omega_max": clip_w}
+    return dX, u, np.stack((a, w), axis=-1), counts
 
 
 @dataclass(frozen=True)
@@ -62,28 +85,11 @@ class TrackingLoop:
 
     def rhs(self, X: np.ndarray, exo: tuple[np.ndarray, ...]):
         ref_pos, ref_vel, ref_acc = exo
-        c = np.cos(X[..., 2])
-        s = np.sin(X[..., 2])
-        v = X[..., 3]
-        vel = np.stack((v * c, v * s), axis=-1)
+        vel = planar_velocity(X)
         e = np.concatenate((X[..., :2] - ref_pos, vel - ref_vel), axis=-1)
         u_fb = feedback(self.K, e)
-        u, clip_u = saturate_norm(u_fb + ref_acc, self.saturation.u_max)
-        a = c * u[..., 0] + s * u[..., 1]
-        w = (c * u[..., 1] - s * u[..., 0]) / effective_speed(v, self.v_min)
-        a, clip_a = saturate_abs(a, self.saturation.a_max)
-        w, clip_w = saturate_abs(w, self.saturation.omega_max)
-        dX = np.concatenate((vel, w[..., None], a[..., None]), axis=-1)
-        if self.saturation.active:
-            u = np.stack((c * a - v * s * w, s * a + v * c * w), axis=-1)  # the u actually applied
-        outputs = {
-            "e": e,
-            "u": u,
-            "u_fb": u_fb,
-            "inputs": np.stack((a, w), axis=-1),
-            "clipped": {"u_max": clip_u, "a_max": clip_a, "omega_max": clip_w},
-        }
-        return dX, outputs
+        dX, u, inputs, counts = realise(X, vel, u_fb + ref_acc, self.v_min, self.saturation)
+        return dX, {"e": e, "u": u, "u_fb": u_fb, "inputs": inputs, "counts": counts}
 
 
 @dataclass(frozen=True)
@@ -104,4 +110,79 @@ class OpenLoop:
         one = np.ones_like(v)
         dX = np.stack((v * np.cos(th), v * np.sin(th), self.omega * one, self.a * one), axis=-1)
         inputs = np.stack((self.a * one, self.omega * one), axis=-1)
-        return dX, {"inputs": inputs, "clipped": {}}
+        return dX, {"inputs": inputs, "counts": {}}
+
+
+@dataclass(frozen=True)
+class PlatoonLoop:
+    """Chapter 3's predecessor-following platoon, robot 1 the leader (index 0).
+
+    Leader: the tracking law (2.7) ``u¹ = K¹e¹ + a_r`` on ``reference``.
+    Follower i ≥ 2: error (3.4)–(3.5) ``eⁱ = [pᵢ − pᵢ₋₁ − dⁱ(t); vᵢ − vᵢ₋₁]`` and the robust
+    law (3.8) ``uⁱ = Kⁱeⁱ − ρᵢ BᵀPⁱeⁱ / max(‖BᵀPⁱeⁱ‖, ϑᵢ)`` (continuous boundary layer,
+    :func:`cortege.control.robust_term`).  All robots are updated with array operations;
+    there is no loop over robots.
+
+    K : shape (n, 2, 4), row 0 the leader's gain.
+    BtP : shape (n, 2, 4), ``BᵀPⁱ`` of each follower (row 0 unused, zero).
+    rho, layer : shape (n,), ρᵢ and ϑᵢ (row 0 zero and one).
+    offsets : object with ``evaluate(t) -> (d, ḋ)`` for the n−1 followers.
+    """
+
+    reference: Reference
+    offsets: object
+    K: np.ndarray
+    BtP: np.ndarray
+    rho: np.ndarray
+    layer: np.ndarray
+    v_min: float = DEFAULT_V_MIN
+    saturation: Saturation = field(default_factory=Saturation)
+
+    output_sizes = {"e": 4, "u": 2, "u_fb": 2, "u_robust": 2, "inputs": 2}
+    varying = ("u",)
+
+    def __post_init__(self) -> None:
+        K = np.asarray(self.K, dtype=float)
+        n = K.shape[0]
+        if K.shape != (n, 2, 4) or n < 2:
+            raise ValueError(f"platoon gains K must have shape (robots ≥ 2, 2, 4); got {K.shape}.")
+        BtP = np.asarray(self.BtP, dtype=float)
+        if BtP.shape != (n, 2, 4):
+            raise ValueError(f"BᵀP must have shape ({n}, 2, 4); got {BtP.shape}.")
+        rho = np.asarray(self.rho, dtype=float)
+        layer = np.asarray(self.layer, dtype=float)
+        if rho.shape != (n,) or layer.shape != (n,) or np.any(rho < 0) or np.any(layer <= 0):
+            raise ValueError("rho must be ≥ 0 and layer > 0, one value per robot.")
+        if self.offsets.n_followers != n - 1:
+            raise ValueError(f"the formation has {self.offsets.n_followers} offsets for {n - 1} followers.")
+        for name, arr in (("K", K), ("BtP", BtP), ("rho", rho), ("layer", layer)):
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"platoon `{name}` must be finite.")
+        object.__setattr__(self, "K", K)
+        object.__setattr__(self, "BtP", BtP)
+        object.__setattr__(self, "rho", rho)
+        object.__setattr__(self, "layer", layer)
+
+    def exogenous(self, times: np.ndarray) -> tuple[np.ndarray, ...]:
+        pos, vel, acc = self.reference.evaluate(times)
+        d, dd = self.offsets.evaluate(times)
+        return pos, vel, acc, d
+
+    def errors(self, X: np.ndarray, vel: np.ndarray, ref_pos, ref_vel, d) -> np.ndarray:
+        """Stacked errors of the leader (2.2) and the followers (3.4)–(3.5), shape (batch, n, 4)."""
+        p = X[..., :2]
+        lead = np.concatenate((p[..., :1, :] - ref_pos, vel[..., :1, :] - ref_vel), axis=-1)
+        foll = np.concatenate((p[..., 1:, :] - p[..., :-1, :] - d, vel[..., 1:, :] - vel[..., :-1, :]), axis=-1)
+        return np.concatenate((lead, foll), axis=-2)
+
+    def rhs(self, X: np.ndarray, exo: tuple[np.ndarray, ...]):
+        ref_pos, ref_vel, ref_acc, d = exo
+        vel = planar_velocity(X)
+        e = self.errors(X, vel, ref_pos, ref_vel, d)
+        u_fb = feedback(self.K, e)
+        u_rob, outside = robust_term(feedback(self.BtP, e), self.rho, self.layer)
+        u = u_fb + u_rob
+        u[..., 0, :] += ref_acc
+        dX, u, inputs, counts = realise(X, vel, u, self.v_min, self.saturation)
+        counts["outside_layer"] = outside
+        return dX, {"e": e, "u": u, "u_fb": u_fb, "u_robust": u_rob, "inputs": inputs, "counts": counts}

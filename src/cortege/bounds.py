@@ -1,0 +1,130 @@
+"""Closed-form and comparison-lemma bounds on the platoon's errors and inputs (Ch. 3).
+
+For follower i with certificate (Kⁱ, Pⁱ, α) of Theorem 3.1/3.2 and the robust law (3.8)
+with boundary layer ϑ, ``V = eᵀPe`` obeys (proof of Thm 3.1, (3.10)–(3.15), redone with
+the layer):
+
+    V̇ ≤ −αV + 2eᵀPφ + 2ρ‖w‖(1 − ‖w‖/ϑ)⁺,      w = BᵀPe,
+
+because outside the layer ``−2ρ‖w‖ − 2eᵀPBs ≤ 0`` whenever ``‖s‖ ≤ ρ``, and inside it
+``2ρ‖w‖(1 − ‖w‖/ϑ) ≤ ρϑ/2 =: c``.  Two comparison bounds ``V(t) ≤ W(t)`` follow; cortege
+takes their pointwise minimum.
+
+1. The thesis's route (Young's inequality, (3.12)–(3.13)): ``2eᵀPφ ≤ σ‖e‖² + ‖Pφ‖²/σ``
+   gives ``V̇ ≤ −ξV + c + ‖Pφ‖²/σ`` with ``ξ = α − σ/λ_min(P) > 0``, minimised over a grid
+   of σ.
+2. Cauchy–Schwarz in the P-inner product, ``2eᵀPφ ≤ 2√V ‖P^{1/2}φ‖``, gives for
+   ``y = √V``: ``ẏ ≤ −(α/2)y + g(t) + c/(2y)``, ``g = ‖P^{1/2}φ‖``.  Then
+   ``y(t) ≤ y_lin(t) + √(c/α)`` with ``y_lin(t) = e^{−αt/2}√V(0) + ∫₀ᵗ e^{−α(t−s)/2} g(s) ds``
+   (the right-hand side is a supersolution: ``c/(2z) ≤ (α/2)√(c/α)`` for ``z ≥ √(c/α)``).
+   Usually far tighter than route 1 during formation changes.
+3. As route 2, but bounding the layer's residual by ``2ρ‖w‖ ≤ 2ρ‖BᵀP^{1/2}‖√V`` instead of
+   ``c``: ``y(t) ≤ e^{−αt/2}√V(0) + ∫₀ᵗ e^{−α(t−s)/2} (g(s) + ρ‖BᵀP^{1/2}‖) ds``.  Tighter
+   than route 2 when the layer is wide (ρϑ large).
+
+Consequences, each used by the platoon design:
+
+- ``‖e(t)‖ ≤ √(W(t)/λ_min P)`` and ``‖e_p(t)‖ ≤ √(W(t)·λ_max([P⁻¹]_pp))``;
+- ``‖Ke(t)‖ ≤ ‖KP^{−1/2}‖₂ √W(t)`` — with Theorem 3.2's ``KᵀK ≺ η²P`` this is ``≤ η√W``,
+  so ``‖u(t)‖ < η + ρ`` (Theorem 3.2 (ii)) holds rigorously when ``sup W < 1``;
+- with constant offsets the error ends in ``V ≤ ρϑ/(2α)`` (the layer's ultimate bound).
+
+The bound needs ‖s‖ ≤ ρ (Assumption 3.2), no saturation and |v| ≥ v_min (so that the
+linearisation is exact); the summaries say when a run left those conditions.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+#: Fractions f of σ_max = α·λ_min(P) tried in the pointwise minimum (ξ = α(1 − f)).
+SIGMA_FRACTIONS = np.linspace(0.05, 0.95, 19)
+
+
+def feedback_gain_bound(K: np.ndarray, P: np.ndarray) -> float:
+    """``‖K P^{−1/2}‖₂``: the smallest c with ‖Ke‖ ≤ c·√(eᵀPe) for all e."""
+    L = np.linalg.cholesky(P)  # P = L Lᵀ, so e = L⁻ᵀ z gives eᵀPe = ‖z‖²
+    return float(np.linalg.norm(np.linalg.solve(L, K.T).T, 2))
+
+
+def position_factor(P: np.ndarray) -> float:
+    """``λ_max([P⁻¹]_pp)``: ‖e_p‖² ≤ factor · eᵀPe."""
+    return float(np.linalg.eigvalsh(np.linalg.inv(P)[:2, :2])[-1])
+
+
+def lyapunov_comparison(
+    t: np.ndarray,
+    V0: float,
+    alpha: float,
+    P: np.ndarray,
+    rho: float = 0.0,
+    layer: float = 0.0,
+    ddot_fn=None,
+    refine: int = 8,
+) -> np.ndarray:
+    """W(t) ≥ V(t) on the grid ``t`` (increasing, starting at 0): the minimum of routes 1 and 2.
+
+    ddot_fn : callable ``t -> ḋ(t)`` of shape ``t.shape + (2,)`` for this follower, or None
+              for constant offsets (φ = 0).
+    The linear parts are integrated exactly; the forcing (``‖Pφ‖²`` or ``‖P^{1/2}φ‖``) is
+    taken at the larger end of each of ``refine`` sub-intervals per grid interval: an upper
+    bound whenever ‖ḋ‖ is monotone on each sub-interval (exactly so for exponential
+    transitions), and within O(h) of one otherwise.
+    """
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1 or t[0] != 0.0 or np.any(np.diff(t) <= 0):
+        raise ValueError("`t` must be an increasing grid starting at 0.")
+    c = 0.5 * rho * layer
+    b = rho * float(np.linalg.norm(np.linalg.cholesky(P)[2:, :], 2))  # ρ‖BᵀP^{1/2}‖ (P = LLᵀ)
+    if ddot_fn is None:
+        route2 = V0 * np.exp(-alpha * t) + (c / alpha) * (1.0 - np.exp(-alpha * t))
+        route3 = (math.sqrt(V0) * np.exp(-0.5 * alpha * t) + (2 * b / alpha) * (1.0 - np.exp(-0.5 * alpha * t))) ** 2
+        return np.minimum(route2, route3)
+    lam_min = float(np.linalg.eigvalsh(P)[0])
+    fine = np.concatenate([np.linspace(a, b, refine, endpoint=False) for a, b in zip(t[:-1], t[1:])] + [t[-1:]])
+    phi_p = -np.asarray(ddot_fn(fine))  # position rows of φ = [−ḋ; 0]
+    Pphi = phi_p @ P[:2, :]
+    f_young = np.sum(Pphi * Pphi, axis=-1)
+    g_cs = np.sqrt(np.maximum(np.einsum("...i,ij,...j->...", phi_p, P[:2, :2], phi_p), 0.0))
+    h = np.diff(fine)
+
+    # route 1, vectorised over σ
+    sigma = SIGMA_FRACTIONS * alpha * lam_min
+    xi = alpha - sigma / lam_min
+    decay = np.exp(-np.outer(h, xi))
+    forcing = (c + np.outer(np.maximum(f_young[:-1], f_young[1:]), 1.0 / sigma)) * (1.0 - decay) / xi
+    W1 = np.empty((fine.size, sigma.size))
+    W1[0] = V0
+    for k in range(h.size):
+        W1[k + 1] = decay[k] * W1[k] + forcing[k]
+
+    # route 2
+    d2 = np.exp(-0.5 * alpha * h)
+    f2 = np.maximum(g_cs[:-1], g_cs[1:]) * (1.0 - d2) / (0.5 * alpha)
+    f3 = f2 + b * (1.0 - d2) / (0.5 * alpha)
+    y = np.empty((fine.size, 2))
+    y[0] = math.sqrt(V0)
+    for k in range(h.size):
+        y[k + 1, 0] = d2[k] * y[k, 0] + f2[k]
+        y[k + 1, 1] = d2[k] * y[k, 1] + f3[k]
+    W2 = (y[:, 0] + math.sqrt(c / alpha)) ** 2
+    W3 = y[:, 1] ** 2
+    return np.minimum(np.minimum(W1.min(axis=1), W2), W3)[::refine]
+
+
+def ultimate_level(alpha: float, rho: float, layer: float) -> float:
+    """``ρϑ/(2α)``: the level V settles below with constant offsets (boundary-layer residual)."""
+    return 0.5 * rho * layer / alpha
+
+
+def error_from_level(W: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(‖e‖ bound, ‖e_p‖ bound) from a Lyapunov level bound W."""
+    lam_min = float(np.linalg.eigvalsh(P)[0])
+    W = np.maximum(W, 0.0)
+    return np.sqrt(W / lam_min), np.sqrt(W * position_factor(P))
+
+
+def finite_or_none(x: float) -> float | None:
+    return float(x) if x is not None and math.isfinite(x) else None

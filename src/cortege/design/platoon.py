@@ -1,0 +1,210 @@
+"""Platoon designs of Chapter 3: Theorems 3.1/3.2 per follower and ρ along the chain.
+
+Theorems 3.1 and 3.2 pose, for each follower, the LMIs of Theorems 2.1 and 2.2
+((3.9) = (2.8), (3.16a–c) = (2.11)–(2.13)); :func:`cortege.design.tracking` solves them.
+What is new is the robust law (3.8) and its constant ρ, which Assumption 3.2 asks to
+bound the *predecessor's* acceleration.  In a chain the predecessor's acceleration is
+its own input, so ρ follows from the robots ahead (DESIGN.md, "ρ along a chain"):
+
+``thesis`` rule
+    ρ₂ = max‖a_r‖ + η₁ and ρᵢ₊₁ = ηᵢ + ρᵢ, i.e. Theorem 3.2 (ii) ``‖uⁱ‖ < η + ρ``
+    propagated.  Needs η for every robot, and holds only while each robot's level
+    V stays below 1 — checked here with the comparison bound of :mod:`cortege.bounds`.
+``certified`` rule
+    ρᵢ₊₁ = ‖KⁱPⁱ^{−1/2}‖ √(sup W) + ρᵢ, with W the rigorous level bound for the actual
+    initial errors and offsets: never larger than the thesis rule when it applies, and
+    defined for Theorem 3.1 designs too (no η).
+
+The boundary layer ϑᵢ is either absolute (``layer``) or ``ρᵢ/layer_gain`` (the layer's
+linear gain ρ/ϑ kept constant along the chain).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..bounds import error_from_level, feedback_gain_bound, lyapunov_comparison, ultimate_level
+from ..model import B
+from .tracking import TrackingCertificate
+
+RULES = ("thesis", "certified")
+
+
+@dataclass(frozen=True)
+class ChainLink:
+    """What the platoon design guarantees for one robot (robot 1 is the leader)."""
+
+    robot: int
+    certificate: TrackingCertificate
+    rho: float  # bound on the predecessor's acceleration used in (3.8); 0 for the leader
+    layer: float  # boundary-layer width ϑ; 0 for the leader
+    initial_level: float  # e(0)ᵀPe(0)
+    level_sup: float  # sup_t W(t)
+    feedback_bound: float  # bound on ‖Ke‖ used by the chain rule
+    input_bound: float  # bound on ‖u‖ = feedback_bound + ρ (+ ‖a_r‖ for the leader)
+    thesis_input_bound: float | None  # η + ρ (+ ‖a_r‖), Theorem 3.2 (ii) as printed
+    certified_input_bound: float  # ‖KP^{-1/2}‖√(sup W) + ρ (+ ‖a_r‖)
+    ultimate_level: float  # ρϑ/(2α)
+    valid: bool  # certificate holds and the rule's hypothesis holds (sup W < 1 for 'thesis')
+
+    def to_dict(self) -> dict:
+        e_ult, ep_ult = error_from_level(np.array(self.ultimate_level), self.certificate.P)
+        return {
+            "robot": self.robot,
+            "theorem": self.certificate.theorem,
+            "certified": self.certificate.certified,
+            "rho": self.rho,
+            "boundary_layer": self.layer,
+            "initial_lyapunov_level": self.initial_level,
+            "lyapunov_level_sup": self.level_sup,
+            "guaranteed_max_u_norm": self.input_bound,
+            "thesis_bound_eta_plus_rho": self.thesis_input_bound,
+            "certified_bound": self.certified_input_bound,
+            "ultimate_error_bound": float(e_ult),
+            "ultimate_position_error_bound": float(ep_ult),
+            "valid": self.valid,
+        }
+
+
+@dataclass(frozen=True)
+class PlatoonDesign:
+    """Leader and follower certificates with ρ, ϑ and the input bound of every robot."""
+
+    links: tuple[ChainLink, ...]
+    rule: str
+    reference_acceleration: float
+    level_time: np.ndarray  # grid on which the level bounds W were computed
+    levels: np.ndarray  # (n, T) level bounds W_i(t)
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.links)
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.stack([lk.certificate.K for lk in self.links])
+
+    @property
+    def BtP(self) -> np.ndarray:
+        out = np.stack([B.T @ lk.certificate.P for lk in self.links])
+        out[0] = 0.0
+        return out
+
+    @property
+    def rho(self) -> np.ndarray:
+        return np.array([lk.rho for lk in self.links])
+
+    @property
+    def layer(self) -> np.ndarray:
+        arr = np.array([lk.layer for lk in self.links])
+        return np.where(arr > 0, arr, 1.0)  # a zero width only occurs with ρ = 0, where it is unused
+
+    @property
+    def certified(self) -> bool:
+        return all(lk.valid for lk in self.links)
+
+    def envelopes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(‖e‖ bound, ‖e_p‖ bound) per robot on ``level_time``, each shape (T, n)."""
+        pairs = [error_from_level(self.levels[i], lk.certificate.P) for i, lk in enumerate(self.links)]
+        return np.stack([p[0] for p in pairs], -1), np.stack([p[1] for p in pairs], -1)
+
+    def to_dict(self) -> dict:
+        return {
+            "rho_rule": self.rule,
+            "reference_acceleration_bound": self.reference_acceleration,
+            "certified": self.certified,
+            "robots": [lk.to_dict() for lk in self.links],
+        }
+
+
+def design_platoon(
+    leader: TrackingCertificate,
+    followers: list[TrackingCertificate],
+    *,
+    reference_acceleration: float,
+    initial_errors: np.ndarray,
+    offsets,
+    time: np.ndarray,
+    layer: float | None = None,
+    layer_gain: float | None = None,
+    rule: str = "thesis",
+) -> PlatoonDesign:
+    """Chain the certificates into a platoon design.
+
+    initial_errors : shape (n, 4): e(0) of the leader (2.2) and of every follower (3.4)–(3.5).
+    offsets : formation offsets (``evaluate(t) -> (d, ḋ)``) of the n−1 followers.
+    time : the grid, from 0, on which the level bounds W(t) are computed.
+    Exactly one of ``layer`` (ϑ) and ``layer_gain`` (ϑᵢ = ρᵢ/gain) is given.
+    """
+    if rule not in RULES:
+        raise ValueError(f"rho rule must be one of {RULES}; got {rule!r}.")
+    if (layer is None) == (layer_gain is None):
+        raise ValueError("give exactly one of `boundary_layer` and `layer_gain`.")
+    for name, value in (("boundary_layer", layer), ("layer_gain", layer_gain)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise ValueError(f"`{name}` must be positive; got {value!r}.")
+    n = len(followers) + 1
+    e0 = np.asarray(initial_errors, dtype=float)
+    if e0.shape != (n, 4):
+        raise ValueError(f"initial_errors must have shape ({n}, 4); got {e0.shape}.")
+    if rule == "thesis":
+        missing = [i + 1 for i, c in enumerate([leader, *followers]) if c.spec.eta is None]
+        if missing:
+            raise ValueError(
+                f"the 'thesis' rho rule needs η (Theorem 2.2/3.2) for every robot; robot {missing[0]} has none. "
+                "Use rho_rule = \"certified\"."
+            )
+    time = np.asarray(time, dtype=float)
+
+    def ddot_of(i):
+        return lambda t: offsets.evaluate(t)[1][..., i, :]
+
+    constant = math.isinf(getattr(offsets, "rate", 0.0))
+    links, levels = [], []
+    certs = [leader, *followers]
+    rho = 0.0
+    for i, cert in enumerate(certs):
+        V0 = float(cert.lyapunov_level(e0[i])) if cert.certified else math.inf
+        width = 0.0 if i == 0 else (layer if layer is not None else rho / layer_gain)
+        if cert.certified:
+            W = lyapunov_comparison(
+                time, V0, cert.spec.alpha, cert.P, rho, width, None if (i == 0 or constant) else ddot_of(i - 1)
+            )
+            sup = float(W.max())
+            certified_fb = feedback_gain_bound(cert.K, cert.P) * math.sqrt(sup)
+        else:
+            W = np.full(time.shape, np.inf)
+            sup, certified_fb = math.inf, math.inf
+        extra = reference_acceleration if i == 0 else rho
+        thesis_bound = None if cert.spec.eta is None else cert.spec.eta + extra
+        if rule == "thesis":
+            fb, valid = cert.spec.eta, cert.certified and sup < 1.0
+        else:
+            fb, valid = certified_fb, cert.certified
+        links.append(
+            ChainLink(
+                robot=i + 1,
+                certificate=cert,
+                rho=rho,
+                layer=width,
+                initial_level=V0,
+                level_sup=sup,
+                feedback_bound=fb,
+                input_bound=fb + extra,
+                thesis_input_bound=thesis_bound,
+                certified_input_bound=certified_fb + extra,
+                ultimate_level=ultimate_level(cert.spec.alpha, rho, width) if i else 0.0,
+                valid=valid,
+            )
+        )
+        levels.append(W)
+        rho = fb + extra  # the next follower's predecessor is this robot
+        if i + 1 < len(certs) and not math.isfinite(rho):
+            raise ValueError(
+                f"ρ along the chain is unbounded after robot {i + 1}: its certificate gives no finite input bound "
+                f"(certified: {cert.certified}, sup W = {sup:.3g}); certify every robot, or shorten the chain."
+            )
+    return PlatoonDesign(tuple(links), rule, reference_acceleration, time, np.array(levels))

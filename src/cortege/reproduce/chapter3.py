@@ -1,0 +1,218 @@
+"""Chapter 3 examples: Example 3.1 (Theorem 3.2 on the circle) and Example 3.2 (the
+shrinking triangle on the ramp), with ρ along the chain and the string-stability diagnosis."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..design import certify_gain, design_tracking, spectral_alpha
+from ..platoon_run import PlatoonRunResult, run_platoon, write_platoon_figures
+from ..results import write_dataset, write_json
+from .report import Comparison, ExampleReport, fmt, gain_pair_text, load_scenario, scenario_path
+
+
+def _run(example: str, out: Path) -> PlatoonRunResult:
+    result = run_platoon(load_scenario(scenario_path(f"example-{example}")))
+    out.mkdir(parents=True, exist_ok=True)
+    write_dataset(out / "run.nc", result.dataset)
+    write_json(out / "summary.json", result.summary())
+    return result
+
+
+def _stability_rows(r: PlatoonRunResult) -> list[Comparison]:
+    st = r.stability
+    a = st["analysis"]
+    rows = [
+        Comparison(
+            "string stability: peak of |a_follower/a_predecessor|(jω)",
+            "not studied",
+            f"{fmt(a['peak_gain'])} at {fmt(a['peak_frequency_rad_s'])} rad/s (inside the boundary layer); "
+            f"{fmt(a['without_robust_term']['peak_gain'])} with K alone — {st['verdict']}",
+            "beyond",
+            "predecessor following at constant spacing amplifies disturbances down a long chain",
+        )
+    ]
+    sim = st.get("simulation")
+    if sim and sim.get("diverged"):
+        rows.append(Comparison("simulated amplification along the chain", "not studied", sim["message"], "beyond"))
+    elif sim and "amplification" in sim:
+        text = "; ".join(
+            f"n = {row['n']}: {fmt(row['simulated_amplification'])} (linear {fmt(row['linear_prediction'])})"
+            for row in sim["amplification"]
+        )
+        if sim["linear_regime_until_robot"] < sim["robots"]:
+            text += (f"; the growth follows the linear model only up to robot {sim['linear_regime_until_robot']}, "
+                     "beyond it the disturbance is no longer small and the ratios are not a gain")
+        note = "" if sim["boundary_layer_resolved_by_rk4"] else (
+            f"RK4 does not resolve the boundary layer of the long chain (dt·λ up to {fmt(sim['max_dt_times_fastest_mode'])}): "
+            "the far followers chatter numerically"
+        )
+        rows.append(Comparison("simulated amplification follower 2 → n (leader disturbance at the peak frequency)",
+                               "not studied", text, "beyond", note))
+    return rows
+
+
+def _rho_row(r: PlatoonRunResult, thesis_rho: str) -> Comparison:
+    links = r.design.links
+    return Comparison(
+        "ρ of the followers (Assumption 3.2)",
+        thesis_rho,
+        f"rule '{r.design.rule}': " + ", ".join(f"ρ{lk.robot} = {fmt(lk.rho)}" for lk in links[1:]),
+        "beyond",
+        "ρᵢ bounds the predecessor's acceleration, so it is computed along the chain (DESIGN.md)",
+    )
+
+
+def _input_rows(r: PlatoonRunResult, fig: str) -> list[Comparison]:
+    rows = []
+    for row, lk in zip(r.checks["robots"], r.design.links):
+        who = "leader" if lk.robot == 1 else f"follower {lk.robot}"
+        thesis = "holds" if lk.thesis_input_bound is not None else "not stated"
+        bound = f"‖u‖ < η + ρ = {fmt(lk.thesis_input_bound)}" if lk.thesis_input_bound is not None else "certified bound"
+        rows.append(
+            Comparison(
+                f"input bound, {who} ({fig})",
+                thesis,
+                f"measured max ‖u‖ = {fmt(row['measured_max_u_norm'])}; guaranteed {fmt(lk.input_bound)} "
+                f"({bound}; certified {fmt(lk.certified_input_bound)})",
+                "matched" if row["input_bound_respected"] else "differs",
+                "" if row["input_bound_respected"] else "the simulated input exceeded its guaranteed bound",
+            )
+        )
+    return rows
+
+
+def _convergence_rows(r: PlatoonRunResult, figs: str) -> list[Comparison]:
+    m = r.metrics
+    rows = []
+    for i in range(1, r.design.n_robots):
+        final = m["final_position_error"][i]
+        rows.append(
+            Comparison(
+                f"follower {i + 1} reaches its offset ({figs})",
+                "yes",
+                f"‖e_p‖ = {fmt(m['initial_error_norm'][i])} at t = 0 → {fmt(final)} m at t = {r.scenario.simulation.t_final:g} s; "
+                f"steady ‖e_v‖ = {fmt(m['steady_state_velocity_error'][i])} m/s",
+                "matched" if final < 1e-2 else "differs",
+                "" if final < 1e-2 else "the follower has not settled within the horizon",
+            )
+        )
+    env_ok = r.checks["all_envelopes_respected"]
+    ratios = ", ".join(fmt(row["max_position_error_to_envelope_ratio"]) for row in r.checks["robots"])
+    rows.append(
+        Comparison(
+            "‖e_p(t)‖ inside the certified bound (every robot)",
+            "not printed",
+            f"max ratio simulated/bound per robot: {ratios}",
+            "beyond" if env_ok else "differs",
+            "comparison-lemma bound of cortege.bounds (Cauchy–Schwarz route, tighter than the thesis's Young route)",
+        )
+    )
+    return rows
+
+
+def example_3_1(out: Path) -> ExampleReport:
+    r = _run("3.1", out)
+    figs = write_platoon_figures(r, out, label="Example 3.1")
+    spec = r.follower.spec
+    own = design_tracking(spec)
+    thesis_K = r.follower.K
+    rows = [
+        Comparison(
+            "follower gain K (Thm 3.2, α = 0.04, η = 0.04, μ1 = 4, μ2 = 0.3)",
+            "k1 = -0.0007, k2 = -0.0420",
+            f"cortege synthesis: {gain_pair_text(own.K)} ({own.solver} {own.status}, verified {own.verification.passed})",
+            "differs",
+            "(3.16a–c) is a feasibility LMI with many solutions; the guarantees are compared below",
+        ),
+        Comparison(
+            "thesis follower K satisfies Theorem 3.2",
+            "yes (obtained from Thm 3.2)",
+            f"{'certified' if r.follower.certified else 'NOT certified'}; largest α by Thm 3.1: {fmt(spectral_alpha(thesis_K) or 0)}",
+            "matched" if r.follower.certified else "differs",
+        ),
+        Comparison(
+            "d(t)",
+            "(1 − 2(1 − e^{−t}))·(1, −1) (garbled in print)",
+            "transition (1, −1) → (−1, 1) at rate λ = 1",
+            "matched",
+            "the reading DESIGN.md gives; it matches the initial positions",
+        ),
+        Comparison("initial positions", "(1.9, 0.1), (2.8, −0.8)", "(1.9, 0.1), (2.8, −0.8); heading π/2, speed 0.05 m/s chosen",
+                   "matched", "the thesis is silent on heading and speed"),
+        _rho_row(r, "not printed (Ch. 4 uses 0.0013 for this circle)"),
+    ]
+    rows += _input_rows(r, "Fig. 3.6")
+    rows += _convergence_rows(r, "Figs 3.2–3.4")
+    rows += _stability_rows(r)
+    figures = {
+        "Fig. 3.2 equivalent: relative position along x vs d_x": figs["relative_x"].name,
+        "Fig. 3.3 equivalent: relative position along y vs d_y": figs["relative_y"].name,
+        "Fig. 3.4 equivalent: follower velocity error": figs["velocity_error"].name,
+        "Fig. 3.5 equivalent: leader and follower in the plane": figs["formation"].name,
+        "Fig. 3.6 equivalent: ‖u^l‖ and ‖u^f‖ against their bounds": figs["u_norms"].name,
+        "‖e_p‖ per robot against the certified bound": figs["error_bounds"].name,
+    }
+    if "amplification" in figs:
+        figures["disturbance amplitude along a 200-robot chain"] = figs["amplification"].name
+    notes = (f"Simulation {r.timings['simulate']:.2f} s; LMI solves {r.timings['lmi_solve'] * 1e3:.1f} ms; "
+             f"string-stability experiment {r.timings['string_stability']:.2f} s.",)
+    return ExampleReport("3.1", "Example 3.1", tuple(rows), figures, notes)
+
+
+def example_3_2(out: Path) -> ExampleReport:
+    r = _run("3.2", out)
+    figs = write_platoon_figures(r, out, label="Example 3.2")
+    K = r.follower.K
+    cert22 = certify_gain(K, r.follower.spec)
+    d_end = r.scenario.build_offsets().final()
+    rel = np.stack([r.dataset[a].isel(batch=0, time=-1).values for a in ("x", "y")], -1)
+    side = [np.linalg.norm(rel[1] - rel[0]), np.linalg.norm(rel[2] - rel[0]), np.linalg.norm(rel[2] - rel[1])]
+    rows = [
+        Comparison(
+            "follower gain K (Remark 3.3, α = 0.04, b = 1.55)",
+            "k1 = -1.6724, k2 = -0.7615",
+            f"thesis K used; Theorem 3.1 at α = 0.04: {'certified' if cert22.certified else 'NOT certified'} "
+            f"(largest α {fmt(spectral_alpha(K) or 0)})",
+            "matched" if cert22.certified else "differs",
+            "Remark 3.3's noise-bound synthesis is not part of this noise-free run",
+        ),
+        Comparison(
+            "final triangle side",
+            "1 m (equilateral)",
+            f"sides {', '.join(fmt(x) for x in side)} m at t = {r.scenario.simulation.t_final:g} s; target offsets {d_end.round(4).tolist()}",
+            "matched" if max(abs(x - 1.0) for x in side) < 1e-2 else "differs",
+        ),
+        Comparison(
+            "steady-state position error bound (Remark 3.3)",
+            "9.7e-03",
+            "not computed in this noise-free run",
+            "differs",
+            "the noisy-measurement bound needs the noise design (Remark 3.3); this run has no noise",
+        ),
+        Comparison(
+            "simulated steady-state position error",
+            "≈ 3e-03 (with noise)",
+            f"{fmt(max(r.metrics['steady_state_position_error'][1:]))} m without noise",
+            "differs",
+            "the thesis's value comes from its noisy simulation; without noise the followers converge",
+        ),
+        _rho_row(r, "not printed"),
+    ]
+    rows += _input_rows(r, "not shown in the thesis")
+    rows += _convergence_rows(r, "Figs 3.7–3.8")
+    rows += _stability_rows(r)
+    figures = {
+        "Fig. 3.7 equivalent (x): relative position of the followers": figs["relative_x"].name,
+        "Fig. 3.7 equivalent (y): relative position of the followers": figs["relative_y"].name,
+        "Fig. 3.8 equivalent: velocity error of the followers": figs["velocity_error"].name,
+        "Fig. 3.9 equivalent: planar motion of the formation": figs["formation"].name,
+        "‖u‖ of every robot against its bound": figs["u_norms"].name,
+        "‖e_p‖ per robot against the certified bound": figs["error_bounds"].name,
+    }
+    if "amplification" in figs:
+        figures["disturbance amplitude along a 200-robot chain"] = figs["amplification"].name
+    notes = (f"Simulation {r.timings['simulate']:.2f} s; string-stability experiment {r.timings['string_stability']:.2f} s.",)
+    return ExampleReport("3.2", "Example 3.2 (noise-free)", tuple(rows), figures, notes)
