@@ -55,3 +55,17 @@ def test_reproduce_writes_the_report_with_figures(tmp_path):
     assert verdicts["‖u‖ < η = 0.04 (Fig. 2.7)"] == "matched"
     assert all(v in ("matched", "differs", "beyond") for v in verdicts.values())
     assert (tmp_path / "report.json").exists()
+
+
+def test_reproduce_chapter_3_writes_figs_3_2_to_3_9(tmp_path):
+    reports = reproduce(tmp_path, ["3.1", "3.2"])
+    text = (tmp_path / "report.md").read_text()
+    for n in range(2, 10):
+        assert f"Fig. 3.{n} equivalent" in text
+    for rep in reports:
+        for path in rep.figures.values():
+            assert (tmp_path / rep.example_id / path).stat().st_size > 10_000
+        verdicts = {r.quantity: r.verdict for r in rep.rows}
+        assert all(v in ("matched", "differs", "beyond") for v in verdicts.values())
+        assert any(q.startswith("string stability") for q in verdicts)
+        assert all(v == "matched" for q, v in verdicts.items() if q.startswith("input bound"))

@@ -54,6 +54,23 @@ def _stability_rows(r: PlatoonRunResult) -> list[Comparison]:
     return rows
 
 
+def _chatter_row(r: PlatoonRunResult) -> Comparison:
+    res = r.summary()["boundary_layer_resolution"]
+    parts = [
+        f"robot {row['robot']}: {fmt(row['fraction_of_steps_outside_layer'] or 0)} of steps outside the layer, "
+        f"TV(u)/t = {fmt(row['u_total_variation_per_s'])} m/s³"
+        for row in r.checks["robots"][1:]
+    ]
+    return Comparison(
+        "chattering of the robust law (3.8) at dt = " + f"{r.scenario.simulation.dt:g} s",
+        "not discussed",
+        "; ".join(parts) + f"; layer resolved by RK4: {res['resolved_by_rk4']} "
+        f"(dt·λ max {fmt(max(res['dt_times_fastest_mode']))})",
+        "beyond",
+        "the switching term −ρ w/‖w‖ chatters in a fixed-step run; cortege measures it with a continuous layer",
+    )
+
+
 def _rho_row(r: PlatoonRunResult, thesis_rho: str) -> Comparison:
     links = r.design.links
     return Comparison(
@@ -146,7 +163,7 @@ def example_3_1(out: Path) -> ExampleReport:
     ]
     rows += _input_rows(r, "Fig. 3.6")
     rows += _convergence_rows(r, "Figs 3.2–3.4")
-    rows += _stability_rows(r)
+    rows += [_chatter_row(r)] + _stability_rows(r)
     figures = {
         "Fig. 3.2 equivalent: relative position along x vs d_x": figs["relative_x"].name,
         "Fig. 3.3 equivalent: relative position along y vs d_y": figs["relative_y"].name,
@@ -203,7 +220,7 @@ def example_3_2(out: Path) -> ExampleReport:
     ]
     rows += _input_rows(r, "not shown in the thesis")
     rows += _convergence_rows(r, "Figs 3.7–3.8")
-    rows += _stability_rows(r)
+    rows += [_chatter_row(r)] + _stability_rows(r)
     figures = {
         "Fig. 3.7 equivalent (x): relative position of the followers": figs["relative_x"].name,
         "Fig. 3.7 equivalent (y): relative position of the followers": figs["relative_y"].name,
