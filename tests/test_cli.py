@@ -96,3 +96,49 @@ def test_run_of_a_diverging_scenario_writes_nothing(tmp_path):
 def test_validate():
     res = _run("validate", str(ROOT / "scenarios" / "example-2.1b.toml"))
     assert res.exit_code == 0 and "valid" in res.output
+
+
+NOISE_ARGS = ["--alpha", "0.04", "--position-interval", "0,2e-5", "--velocity-interval", "0,1e-3"]
+
+
+@pytest.mark.parametrize("formulation, bound", [("well-posed", 5.836e-3), ("thesis", 6.98e-3)])
+def test_design_noise_json_prints_the_certificate_and_its_bound(formulation, bound):
+    res = _run("design", "noise", *NOISE_ARGS, "--b", "1.55", "--formulation", formulation, "--json")
+    assert res.exit_code == 0, res.output
+    cert = json.loads(res.output)
+    assert {"K", "P", "status", "guarantees", "verification", "bound", "beta1", "beta2", "gamma1"} <= set(cert)
+    assert cert["formulation"] == formulation and cert["certified"]
+    assert cert["spec"]["delta_p"] == pytest.approx(8e-10) and cert["spec"]["delta_v"] == pytest.approx(2e-6)
+    assert cert["bound"] == pytest.approx(bound, rel=5e-3)
+    assert cert["guarantees"]["steady_state_bound"] == cert["bound"]
+
+
+def test_certify_noise_with_a_b_search():
+    res = _run("certify", "noise", "--gain", "-1.6724,-0.7615", *NOISE_ARGS, "--b-range", "1.5,3", "--json")
+    assert res.exit_code == 0, res.output
+    cert = json.loads(res.output)
+    assert cert["certified"] and 1.55 <= cert["spec"]["b"] <= 3
+    assert cert["b_search"]["best_bound"] == cert["bound"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--b", "1.55", "--b-range", "1,2"], "one of --b"),
+    (["--b", "1.55", "--delta-p", "1e-9"], "--delta-p or --position-interval"),
+    (["--b", "1.55", "--position-interval", "1,0"], "low must be ≤ high"),
+])
+def test_design_noise_usage_errors(args, message):
+    res = CliRunner().invoke(main, ["design", "noise", *NOISE_ARGS, *args])
+    assert res.exit_code == 2 and message in res.output
+
+
+def test_run_noisy_scenario_writes_the_monte_carlo_summary(tmp_path):
+    sc = (ROOT / "scenarios" / "example-2.2.toml").read_text().replace("batch = 1000", "batch = 20")
+    path = tmp_path / "noisy.toml"
+    path.write_text(sc)
+    res = _run("run", str(path), "--out", str(tmp_path / "out"))
+    assert res.exit_code == 0, res.output
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    mc = summary["noise"]["monte_carlo"]
+    assert mc["steady_state_error"]["runs"] == 20 and mc["bound_respected"]
+    assert summary["noise"]["certificate"]["formulation"] == "well-posed"
+    assert (tmp_path / "out" / "noise_monte_carlo.png").stat().st_size > 10_000

@@ -18,6 +18,9 @@ BASE = {
 }
 
 
+NOISE = {"kind": "uniform", "position": [0.0, 2e-5], "velocity": [0.0, 1e-3]}
+
+
 def _with(**changes):
     d = copy.deepcopy(BASE)
     for path, value in changes.items():
@@ -56,9 +59,9 @@ CASES = [
     (_with(simulation__record_interval=0.07), r"record_interval \(0\.07\) must be a whole multiple of dt"),
     (_with(reference__kind="squre"), r"reference: unknown kind 'squre'; use one of circle"),
     (_with(design__eta=KeyError), r"design: theorem 2\.2 needs eta, mu1 and mu2; missing eta"),
-    (_with(design__theorem="2.1"), r"theorem 2\.1 takes only alpha; remove eta, mu1, mu2"),
+    (_with(design__theorem="2.1"), r"theorem 2\.1 does not take eta, mu1, mu2"),
     (_with(design__gain=[1.0, 2.0, 3.0]), r"design: gain must be \[k1, k2\]"),
-    (_with(design__theorem="3.1"), r"design\.theorem: Input should be '2\.1' or '2\.2'"),
+    (_with(design__theorem="3.1"), r"design\.theorem: Input should be '2\.1', '2\.2' or '2\.3'"),
     (_with(simulation__t_final=1e9), r"steps exceeds the limit"),
     (_with(simulation__t_final=1e5, simulation__dt=0.001), r"recorded samples would need .* GiB; raise simulation\.record_interval"),
     (_with(robots=[]), r"robots: List should have at least 1 item"),
@@ -71,6 +74,19 @@ CASES = [
         r"t_final \(10\) is past the last waypoint time \(1\)",
     ),
     (_with(reference={"kind": "waypoints", "times": [0, 10, 20], "points": [[0, 0], [1, 1]]}), r"one point per time"),
+    # measurement noise (Theorem 2.3)
+    (_with(design={"theorem": "2.3", "alpha": 0.04, "b": 1.55}), r"theorem 2\.3 designs for measurement noise; add a \[noise\]"),
+    (_with(noise={"kind": "unifrom"}), r"noise: unknown kind 'unifrom'; use one of uniform, gaussian, disc"),
+    (_with(noise={**NOISE, "positon": [0, 1]}), r"noise\.positon: unknown key 'positon'; did you mean 'position'\?"),
+    (_with(noise={**NOISE, "position": [1e-5, 0.0]}), r"position must be an interval \[low, high\] with low ≤ high"),
+    (_with(noise={**NOISE, "hold": 0.07}), r"noise\.hold \(0\.07\) must be a whole multiple of simulation\.dt"),
+    (_with(noise={"kind": "gaussian", "std": [-1.0, 0.0]}), r"noise\.std\[0\]: Input should be greater than or equal to 0 \(got -1\.0\)"),
+    (_with(noise=NOISE, design__b=1.5), r"b belong to theorem 2\.3"),
+    (_with(noise=NOISE, design={"theorem": "2.3", "alpha": 0.04, "b": 1.5, "b_range": [1, 2]}), r"give b .* or b_range .*, not both"),
+    (_with(noise=NOISE, design={"theorem": "2.3", "alpha": 0.04, "b_range": [2, 1]}), r"b_range must be \[low, high\] with low < high"),
+    (_with(noise=NOISE, design={"theorem": "2.3", "alpha": 0.04, "weights": [1, -2, 1]}), r"weights are \(Ω_β1, Ω_β2, Ω_γ1\)"),
+    (_with(noise={"kind": "uniform", "position": [0, 0], "velocity": [0, 0]}, design={"theorem": "2.3", "alpha": 0.04}),
+     r"the noise is identically zero"),
 ]
 
 

@@ -72,6 +72,16 @@ def run(scenario: Path, out: Path | None, no_figures: bool) -> None:
             f"certified envelope {'respected' if result.bound_check['envelope_respected'] else 'VIOLATED'} "
             f"(max ratio {result.bound_check['max_error_to_envelope_ratio']:.3g})"
         )
+    if result.noise_certificate is not None:
+        click.echo(result.noise_certificate.summary_line())
+        mc = result.monte_carlo
+        d = mc["steady_state_error"]
+        if mc["certified"]:
+            click.echo(
+                f"steady-state ‖e_p‖ over {d['runs']} noise realisations: max {d['max']:.4g}, "
+                f"q99 {d['quantiles']['q99']:.4g}, median {d['quantiles']['q50']:.4g} — bound {mc['bound']:.4g} "
+                f"{'respected' if mc['bound_respected'] else 'EXCEEDED'} (max/bound = {mc['ratio_max_to_bound']:.3g})"
+            )
     click.echo(f"wrote {out}/ in {time.perf_counter() - t0:.2f} s (simulation {result.timings['simulate']:.2f} s)")
 
 
@@ -161,6 +171,110 @@ def design_tracking_cmd(alpha, eta, mu1, mu2, solver, margin, as_json) -> None:
         sys.exit(1)
 
 
+# --------------------------------------------------------------------------- noise (Theorem 2.3)
+def _interval(text: str | None, name: str) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise click.BadParameter(f"{text!r} is not 'low,high'", param_hint=name) from None
+    if not lo <= hi:
+        raise click.BadParameter(f"low must be ≤ high; got {text!r}", param_hint=name)
+    return lo, hi
+
+
+def _noise_options(f):
+    opts = [
+        click.option("--json", "as_json", is_flag=True, help="Print one JSON object."),
+        click.option("--margin", type=float, default=1e-6, show_default=True, help="Strictness margin of the LMIs."),
+        click.option("--solver", type=click.Choice(["CLARABEL", "SCS"], case_sensitive=False), default="CLARABEL"),
+        click.option("--target", type=click.Choice(["position", "velocity"]), default="position", show_default=True,
+                     help="Bound ‖e_p(∞)‖ (Theorem 2.3) or ‖e_v(∞)‖ (Remark 2.1)."),
+        click.option("--b-range", "b_range", default=None,
+                     help="'lo,hi': search b over this range instead of one --b (ē_p,min)."),
+        click.option("--velocity-interval", default=None,
+                     help="'lo,hi' of each velocity-noise component [m/s]; sets Δ_ev = 2·max(lo², hi²)."),
+        click.option("--position-interval", default=None,
+                     help="'lo,hi' of each position-noise component [m]; sets Δ_ep = 2·max(lo², hi²)."),
+        click.option("--delta-v", type=float, default=None, help="Δ_ev = max ‖δ_v‖² [m²/s²]."),
+        click.option("--delta-p", type=float, default=None, help="Δ_ep = max ‖δ_p‖² [m²]."),
+        click.option("--b", "b", type=float, default=None, help="The scalar b of (2.28) (0 < b < b_f)."),
+        click.option("--alpha", type=float, required=True, help="Decay rate α of V [1/s]."),
+    ]
+    for opt in opts:
+        f = opt(f)
+    return f
+
+
+def _noise_spec(alpha, b, delta_p, delta_v, position_interval, velocity_interval, target, b_range):
+    from .design.noise import NoiseSpec
+
+    pi, vi = _interval(position_interval, "--position-interval"), _interval(velocity_interval, "--velocity-interval")
+    if pi is not None:
+        if delta_p is not None:
+            raise click.UsageError("give --delta-p or --position-interval, not both")
+        delta_p = 2 * max(pi[0] ** 2, pi[1] ** 2)
+    if vi is not None:
+        if delta_v is not None:
+            raise click.UsageError("give --delta-v or --velocity-interval, not both")
+        delta_v = 2 * max(vi[0] ** 2, vi[1] ** 2)
+    if delta_p is None and delta_v is None:
+        raise click.UsageError("give the noise bound: --delta-p/--delta-v or --position-interval/--velocity-interval")
+    search = _interval(b_range, "--b-range")
+    if (b is None) == (search is None):
+        raise click.UsageError("give one of --b (one value) and --b-range (a line search)")
+    return NoiseSpec(alpha, b if b is not None else search[0], delta_p or 0.0, delta_v or 0.0, target), search
+
+
+def _print_noise(cert, as_json: bool, search=None, extra: dict | None = None) -> None:
+    payload = cert.to_dict() | ({"b_search": search.to_dict()} if search is not None else {}) | (extra or {})
+    if as_json:
+        from .results import dumps
+
+        click.echo(dumps(payload))
+        return
+    click.echo(cert.summary_line())
+    click.echo(f"K =\n{np.array2string(cert.K, precision=6, suppress_small=True)}")
+    click.echo(f"β1 = {cert.beta1:.6g}, β2 = {cert.beta2:.6g}, γ1 = {cert.gamma1:.6g}"
+               + (f", ε0 = {cert.eps0:g} (R at {cert.cap_ratio():.3f} of the ε0 cap)" if cert.eps0 else ""))
+    for c in cert.verification.checks:
+        click.echo(f"  [{'ok' if c.passed else 'FAIL'}] {c.equation}: λ_min = {c.min_eigenvalue:.4g} (needs ≥ {c.threshold:.2g})")
+    click.echo(f"  bound (2.33): {cert.bound:.6g}" + ("" if cert.certified else " — NOT a guarantee"))
+    if search is not None:
+        edge = " (at the edge of the range: the bound still falls there)" if search.at_edge else ""
+        click.echo(f"  b search over [{search.b_range[0]:g}, {search.b_range[1]:g}]: best b = {cert.spec.b:.6g}{edge}")
+    for k, v in (extra or {}).items():
+        click.echo(f"  {k}: {v}")
+
+
+@design.command("noise")
+@click.option("--formulation", type=click.Choice(["well-posed", "thesis"]), default="well-posed", show_default=True,
+              help="Minimise the bound itself (normalised), or Theorem 2.3's weighted objective as written.")
+@click.option("--weights", default="-1,-2,1", show_default=True, help="Ω_β1, Ω_β2, Ω_γ1 (thesis formulation).")
+@click.option("--eps0", type=float, default=2e-9, show_default=True, help="ε0 of R_r (thesis formulation).")
+@_noise_options
+def design_noise_cmd(formulation, weights, eps0, alpha, b, delta_p, delta_v, position_interval, velocity_interval,
+                     b_range, target, solver, margin, as_json) -> None:
+    """Theorem 2.3: the gain minimising the steady-state error bound under bounded noise."""
+    from .design.noise import design_noise, search_b
+
+    spec, search_range = _noise_spec(alpha, b, delta_p, delta_v, position_interval, velocity_interval, target, b_range)
+    try:
+        w = tuple(float(x) for x in weights.split(","))
+    except ValueError:
+        raise click.BadParameter(f"{weights!r} is not three numbers", param_hint="--weights") from None
+    kw = {"formulation": formulation, "eps0": eps0, "weights": w, "solver": solver.upper(), "margin": margin}
+    if search_range is None:
+        cert, search = design_noise(spec, **kw), None
+    else:
+        search = search_b(spec, b_range=search_range, **kw)
+        cert = search.best
+    _print_noise(cert, as_json, search)
+    if not cert.certified:
+        sys.exit(1)
+
+
 def _parse_gain(text: str) -> np.ndarray:
     try:
         values = [float(v) for v in text.replace(";", ",").split(",") if v.strip()]
@@ -196,6 +310,27 @@ def certify_tracking_cmd(gain, alpha, eta, mu1, mu2, solver, margin, as_json) ->
         f"max_alpha_theorem_{spec.theorem.replace('.', '_')}_lmi": max_certified_alpha(K, spec, solver=solver.upper()),
     }
     _print_certificate(cert, as_json, extra)
+    if not cert.certified:
+        sys.exit(1)
+
+
+@certify.command("noise")
+@click.option("--gain", "gain", required=True, help="'k1,k2' for K = [k1·I, k2·I], or 8 numbers row by row.")
+@_noise_options
+def certify_noise_cmd(gain, alpha, b, delta_p, delta_v, position_interval, velocity_interval, b_range, target,
+                      solver, margin, as_json) -> None:
+    """The smallest bound (2.33) Theorem 2.3 certifies for a given K (at --b, or the best over --b-range)."""
+    from .design.noise import certify_noise_gain, search_b
+
+    K = _parse_gain(gain)
+    spec, search_range = _noise_spec(alpha, b, delta_p, delta_v, position_interval, velocity_interval, target, b_range)
+    kw = {"solver": solver.upper(), "margin": margin}
+    if search_range is None:
+        cert, search = certify_noise_gain(K, spec, **kw), None
+    else:
+        search = search_b(spec, b_range=search_range, K=K, **kw)
+        cert = search.best
+    _print_noise(cert, as_json, search)
     if not cert.certified:
         sys.exit(1)
 

@@ -15,13 +15,40 @@ import xarray as xr
 
 from . import __version__, plots
 from .design import TrackingCertificate, TrackingSpec, certify_gain, design_tracking
-from .results import envelope_check, to_dataset, tracking_metrics, write_dataset, write_json
+from .design.noise import BSearch, NoiseCertificate, NoiseSpec, certify_noise_gain, design_noise, search_b
+from .results import envelope_check, noise_metrics, to_dataset, tracking_metrics, write_dataset, write_json
 from .scenario import DesignSpec, Scenario
 from .simulate import TrackingLoop, Trajectory, simulate
 
 
-def certificate_for(design: DesignSpec) -> TrackingCertificate:
-    """Synthesise K (no ``gain`` in the design section) or certify the given one."""
+def noise_certificate_for(design: DesignSpec, noise) -> tuple[NoiseCertificate, BSearch | None]:
+    """Theorem 2.3: synthesise (or certify the given K) for the noise model's bounds.
+
+    One b when the section gives ``b``; otherwise the line search over ``b_range``.
+    """
+    spec = NoiseSpec(design.alpha, design.b or 1.0, noise.delta_p, noise.delta_v)
+    K = design.gain_matrix()
+    common = {"solver": design.solver, "margin": design.margin}
+    if design.search_range is None:
+        if K is not None:
+            return certify_noise_gain(K, spec, **common), None
+        return design_noise(spec, formulation=design.formulation, eps0=design.eps0, weights=design.weights,
+                            **common), None
+    search = search_b(spec, b_range=design.search_range, formulation=design.formulation, K=K, eps0=design.eps0,
+                      weights=design.weights, **common)
+    return search.best, search
+
+
+def certificate_for(design: DesignSpec, noise=None) -> TrackingCertificate:
+    """Synthesise K (no ``gain`` in the design section) or certify the given one.
+
+    For Theorem 2.3 (needs ``noise``) this is the Theorem 2.1 certificate the noise
+    design implies; use :func:`noise_certificate_for` for the noise bound itself.
+    """
+    if design.theorem == "2.3":
+        if noise is None:
+            raise ValueError("theorem 2.3 needs the noise model; add a [noise] section")
+        return noise_certificate_for(design, noise)[0].tracking()
     spec = TrackingSpec(design.alpha, design.eta, design.mu1, design.mu2)
     K = design.gain_matrix()
     if K is None:
@@ -39,6 +66,7 @@ def simulate_scenario(scenario: Scenario, K: np.ndarray) -> Trajectory:
         t_final=sim.t_final,
         record_interval=sim.record_interval,
         divergence_bound=sim.divergence_bound,
+        noise=scenario.noise_stream(),
     )
 
 
@@ -51,10 +79,14 @@ class RunResult:
     metrics: dict
     bound_check: dict
     timings: dict
+    noise_certificate: NoiseCertificate | None = None
+    b_search: BSearch | None = None
+    monte_carlo: dict | None = None
 
     def envelope(self) -> np.ndarray | None:
-        """Theorem 2.1's bound on ‖e(t)‖ for the nominal robot 1, shape (T,), or None."""
-        if not self.certificate.certified:
+        """Theorem 2.1's bound on ‖e(t)‖ for the nominal robot 1, shape (T,), or None
+        (also None with measurement noise, where Theorem 2.1's bound does not apply)."""
+        if not self.certificate.certified or self.scenario.noise is not None:
             return None
         e0 = np.stack([self.dataset[n].values[0, 0, 0] for n in ("ex", "ey", "evx", "evy")])
         return self.certificate.error_envelope(e0, self.dataset["time"].values)
@@ -80,6 +112,18 @@ class RunResult:
                 "v_min": s.simulation.v_min,
             },
             "timings_s": self.timings,
+            **({"noise": self.noise_summary()} if self.scenario.noise is not None else {}),
+        }
+
+    def noise_summary(self) -> dict:
+        model = self.scenario.noise.build()
+        return {
+            "model": model.to_dict(),
+            "hold_steps": self.scenario.noise_hold_steps,
+            "seed": self.scenario.noise.seed if self.scenario.noise.seed is not None else self.scenario.simulation.seed + 1,
+            "certificate": None if self.noise_certificate is None else self.noise_certificate.to_dict(),
+            "b_search": None if self.b_search is None else self.b_search.to_dict(),
+            "monte_carlo": self.monte_carlo,
         }
 
 
@@ -105,17 +149,31 @@ def run_scenario(scenario: Scenario, certificate: TrackingCertificate | None = N
     if scenario.followers is not None:
         raise ValueError(f"{scenario.name} is a platoon scenario; use cortege.platoon_run.run_platoon")
     t0 = time.perf_counter()
-    cert = certificate if certificate is not None else certificate_for(scenario.design)
+    noise = scenario.noise.build() if scenario.noise is not None else None
+    ncert = search = None
+    if certificate is not None:
+        cert = certificate
+    elif scenario.design.theorem == "2.3":
+        ncert, search = noise_certificate_for(scenario.design, noise)
+        cert = ncert.tracking()
+    else:
+        cert = certificate_for(scenario.design)
     t1 = time.perf_counter()
     traj = simulate_scenario(scenario, cert.K)
     t2 = time.perf_counter()
     ref_pos, _, _ = scenario.build_reference().evaluate(traj.time)
     ds = to_dataset(traj, ref_pos, attrs={"scenario": scenario.name, "thesis": scenario.thesis})
-    metrics = tracking_metrics(ds, scenario.simulation.steady_state_fraction)
-    check = envelope_check(ds, cert)
+    fraction = scenario.simulation.steady_state_fraction
+    metrics = tracking_metrics(ds, fraction)
+    if noise is None:
+        check = envelope_check(ds, cert)
+    else:
+        check = {"applicable": False, "reason": "measurement noise: Theorem 2.1's envelope does not apply; "
+                 "see noise.monte_carlo for Theorem 2.3's bound"}
+    mc = noise_metrics(ds, ncert, noise, fraction) if ncert is not None else None
     t3 = time.perf_counter()
     timings = {"design": t1 - t0, "lmi_solve": cert.solve_time, "simulate": t2 - t1, "analyse": t3 - t2}
-    return RunResult(scenario, cert, traj, ds, metrics, check, timings)
+    return RunResult(scenario, cert, traj, ds, metrics, check, timings, ncert, search, mc)
 
 
 FIGURES = {
@@ -128,7 +186,9 @@ FIGURES = {
 }
 
 
-def write_figures(result: RunResult, out: Path, prefix: str = "", label: str = "") -> dict[str, Path]:
+def write_figures(result: RunResult, out: Path, prefix: str = "", label: str = "",
+                  only: tuple[str, ...] | None = None) -> dict[str, Path]:
+    """Draw and write the run's figures (``only``: just these names)."""
     ds = result.dataset
     eta = result.certificate.spec.eta
     tag = f"{label}: " if label else ""
@@ -140,7 +200,20 @@ def write_figures(result: RunResult, out: Path, prefix: str = "", label: str = "
         "u_norm": plots.input_norm(ds, eta, f"{tag}control input norm"),
         "error_envelope": plots.error_envelope(ds, result.envelope(), f"{tag}‖e(t)‖ against the certified bound"),
     }
-    return {name: plots.save_figure(fig, out / f"{prefix}{name}.png") for name, fig in figs.items()}
+    if result.scenario.noise is not None:
+        figs["position_error"] = plots.position_error(ds, f"{tag}position error")
+    if result.noise_certificate is not None:
+        figs["noise_monte_carlo"] = plots.noise_monte_carlo(
+            ds, result.noise_certificate, result.scenario.noise.build(),
+            f"{tag}‖e_p(t)‖ of {ds.sizes['batch']} noise realisations against the bound",
+        )
+    saved = {}
+    for name, fig in figs.items():
+        if only is None or name in only:
+            saved[name] = plots.save_figure(fig, out / f"{prefix}{name}.png")
+        else:
+            plots.close(fig)
+    return saved
 
 
 def write_run(result: RunResult, out: str | Path, figures: bool = True) -> list[Path]:

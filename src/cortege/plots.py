@@ -42,6 +42,22 @@ def axis_tracking(ds: xr.Dataset, axis: str, title: str):
     return fig
 
 
+def position_error(ds: xr.Dataset, title: str, max_lines: int = 50):
+    """e_px and e_py over time (Fig. 2.13); with a batch, up to ``max_lines`` runs, faint."""
+    fig, ax = _figure(title)
+    t = ds["time"].values
+    for j, (name, colour) in enumerate((("ex", "C0"), ("ey", "C1"))):
+        values = ds[name].values[:, :max_lines, 0]
+        ax.plot(t, values[:, 0], color=colour, lw=1.2, label=f"e_p{'xy'[j]}")
+        if values.shape[1] > 1:
+            ax.plot(t, values[:, 1:], color=colour, lw=0.4, alpha=0.2)
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("position error [m]")
+    ax.legend(fontsize=8)
+    return fig
+
+
 def velocity_error(ds: xr.Dataset, title: str):
     """e_vx and e_vy over time (Figs 2.5, 2.10)."""
     fig, ax = _figure(title)
@@ -84,14 +100,14 @@ def input_norm(ds: xr.Dataset, eta: float | None, title: str):
     return fig
 
 
-def error_envelope(ds: xr.Dataset, envelope: np.ndarray | None, title: str):
-    """‖e(t)‖ of every batch member against the certified envelope (log scale).
+def error_envelope(ds: xr.Dataset, envelope: np.ndarray | None, title: str, max_lines: int = 50):
+    """‖e(t)‖ of up to ``max_lines`` batch members against the certified envelope (log scale).
 
     envelope : shape (T,) for the nominal robot, or None when nothing is certified.
     """
     fig, ax = _figure(title)
     t = ds["time"].values
-    e = ds["e_norm"].values[:, :, 0]
+    e = ds["e_norm"].values[:, :max_lines, 0]
     ax.semilogy(t, e[:, 0], lw=1.4, label="‖e(t)‖ simulated")
     if e.shape[1] > 1:
         ax.semilogy(t, e[:, 1:], lw=0.5, color="C0", alpha=0.3)
@@ -101,6 +117,37 @@ def error_envelope(ds: xr.Dataset, envelope: np.ndarray | None, title: str):
     ax.set_ylabel("‖e‖")
     ax.legend(fontsize=8)
     return fig
+
+
+def noise_monte_carlo(ds: xr.Dataset, certificate, noise, title: str, robot: int = 0, max_lines: int = 200):
+    """‖e_p(t)‖ of every noise realisation against Theorem 2.3's bound (log scale).
+
+    Draws up to ``max_lines`` runs, the pointwise maximum over all runs, the bound (2.33),
+    the same certificate on the noise's support, and Lemma 2.1's envelope over time.
+    """
+    fig, ax = _figure(title)
+    t = ds["time"].values
+    names = ("ex", "ey") if certificate.spec.target == "position" else ("evx", "evy")
+    err = np.hypot(ds[names[0]].values[:, :, robot], ds[names[1]].values[:, :, robot])
+    floor = max(float(err[err > 0].min()) if np.any(err > 0) else 1e-12, 1e-12)
+    ax.semilogy(t, np.maximum(err[:, :max_lines], floor), lw=0.4, color="C0", alpha=0.25)
+    ax.semilogy(t, np.maximum(err.max(axis=1), floor), lw=1.4, color="C0",
+                label=f"max over {err.shape[1]} realisations")
+    if certificate.certified:
+        ax.axhline(certificate.bound, color="C3", ls="--", label=f"bound (2.33) = {certificate.bound:.3g}")
+        tight = certificate.bound_for(noise)
+        ax.axhline(tight, color="C1", ls=":", label=f"same certificate on the noise support = {tight:.3g}")
+        e0 = np.stack([ds[n].isel(time=0, robot=robot).values for n in ("ex", "ey", "evx", "evy")], axis=-1)
+        env = certificate.envelope(e0[0], t, noise)
+        ax.semilogy(t, np.maximum(env, floor), color="C2", lw=1.0, label="Lemma 2.1 envelope over time")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("‖e_p‖ [m]" if names[0] == "ex" else "‖e_v‖ [m/s]")
+    ax.legend(fontsize=8)
+    return fig
+
+
+def close(fig) -> None:
+    plt.close(fig)
 
 
 def save_figure(fig, path: str | Path) -> Path:

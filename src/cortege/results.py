@@ -139,6 +139,58 @@ def envelope_check(ds: xr.Dataset, certificate) -> dict:
     return result
 
 
+QUANTILES = (0.5, 0.9, 0.99)
+
+
+def distribution(values: np.ndarray) -> dict:
+    """Max, mean and quantiles of a sample (e.g. one steady-state error per noise realisation)."""
+    v = np.asarray(values, dtype=float).ravel()
+    return {
+        "runs": int(v.size),
+        "max": float(v.max()),
+        "mean": float(v.mean()),
+        "min": float(v.min()),
+        "quantiles": {f"q{int(round(q * 100))}": float(np.quantile(v, q)) for q in QUANTILES},
+    }
+
+
+def noise_metrics(ds: xr.Dataset, certificate, noise, steady_state_fraction: float, robot: int = 0) -> dict:
+    """Monte-Carlo check of a noisy run against a :class:`~cortege.design.noise.NoiseCertificate`.
+
+    Per batch member (one noise realisation each) the largest ‖e_p‖ (‖e_v‖ for a
+    velocity certificate) over the steady-state window; their distribution beside the
+    certified bound (2.33), the same certificate evaluated on the noise's support
+    (:meth:`~cortege.design.noise.NoiseCertificate.bound_for`), and their ratio.  Also
+    checks every recorded sample against Lemma 2.1's envelope over time.
+    """
+    t = ds["time"].values
+    window = t >= t[-1] * (1.0 - steady_state_fraction)
+    names = ("ex", "ey") if certificate.spec.target == "position" else ("evx", "evy")
+    err = np.hypot(ds[names[0]].values[:, :, robot], ds[names[1]].values[:, :, robot])  # (T, batch)
+    steady = err[window].max(axis=0)
+    dist = distribution(steady)
+    out = {"target": certificate.spec.target, "robot": robot + 1, "steady_state_window_s": [float(t[window][0]), float(t[-1])],
+           "steady_state_error": dist, "certified": certificate.certified}
+    if not certificate.certified:
+        out["reason"] = "the gain is not certified for this noise; there is no bound to check"
+        return out
+    e0 = np.stack([ds[n].isel(time=0, robot=robot).values for n in ("ex", "ey", "evx", "evy")], axis=-1)
+    env = certificate.envelope(e0, t, noise)  # (T, batch)
+    tight = certificate.bound_for(noise)
+    out.update({
+        "bound": certificate.bound,
+        "bound_on_noise_support": tight,
+        "ratio_max_to_bound": dist["max"] / certificate.bound,
+        "ratio_max_to_bound_on_support": dist["max"] / tight,
+        "runs_above_bound_in_steady_state": int(np.sum(steady >= certificate.bound)),
+        "runs_above_support_bound_in_steady_state": int(np.sum(steady >= tight)),
+        "samples_above_envelope": int(np.sum(err > env * (1 + 1e-9))),
+        "max_error_to_envelope_ratio": float(np.max(np.where(env > 0, err / np.where(env > 0, env, 1.0), 0.0))),
+    })
+    out["bound_respected"] = out["runs_above_support_bound_in_steady_state"] == 0 and out["samples_above_envelope"] == 0
+    return out
+
+
 # --------------------------------------------------------------------------- writing
 def write_atomic(path: str | Path, write: Callable[[Path], None]) -> Path:
     """Write a file through ``write(tmp_path)`` and move it into place atomically.

@@ -32,6 +32,14 @@ section by section (units SI, angles in radians)::
 
     [saturation]                     # optional: u_max, a_max, omega_max
 
+    [noise]                          # optional: measurement noise (2.20)/(3.17)
+    kind = "uniform"                 # uniform | gaussian | disc
+    position = [0.0, 2e-5]           # interval of δ_px and δ_py [m]
+    velocity = [0.0, 1e-3]           # interval of δ_vx and δ_vy [m/s]
+
+With ``[design] theorem = "2.3"`` (``[followers] theorem = "3.3"``, Remark 3.3) the gain
+minimises the steady-state bound for that noise; see docs/scenarios.md.
+
 Unknown keys are rejected with the closest valid key suggested; :func:`load_scenario`
 raises :class:`~cortege.errors.ScenarioError` with ``file: section.field: problem``.
 """
@@ -158,7 +166,9 @@ class RobotSpec(_Model):
 
 
 class DesignSpec(_Model):
-    theorem: Literal["2.1", "2.2"]
+    """Theorem 2.1 (alpha), 2.2 (alpha, eta, mu1, mu2) or 2.3 (alpha, b or b_range; needs [noise])."""
+
+    theorem: Literal["2.1", "2.2", "2.3"]
     alpha: Positive
     eta: Positive | None = None
     mu1: Positive | None = None
@@ -166,18 +176,44 @@ class DesignSpec(_Model):
     gain: list[Finite] | list[list[Finite]] | None = None
     solver: Literal["CLARABEL", "SCS"] = "CLARABEL"
     margin: Annotated[float, Field(gt=0, lt=0.1)] = 1e-6
+    # Theorem 2.3 (noisy measurements)
+    b: Positive | None = None
+    b_range: tuple[Positive, Positive] | None = None
+    formulation: Literal["well-posed", "thesis"] = "well-posed"
+    eps0: Positive = 2e-9
+    weights: tuple[Finite, Finite, Finite] = (-1.0, -2.0, 1.0)
 
     @model_validator(mode="after")
     def _theorem_fields(self):
         extra = [n for n in ("eta", "mu1", "mu2") if getattr(self, n) is not None]
+        noisy = [n for n in ("b", "b_range") if getattr(self, n) is not None]
         if self.theorem == "2.2" and len(extra) != 3:
             missing = [n for n in ("eta", "mu1", "mu2") if getattr(self, n) is None]
             raise ValueError(f"theorem 2.2 needs eta, mu1 and mu2; missing {', '.join(missing)}")
-        if self.theorem == "2.1" and extra:
-            raise ValueError(f"theorem 2.1 takes only alpha; remove {', '.join(extra)} or set theorem = \"2.2\"")
+        if self.theorem in ("2.1", "2.3") and extra:
+            raise ValueError(
+                f"theorem {self.theorem} does not take {', '.join(extra)}; remove them or set theorem = \"2.2\""
+            )
+        if self.theorem != "2.3" and noisy:
+            raise ValueError(f"{', '.join(noisy)} belong to theorem 2.3 (noisy measurements); remove them or set theorem = \"2.3\"")
+        if self.theorem == "2.3":
+            if len(noisy) == 2:
+                raise ValueError("give b (one value) or b_range (a line search over b), not both")
+            if self.b_range is not None and not self.b_range[0] < self.b_range[1]:
+                raise ValueError(f"b_range must be [low, high] with low < high; got {list(self.b_range)}")
+            w = self.weights
+            if not (w[0] < 0 and w[1] < 0 and w[2] > 0):
+                raise ValueError(f"weights are (Ω_β1, Ω_β2, Ω_γ1) with Ω_β1, Ω_β2 < 0 < Ω_γ1; got {list(w)}")
         if self.gain is not None:
             self.gain_matrix()  # raises on a bad shape
         return self
+
+    @property
+    def search_range(self) -> tuple[float, float] | None:
+        """The b range to search, or None when one b is given (theorem 2.3 only)."""
+        if self.theorem != "2.3" or self.b is not None:
+            return None
+        return self.b_range or (0.1, 10.0)
 
     def gain_matrix(self) -> np.ndarray | None:
         """The given K as a (2, 4) array, or None when K is to be synthesised."""
@@ -258,7 +294,7 @@ class FormationSpec(_Model):
 class FollowersSpec(_Model):
     """Design of every follower: Theorem 3.1 (alpha) or 3.2 (alpha, eta, mu1, mu2)."""
 
-    theorem: Literal["3.1", "3.2"]
+    theorem: Literal["3.1", "3.2", "3.3"]
     alpha: Positive
     eta: Positive | None = None
     mu1: Positive | None = None
@@ -266,6 +302,11 @@ class FollowersSpec(_Model):
     gain: list[Finite] | list[list[Finite]] | None = None
     solver: Literal["CLARABEL", "SCS"] = "CLARABEL"
     margin: Annotated[float, Field(gt=0, lt=0.1)] = 1e-6
+    b: Positive | None = None
+    b_range: tuple[Positive, Positive] | None = None
+    formulation: Literal["well-posed", "thesis"] = "well-posed"
+    eps0: Positive = 2e-9
+    weights: tuple[Finite, Finite, Finite] = (-1.0, -2.0, 1.0)
     count: Annotated[int, Field(ge=1, le=10**6)] | None = None
     boundary_layer: Positive | None = None
     layer_gain: Positive | None = None
@@ -273,20 +314,19 @@ class FollowersSpec(_Model):
 
     @model_validator(mode="after")
     def _check(self):
-        DesignSpec.model_validate(
-            {"theorem": {"3.1": "2.1", "3.2": "2.2"}[self.theorem], "alpha": self.alpha, "eta": self.eta,
-             "mu1": self.mu1, "mu2": self.mu2, "gain": self.gain}
-        )
+        self.as_design()  # the same checks as the single-robot theorem
         if self.boundary_layer is not None and self.layer_gain is not None:
             raise ValueError("give one of boundary_layer (ϑ) and layer_gain (ϑ = ρ/gain), not both")
-        if self.rho_rule == "thesis" and self.theorem == "3.1":
+        if self.rho_rule == "thesis" and self.theorem != "3.2":
             raise ValueError("rho_rule 'thesis' needs η (theorem 3.2); use rho_rule = \"certified\"")
         return self
 
     def as_design(self) -> "DesignSpec":
+        """The single-robot design section each follower solves (3.1 → 2.1, 3.2 → 2.2, Remark 3.3 → 2.3)."""
         return DesignSpec(
-            theorem={"3.1": "2.1", "3.2": "2.2"}[self.theorem], alpha=self.alpha, eta=self.eta, mu1=self.mu1,
-            mu2=self.mu2, gain=self.gain, solver=self.solver, margin=self.margin,
+            theorem={"3.1": "2.1", "3.2": "2.2", "3.3": "2.3"}[self.theorem], alpha=self.alpha, eta=self.eta,
+            mu1=self.mu1, mu2=self.mu2, gain=self.gain, solver=self.solver, margin=self.margin, b=self.b,
+            b_range=self.b_range, formulation=self.formulation, eps0=self.eps0, weights=self.weights,
         )
 
     @property
@@ -308,6 +348,65 @@ class StringStabilitySpec(_Model):
     frequency: Positive | Literal["peak"] = "peak"
     periods: Annotated[float, Field(ge=2, le=200)] = 6.0
     dt: Positive | None = None
+
+
+class UniformNoiseSpec(_Model):
+    """Independent uniform components: ``position = [lo, hi]`` for δ_px, δ_py, ``velocity`` for δ_vx, δ_vy."""
+
+    kind: Literal["uniform"]
+    position: tuple[Finite, Finite]
+    velocity: tuple[Finite, Finite]
+    seed: Annotated[int, Field(ge=0)] | None = None
+    hold: Positive | None = None
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        for name in ("position", "velocity"):
+            lo, hi = getattr(self, name)
+            if hi < lo:
+                raise ValueError(f"{name} must be an interval [low, high] with low ≤ high; got {[lo, hi]}")
+        return self
+
+    def build(self):
+        from .noise import UniformNoise
+
+        (pl, ph), (vl, vh) = self.position, self.velocity
+        return UniformNoise([pl, pl, vl, vl], [ph, ph, vh, vh])
+
+
+class GaussianNoiseSpec(_Model):
+    """Normal components truncated at ``clip`` standard deviations (bounded Gaussian-like)."""
+
+    kind: Literal["gaussian"]
+    mean: tuple[Finite, Finite] = (0.0, 0.0)  # (position, velocity)
+    std: tuple[Annotated[float, Field(ge=0, allow_inf_nan=False)], Annotated[float, Field(ge=0, allow_inf_nan=False)]]
+    clip: Annotated[float, Field(gt=0, le=10)] = 3.0
+    seed: Annotated[int, Field(ge=0)] | None = None
+    hold: Positive | None = None
+
+    def build(self):
+        from .noise import TruncatedGaussianNoise
+
+        return TruncatedGaussianNoise(self.mean, self.std, self.clip)
+
+
+class DiscNoiseSpec(_Model):
+    """A user-given bound: δ_p, δ_v uniform in discs of radii ``position_radius``, ``velocity_radius``."""
+
+    kind: Literal["disc"]
+    position_radius: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    velocity_radius: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    seed: Annotated[int, Field(ge=0)] | None = None
+    hold: Positive | None = None
+
+    def build(self):
+        from .noise import DiscNoise
+
+        return DiscNoise(self.position_radius, self.velocity_radius)
+
+
+NoiseSection = Annotated[Union[UniformNoiseSpec, GaussianNoiseSpec, DiscNoiseSpec], Field(discriminator="kind")]
+_NOISE_KINDS = {"uniform": UniformNoiseSpec, "gaussian": GaussianNoiseSpec, "disc": DiscNoiseSpec}
 
 
 class SimulationSpec(_Model):
@@ -369,6 +468,44 @@ class Scenario(_Model):
     followers: FollowersSpec | None = None
     formation: FormationSpec | None = None
     string_stability: StringStabilitySpec | None = None
+    noise: NoiseSection | None = None
+
+    @model_validator(mode="after")
+    def _noise(self):
+        noisy = [f"[{sec}] theorem {spec.theorem}" for sec, spec in (("design", self.design), ("followers", self.followers))
+                 if spec is not None and spec.theorem in ("2.3", "3.3")]
+        if noisy and self.noise is None:
+            raise ValueError(f"{noisy[0]} designs for measurement noise; add a [noise] section (kind = \"uniform\", ...)")
+        if self.noise is not None:
+            built = self.noise.build()
+            if built.delta_p + built.delta_v == 0 and noisy:
+                raise ValueError("noise: the noise is identically zero; theorem 2.3 needs a nonzero bound")
+            if self.noise.hold is not None:
+                k = self.noise.hold / self.simulation.dt
+                if abs(k - round(k)) > 1e-9 * max(1.0, k) or round(k) < 1:
+                    raise ValueError(f"noise.hold ({self.noise.hold:g}) must be a whole multiple of simulation.dt "
+                                     f"({self.simulation.dt:g})")
+        return self
+
+    @property
+    def noise_hold_steps(self) -> int:
+        if self.noise is None or self.noise.hold is None:
+            return 1
+        return int(round(self.noise.hold / self.simulation.dt))
+
+    def noise_stream(self):
+        """The simulator's noise (:class:`cortege.noise.NoiseStream`), or None without [noise].
+
+        Seeded by ``noise.seed`` (default ``simulation.seed + 1``, so it differs from the
+        initial-state spread's stream).
+        """
+        if self.noise is None:
+            return None
+        from .noise import NoiseStream
+
+        seed = self.noise.seed if self.noise.seed is not None else self.simulation.seed + 1
+        return NoiseStream(self.noise.build(), np.random.default_rng(seed), (self.simulation.batch, self.n_robots),
+                           self.noise_hold_steps)
 
     @model_validator(mode="after")
     def _platoon(self):
@@ -461,8 +598,8 @@ def _fields_at(loc: tuple, data: Any) -> list[str]:
             return []
         field = model.model_fields.get(part)
         if field is None:
-            if part in _REFERENCE_KINDS:
-                model = _REFERENCE_KINDS[part]
+            if part in _REFERENCE_KINDS or part in _NOISE_KINDS:
+                model = _REFERENCE_KINDS.get(part) or _NOISE_KINDS[part]
                 continue
             return []
         node = node.get(part) if isinstance(node, dict) else None
@@ -474,6 +611,8 @@ def _fields_at(loc: tuple, data: Any) -> list[str]:
                     model = sub
         if part == "reference" and isinstance(node, dict) and node.get("kind") in _REFERENCE_KINDS:
             model = _REFERENCE_KINDS[node["kind"]]
+        if part == "noise" and isinstance(node, dict) and node.get("kind") in _NOISE_KINDS:
+            model = _NOISE_KINDS[node["kind"]]
     return list(model.model_fields) if model is not None else []
 
 
@@ -483,7 +622,8 @@ def _format_error(err: dict, data: dict) -> str:
     for i, part in enumerate(loc):
         if isinstance(part, int):
             shown += f"[{part}]"
-        elif not (i == 1 and loc[0] == "reference" and part in _REFERENCE_KINDS):
+        elif not (i == 1 and ((loc[0] == "reference" and part in _REFERENCE_KINDS)
+                              or (loc[0] == "noise" and part in _NOISE_KINDS))):
             shown += ("." if shown else "") + str(part)
     if err["type"] == "extra_forbidden":
         key = str(loc[-1])
@@ -494,7 +634,8 @@ def _format_error(err: dict, data: dict) -> str:
     if err["type"] == "missing":
         return f"{shown}: required field is missing"
     if err["type"] == "union_tag_invalid":
-        return f"{shown}: unknown kind {err.get('input', {}).get('kind')!r}; use one of {', '.join(_REFERENCE_KINDS)}"
+        kinds = _NOISE_KINDS if loc and loc[0] == "noise" else _REFERENCE_KINDS
+        return f"{shown}: unknown kind {err.get('input', {}).get('kind')!r}; use one of {', '.join(kinds)}"
     msg = err["msg"].removeprefix("Value error, ")
     got = err.get("input")
     suffix = f" (got {got!r})" if got is not None and not isinstance(got, (dict, list)) else ""

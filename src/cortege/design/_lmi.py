@@ -108,6 +108,11 @@ class LMIProblem:
     def trace(expr):
         return cp.trace(expr)
 
+    @staticmethod
+    def inv_pos(expr):
+        """``1/x`` for a positive scalar expression (convex; SOC-representable)."""
+        return cp.inv_pos(expr)
+
     # -- constraints ---------------------------------------------------------------
     def psd(self, expr) -> None:
         """Constrain the (mathematically symmetric) matrix ``expr`` to be ⪰ 0.

@@ -144,3 +144,154 @@ def example_2_1(case: str, out: Path) -> ExampleReport:
     return ExampleReport(f"2.1{case}", f"Example 2.1({case})", tuple(rows), figures, notes)
 
 
+
+
+def _mc_text(mc: dict) -> str:
+    d = mc["steady_state_error"]
+    return (f"max {fmt(d['max'])} m over {d['runs']} realisations (median {fmt(d['quantiles']['q50'])}, "
+            f"q99 {fmt(d['quantiles']['q99'])})")
+
+
+def example_2_2(out: Path) -> ExampleReport:
+    """Theorem 2.3 on the ramp with uniform, non-zero-mean noise (Figs 2.13–2.15).
+
+    Runs the scenario's well-posed design and the thesis's K as 1000-realisation batches,
+    and solves the thesis's formulation, the given-K certification and the b search
+    beside them.
+    """
+    from ..design.noise import (
+        NoiseSpec, certify_noise_gain, design_noise, min_feasible_b, search_b, steady_offset,
+    )
+
+    scenario = load_scenario(scenario_path("example-2.2"))
+    noise = scenario.noise.build()
+    d = scenario.design
+    spec = NoiseSpec(d.alpha, d.b, noise.delta_p, noise.delta_v)
+    K_thesis = np.hstack((-1.6724 * np.eye(2), -0.7615 * np.eye(2)))
+
+    own = run_scenario(scenario)  # well-posed synthesis at b = 1.55
+    as_written = design_noise(spec, formulation="thesis", eps0=d.eps0, weights=d.weights)
+    rescaled = design_noise(spec, formulation="thesis", eps0=1e-6, weights=d.weights)
+    at_155 = certify_noise_gain(K_thesis, spec)
+    b_min = min_feasible_b(spec, K=K_thesis, b_range=(1.0, 3.0))
+    thesis_search = search_b(spec, K=K_thesis, b_range=(1.0, 10.0))
+    best_thesis = thesis_search.best
+    wp_search = search_b(spec, b_range=(0.1, 10.0))
+    thesis_design = d.model_copy(update={"gain": [-1.6724, -0.7615], "b": best_thesis.spec.b})
+    thesis_run = run_scenario(scenario.model_copy(update={"design": thesis_design}))
+    velocity = certify_noise_gain(K_thesis, NoiseSpec(d.alpha, best_thesis.spec.b, noise.delta_p, noise.delta_v,
+                                                      "velocity"))
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = write_figures(thesis_run, out, label="Example 2.2, thesis K")
+    own_paths = write_figures(own, out, prefix="cortege_K_", label="Example 2.2, cortege K", only=("noise_monte_carlo",))
+    write_dataset(out / "run.nc", thesis_run.dataset)
+    write_json(out / "summary.json", thesis_run.summary())
+    write_json(out / "cortege_K_summary.json", own.summary())
+    figures = {
+        "Fig. 2.13 equivalent: position error (thesis K, 50 of 1000 realisations)": paths["position_error"].name,
+        "Fig. 2.14 equivalent: velocity error (thesis K)": paths["velocity_error"].name,
+        "Fig. 2.15 equivalent: path in the plane (thesis K)": paths["path"].name,
+        "‖e_p(t)‖ of 1000 realisations against the bound (thesis K)": paths["noise_monte_carlo"].name,
+        "‖e_p(t)‖ of 1000 realisations against the bound (cortege K)": own_paths["noise_monte_carlo"].name,
+    }
+
+    mc_t, mc_o = thesis_run.monte_carlo, own.monte_carlo
+    offset = steady_offset(K_thesis, noise.mean)
+    K_ratio = abs(as_written.K[0, [0, 2]] / K_thesis[0, [0, 2]] - 1).max()
+    rows = [
+        Comparison(
+            "gain K, Theorem 2.3 as written (α = 0.04, b = 1.55, Ω = (−1, −2, 1), ε₀ = 2e-9)",
+            "k1 = -1.6724, k2 = -0.7615",
+            f"{gain_pair_text(as_written.K)} ({as_written.solver} {as_written.status}, verified "
+            f"{as_written.verification.passed}); R at {as_written.cap_ratio():.3f} of the ε₀ cap",
+            "matched" if K_ratio < 0.01 and as_written.certified else "differs",
+            f"within {K_ratio:.1%}; but see the next row: at ε₀ = 2e-9 the variables are ~5e8 and the solver "
+            "stops at a feasible, suboptimal point — the printed K reflects that numerical path",
+        ),
+        Comparison(
+            "Theorem 2.3 as written with ε₀ = 1e-6 (the same problem up to scale)",
+            "not in the thesis",
+            f"{gain_pair_text(rescaled.K)}, bound {fmt(rescaled.bound)} ({'certified' if rescaled.certified else 'NOT certified'}); "
+            f"β2 = {rescaled.beta2:.4g} vs {as_written.beta2:.4g} at ε₀ = 2e-9",
+            "beyond",
+            "(2.28) and R_l ≺ R are homogeneous, so the optimum only rescales with 1/ε₀; well-scaled, the "
+            "solver reaches it, and K is not the printed one — the thesis's objective does not pin K down",
+        ),
+        Comparison(
+            "steady-state position bound (2.33), Theorem 2.3 as written at b = 1.55",
+            "9.7e-03",
+            f"{fmt(as_written.bound)} with Δ_ep = {noise.delta_p:.3g} m², Δ_ev = {noise.delta_v:.3g} m²/s² "
+            f"(β1 = {as_written.beta1:.4g}, β2 = {as_written.beta2:.4g}, γ1 = {as_written.gamma1:.4g})",
+            "differs",
+            f"the thesis prints neither Δ nor β, γ; (9.7e-3/{fmt(as_written.bound)})² = "
+            f"{(9.7e-3 / as_written.bound) ** 2:.2f}, i.e. its Δ is about twice the max ‖δ‖² of this noise",
+        ),
+        Comparison(
+            "thesis K certified by Theorem 2.3 at b = 1.55",
+            "yes (obtained from it)",
+            f"{'certified' if at_155.certified else 'NOT certified'} ({at_155.solver} {at_155.status}); "
+            f"smallest b certifying it: {f'{b_min:.6g}' if b_min else 'none in [1, 3]'}",
+            "matched" if at_155.certified else "differs",
+            "the printed K (rounded to 4 digits) sits on the feasibility boundary of (2.28) at b ≈ 1.55",
+        ),
+        Comparison(
+            "bound certified for the thesis K (best b)",
+            "9.7e-03",
+            f"{fmt(best_thesis.bound)} at b = {best_thesis.spec.b:.5g} (same certificate on the noise's box: "
+            f"{fmt(best_thesis.bound_for(noise))})",
+            "beyond",
+            "Theorem 2.3's smallest bound for the printed K, by the given-K LMI in R",
+        ),
+        Comparison(
+            "well-posed synthesis at b = 1.55 (γ1 = 1, minimise the bound)",
+            "not in the thesis",
+            f"{gain_pair_text(own.noise_certificate.K)}, bound {fmt(own.noise_certificate.bound)}",
+            "beyond",
+            "tighter than the thesis's formulation at the same b (its feasible set contains the thesis's)",
+        ),
+        Comparison(
+            "well-posed synthesis, best b in [0.1, 10]",
+            "b = 1.55 fixed",
+            f"bound {fmt(wp_search.best.bound)} at b = {wp_search.best.spec.b:.4g}, {gain_pair_text(wp_search.best.K)}"
+            + (" — at the edge of the range" if wp_search.at_edge else ""),
+            "beyond",
+            "the bound keeps falling with b while K grows (k1 ≈ −400 near b = 25), so b's range must be explicit",
+        ),
+        Comparison(
+            "simulated steady-state position error (thesis K)",
+            "≈ 5e-03",
+            _mc_text(mc_t),
+            "differs",
+            f"with e(0) = 0 the error is the offset of the noise's mean, −(A+BK)⁻¹BKδ̄ = {fmt(np.linalg.norm(offset[:2]))} m "
+            "(exact), plus a ripple; 5e-3 m is about ten times what this noise can cause in steady state",
+        ),
+        Comparison(
+            "bound ≥ simulated error in steady state, all realisations (thesis K)",
+            "yes (9.7e-3 > 5e-3)",
+            f"{mc_t['runs_above_bound_in_steady_state']} of {mc_t['steady_state_error']['runs']} runs above; "
+            f"ratio max/bound = {fmt(mc_t['ratio_max_to_bound'])}; {mc_t['samples_above_envelope']} samples above "
+            "Lemma 2.1's envelope",
+            "matched" if mc_t["bound_respected"] else "differs",
+        ),
+        Comparison(
+            "cortege K: simulated error against its bound",
+            "not in the thesis",
+            f"{_mc_text(mc_o)}; ratio max/bound = {fmt(mc_o['ratio_max_to_bound'])}; "
+            f"{mc_o['runs_above_bound_in_steady_state']} runs above",
+            "beyond",
+        ),
+        Comparison(
+            "steady-state velocity bound (Remark 2.1), thesis K",
+            "not printed",
+            f"{fmt(velocity.bound)} m/s at b = {velocity.spec.b:.5g} ({'certified' if velocity.certified else 'NOT certified'}); "
+            f"simulated max {fmt(thesis_run.metrics['steady_state_velocity_error'][0])} m/s",
+            "beyond",
+        ),
+    ]
+    notes = (
+        f"Monte Carlo: {mc_t['steady_state_error']['runs']} noise realisations in one batched RK4 run "
+        f"(dt = {scenario.simulation.dt:g} s, {thesis_run.trajectory.n_steps} steps): {thesis_run.timings['simulate']:.2f} s.",
+        "The noise is sampled once per step and held (a sampled sensor); the bounds use only its support.",
+    )
+    return ExampleReport("2.2", "Example 2.2 (noisy measurements, Theorem 2.3)", tuple(rows), figures, notes)

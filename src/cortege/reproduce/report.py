@@ -67,7 +67,8 @@ def fmt(x: float) -> str:
 
 
 def gain_pair_text(K: np.ndarray) -> str:
-    structured = np.allclose(K, np.hstack((K[0, 0] * np.eye(2), K[0, 2] * np.eye(2))), atol=1e-9)
+    tol = 1e-6 * max(float(np.max(np.abs(K))), 1e-300)
+    structured = np.allclose(K, np.hstack((K[0, 0] * np.eye(2), K[0, 2] * np.eye(2))), rtol=0, atol=tol)
     return f"k1 = {K[0, 0]:.4g}, k2 = {K[0, 2]:.4g}" if structured else np.array2string(K, precision=4)
 
 

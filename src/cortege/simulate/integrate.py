@@ -55,12 +55,15 @@ class Trajectory:
         return self.state.shape[2]
 
 
-def rk4_step(rhs, X: np.ndarray, dt: float, exo0, exoh, exo1):
-    """One classical RK4 step; returns ``(X_next, outputs at the start of the step)``."""
-    k1, out = rhs(X, exo0)
-    k2, _ = rhs(X + (0.5 * dt) * k1, exoh)
-    k3, _ = rhs(X + (0.5 * dt) * k2, exoh)
-    k4, _ = rhs(X + dt * k3, exo1)
+def rk4_step(rhs, X: np.ndarray, dt: float, exo0, exoh, exo1, noise=None):
+    """One classical RK4 step; returns ``(X_next, outputs at the start of the step)``.
+
+    ``noise`` (shape (batch, robot, 4) or None) is the measurement noise held over the step.
+    """
+    k1, out = rhs(X, exo0, noise)
+    k2, _ = rhs(X + (0.5 * dt) * k1, exoh, noise)
+    k3, _ = rhs(X + (0.5 * dt) * k2, exoh, noise)
+    k4, _ = rhs(X + dt * k3, exo1, noise)
     return X + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), out
 
 
@@ -81,6 +84,7 @@ def simulate(
     record_interval: float | None = None,
     divergence_bound: float = 1e6,
     block: int = 256,
+    noise=None,
 ) -> Trajectory:
     """Integrate ``loop`` from ``x0`` over ``[0, t_final]`` with RK4 step ``dt``.
 
@@ -97,6 +101,9 @@ def simulate(
         Sampling interval of the recorded data, a whole multiple of ``dt`` (default dt).
     divergence_bound : float
         A recorded state or output with magnitude above this stops the run.
+    noise : :class:`cortege.noise.NoiseStream`, optional
+        Measurement noise added to the error each law measures ((2.20), (3.17)); drawn per
+        block of steps for the whole ``(batch, robot)`` array at once.
     """
     x0 = np.asarray(x0, dtype=float)
     if x0.ndim != 3 or x0.shape[-1] != 4:
@@ -136,15 +143,19 @@ def simulate(
     start = _time.perf_counter()
     X = x0.copy()
     rhs = loop.rhs
+    if noise is not None:
+        # keep a block of noise below ~32 MB whatever the batch and robot counts
+        block = max(1, min(block, (1 << 22) // max(1, batch * robots * 4)))
     for k0 in range(0, n_steps, block):
         m = min(block, n_steps - k0)
         exo = loop.exogenous((k0 + 0.5 * np.arange(2 * m + 1)) * dt)
+        delta = None if noise is None else noise.block(k0, m)
         for j in range(m):
             k = k0 + j
             e0 = tuple(a[2 * j] for a in exo)
             eh = tuple(a[2 * j + 1] for a in exo)
             e1 = tuple(a[2 * j + 2] for a in exo)
-            X_next, out = rk4_step(rhs, X, dt, e0, eh, e1)
+            X_next, out = rk4_step(rhs, X, dt, e0, eh, e1, None if delta is None else delta[j])
             if k % record_every == 0:
                 record(k // record_every, X, out, k * dt)
             for name, mask in out["counts"].items():
@@ -159,7 +170,8 @@ def simulate(
                     variation[name] += np.sqrt(np.sum(d * d, axis=-1))
                 previous[name] = y
             X = X_next
-    _, out = rhs(X, tuple(a[-1] for a in loop.exogenous(np.array([n_steps * dt]))))
+    last_noise = None if noise is None else noise.block(n_steps, 1)[0]
+    _, out = rhs(X, tuple(a[-1] for a in loop.exogenous(np.array([n_steps * dt]))), last_noise)
     record(n_rec - 1, X, out, n_steps * dt)
     wall = _time.perf_counter() - start
     return Trajectory(

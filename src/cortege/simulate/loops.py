@@ -6,9 +6,10 @@ A loop provides
     every signal that depends on time only (reference position, velocity, acceleration,
     later formation offsets), evaluated for a whole block of times at once; each array
     has the time axis first.
-``rhs(X, exo) -> (dX, outputs)``
-    the state derivative for states ``X`` of shape (batch, robot, 4) and the exogenous
-    values at one instant, plus the recorded outputs (each of shape (batch, robot, k))
+``rhs(X, exo, noise) -> (dX, outputs)``
+    the state derivative for states ``X`` of shape (batch, robot, 4), the exogenous
+    values at one instant and the measurement noise δ (shape (batch, robot, 4), or None)
+    that the law adds to the error it measures ((2.20), (3.17)), plus the recorded outputs (each of shape (batch, robot, k))
     and boolean masks under ``outputs["counts"]`` that the simulator counts per step
     (saturation limits active, the robust term outside its boundary layer).
 
@@ -83,11 +84,11 @@ class TrackingLoop:
     def exogenous(self, times: np.ndarray) -> tuple[np.ndarray, ...]:
         return self.reference.evaluate(times)
 
-    def rhs(self, X: np.ndarray, exo: tuple[np.ndarray, ...]):
+    def rhs(self, X: np.ndarray, exo: tuple[np.ndarray, ...], noise=None):
         ref_pos, ref_vel, ref_acc = exo
         vel = planar_velocity(X)
         e = np.concatenate((X[..., :2] - ref_pos, vel - ref_vel), axis=-1)
-        u_fb = feedback(self.K, e)
+        u_fb = feedback(self.K, e if noise is None else e + noise)  # (2.20): u = K(e + δ) + a_r
         dX, u, inputs, counts = realise(X, vel, u_fb + ref_acc, self.v_min, self.saturation)
         return dX, {"e": e, "u": u, "u_fb": u_fb, "inputs": inputs, "counts": counts}
 
@@ -104,7 +105,7 @@ class OpenLoop:
     def exogenous(self, times: np.ndarray) -> tuple[np.ndarray, ...]:
         return (np.zeros(np.shape(times)),)
 
-    def rhs(self, X: np.ndarray, exo):
+    def rhs(self, X: np.ndarray, exo, noise=None):
         v = X[..., 3]
         th = X[..., 2]
         one = np.ones_like(v)
@@ -175,12 +176,13 @@ class PlatoonLoop:
         foll = np.concatenate((p[..., 1:, :] - p[..., :-1, :] - d, vel[..., 1:, :] - vel[..., :-1, :]), axis=-1)
         return np.concatenate((lead, foll), axis=-2)
 
-    def rhs(self, X: np.ndarray, exo: tuple[np.ndarray, ...]):
+    def rhs(self, X: np.ndarray, exo: tuple[np.ndarray, ...], noise=None):
         ref_pos, ref_vel, ref_acc, d = exo
         vel = planar_velocity(X)
         e = self.errors(X, vel, ref_pos, ref_vel, d)
-        u_fb = feedback(self.K, e)
-        u_rob, outside = robust_term(feedback(self.BtP, e), self.rho, self.layer)
+        measured = e if noise is None else e + noise  # (3.17): the law sees ẽ = e + δ
+        u_fb = feedback(self.K, measured)
+        u_rob, outside = robust_term(feedback(self.BtP, measured), self.rho, self.layer)
         u = u_fb + u_rob
         u[..., 0, :] += ref_acc
         dX, u, inputs, counts = realise(X, vel, u, self.v_min, self.saturation)

@@ -1,0 +1,210 @@
+"""Measurement-noise models (2.20)/(3.17): what is added to the error a controller measures.
+
+Each model is a frozen dataclass describing a bounded random vector δ ∈ R⁴ ordered like the
+error, ``(δ_px, δ_py, δ_vx, δ_vy)``, with
+
+``sample(rng, shape)``       draws of shape ``shape + (4,)``;
+``delta_p``, ``delta_v``     the thesis's ``Δ_{e_p} = max ‖δ_p‖²`` and ``Δ_{e_v} = max ‖δ_v‖²``;
+``sup_norm(L)``              ``max ‖Lδ‖`` over the support (exact for boxes: a convex function
+                             is maximised at a vertex; an upper bound for discs);
+``sup_quadratic(Q)``         ``max δᵀQδ`` over the support (same remark), for Q ⪰ 0.
+
+Models: :class:`UniformNoise` (independent uniform components on given intervals — the
+thesis's Example 2.2 draws positions on (0, 2·10⁻⁵) and velocities on (0, 10⁻³), which are
+*not* zero-mean), :class:`TruncatedGaussianNoise` (bounded Gaussian-like: a normal law
+truncated at ``clip`` standard deviations) and :class:`DiscNoise` (a user-given bound: δ_p and
+δ_v uniform in discs of given radii around a given mean).
+
+In the simulator the noise is a sampled sensor: one draw per ``hold`` interval (default one
+RK4 step), held over the interval, independent across batch members, robots and samples
+(:class:`NoiseStream`).  The bounds of :mod:`cortege.bounds` and :mod:`cortege.design.noise`
+only use the support, so they hold for every hold interval and every correlation in time.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import stats
+
+
+def _vec4(x, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.shape == (2,):  # (position, velocity) → per component
+        a = np.repeat(a, 2)
+    if a.shape != (4,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"`{name}` must hold 4 finite numbers (px, py, vx, vy) or 2 (position, velocity); got {x!r}.")
+    return a
+
+
+class _Box:
+    """Shared code of the models whose support is a box ``[lo, hi]`` ⊂ R⁴."""
+
+    low: np.ndarray
+    high: np.ndarray
+
+    @property
+    def delta_p(self) -> float:
+        return float(np.sum(np.maximum(self.low[:2] ** 2, self.high[:2] ** 2)))
+
+    @property
+    def delta_v(self) -> float:
+        return float(np.sum(np.maximum(self.low[2:] ** 2, self.high[2:] ** 2)))
+
+    def vertices(self) -> np.ndarray:
+        """The 16 vertices of the support, shape (16, 4)."""
+        return np.array(list(itertools.product(*zip(self.low, self.high))), dtype=float)
+
+    def sup_norm(self, L: np.ndarray) -> float:
+        return float(np.max(np.linalg.norm(self.vertices() @ np.asarray(L, dtype=float).T, axis=-1)))
+
+    def sup_quadratic(self, Q: np.ndarray) -> float:
+        v = self.vertices()
+        return float(np.max(np.einsum("ki,ij,kj->k", v, np.asarray(Q, dtype=float), v)))
+
+
+@dataclass(frozen=True)
+class UniformNoise(_Box):
+    """Independent components, component j uniform on ``[low[j], high[j]]``."""
+
+    low: np.ndarray
+    high: np.ndarray
+    kind = "uniform"
+
+    def __post_init__(self) -> None:
+        lo, hi = _vec4(self.low, "low"), _vec4(self.high, "high")
+        if np.any(hi < lo):
+            raise ValueError(f"noise interval with high < low: low = {lo.tolist()}, high = {hi.tolist()}.")
+        object.__setattr__(self, "low", lo)
+        object.__setattr__(self, "high", hi)
+
+    def sample(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+        return self.low + (self.high - self.low) * rng.random(tuple(shape) + (4,))
+
+    @property
+    def mean(self) -> np.ndarray:
+        return 0.5 * (self.low + self.high)
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "low": self.low.tolist(), "high": self.high.tolist(),
+                "delta_p": self.delta_p, "delta_v": self.delta_v}
+
+
+@dataclass(frozen=True)
+class TruncatedGaussianNoise(_Box):
+    """Component j normal with ``mean[j]``, ``std[j]``, truncated to ``mean ± clip·std``.
+
+    Drawn by inverting the truncated CDF (:func:`scipy.stats.truncnorm.ppf`) of uniform
+    draws, so the random stream does not depend on how the draws are blocked.
+    """
+
+    mean: np.ndarray
+    std: np.ndarray
+    clip: float = 3.0
+    kind = "gaussian"
+
+    def __post_init__(self) -> None:
+        m, s = _vec4(self.mean, "mean"), _vec4(self.std, "std")
+        if np.any(s < 0):
+            raise ValueError(f"noise `std` must be ≥ 0; got {s.tolist()}.")
+        if not (math.isfinite(self.clip) and 0 < self.clip <= 10):
+            raise ValueError(f"noise `clip` must be in (0, 10] standard deviations; got {self.clip!r}.")
+        object.__setattr__(self, "mean", m)
+        object.__setattr__(self, "std", s)
+
+    @property
+    def low(self) -> np.ndarray:  # type: ignore[override]
+        return self.mean - self.clip * self.std
+
+    @property
+    def high(self) -> np.ndarray:  # type: ignore[override]
+        return self.mean + self.clip * self.std
+
+    def sample(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+        u = rng.random(tuple(shape) + (4,))
+        z = stats.truncnorm.ppf(u, -self.clip, self.clip)
+        return self.mean + self.std * z
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "mean": self.mean.tolist(), "std": self.std.tolist(), "clip": self.clip,
+                "delta_p": self.delta_p, "delta_v": self.delta_v}
+
+
+@dataclass(frozen=True)
+class DiscNoise:
+    """δ_p uniform in the disc of radius ``position_radius`` around ``mean[:2]``, δ_v likewise."""
+
+    position_radius: float
+    velocity_radius: float
+    mean: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    kind = "disc"
+
+    def __post_init__(self) -> None:
+        for name in ("position_radius", "velocity_radius"):
+            r = getattr(self, name)
+            if not (math.isfinite(r) and r >= 0):
+                raise ValueError(f"noise `{name}` must be ≥ 0 and finite; got {r!r}.")
+        object.__setattr__(self, "mean", _vec4(self.mean, "mean"))
+
+    @property
+    def delta_p(self) -> float:
+        return (float(np.linalg.norm(self.mean[:2])) + self.position_radius) ** 2
+
+    @property
+    def delta_v(self) -> float:
+        return (float(np.linalg.norm(self.mean[2:])) + self.velocity_radius) ** 2
+
+    def sample(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+        u = rng.random(tuple(shape) + (4,))
+        radius = np.sqrt(u[..., ::2]) * np.array([self.position_radius, self.velocity_radius])
+        angle = 2.0 * np.pi * u[..., 1::2]
+        d = np.stack((radius[..., 0] * np.cos(angle[..., 0]), radius[..., 0] * np.sin(angle[..., 0]),
+                      radius[..., 1] * np.cos(angle[..., 1]), radius[..., 1] * np.sin(angle[..., 1])), axis=-1)
+        return self.mean + d
+
+    def sup_norm(self, L: np.ndarray) -> float:
+        L = np.asarray(L, dtype=float)
+        return float(np.linalg.norm(L @ self.mean) + np.linalg.norm(L[:, :2], 2) * self.position_radius
+                     + np.linalg.norm(L[:, 2:], 2) * self.velocity_radius)
+
+    def sup_quadratic(self, Q: np.ndarray) -> float:
+        w, V = np.linalg.eigh(0.5 * (np.asarray(Q, dtype=float) + np.asarray(Q, dtype=float).T))
+        return self.sup_norm(np.sqrt(np.maximum(w, 0.0))[:, None] * V.T) ** 2
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "position_radius": self.position_radius, "velocity_radius": self.velocity_radius,
+                "mean": self.mean.tolist(), "delta_p": self.delta_p, "delta_v": self.delta_v}
+
+
+NoiseModel = UniformNoise | TruncatedGaussianNoise | DiscNoise
+
+
+class NoiseStream:
+    """Sample-and-hold noise for the simulator: one draw per ``hold_steps`` RK4 steps.
+
+    ``block(k0, m)`` returns the noise of steps ``k0 … k0+m−1``, shape (m, batch, robot, 4);
+    blocks must be requested in order.  Draws come from ``rng`` in time order, so the
+    realisation does not depend on the simulator's block size.
+    """
+
+    def __init__(self, model, rng: np.random.Generator, shape: tuple[int, int], hold_steps: int = 1) -> None:
+        if hold_steps < 1:
+            raise ValueError(f"noise hold must be at least one step; got {hold_steps}.")
+        self.model, self.rng, self.shape, self.hold = model, rng, tuple(shape), int(hold_steps)
+        self._drawn = 0  # number of samples drawn so far
+        self._last: np.ndarray | None = None
+
+    def block(self, k0: int, m: int) -> np.ndarray:
+        idx = np.arange(k0, k0 + m) // self.hold
+        first = self._drawn - 1 if self._last is not None else 0
+        if idx[0] < first:
+            raise ValueError("noise blocks must be requested in time order.")
+        new = self.model.sample(self.rng, (int(idx[-1]) + 1 - self._drawn,) + self.shape)
+        pool = new if self._last is None else np.concatenate((self._last[None], new))
+        start = self._drawn - (0 if self._last is None else 1)
+        self._drawn = int(idx[-1]) + 1
+        self._last = pool[-1]
+        return pool[idx - start]
