@@ -87,9 +87,26 @@ def test_vectorised_platoon_agrees_with_a_naive_per_robot_integration(certs):
     np.testing.assert_allclose(traj.state[:, 0].reshape(len(traj.time), -1), ref.y.T, atol=2e-6)
 
 
+def _ex32(noisy: bool, batch: int = 1):
+    sc = load_example_scenario("3.2")
+    if noisy:
+        return sc.model_copy(update={"string_stability": None,
+                                     "simulation": sc.simulation.model_copy(update={"batch": batch})})
+    design = sc.design.model_copy(update={"theorem": "2.1", "b": None})
+    followers = sc.followers.model_copy(update={"theorem": "3.1", "b": None})
+    return sc.model_copy(update={"string_stability": None, "noise": None, "design": design, "followers": followers,
+                                 "simulation": sc.simulation.model_copy(update={"batch": 1})})
+
+
 @pytest.fixture(scope="module")
 def ex32():
-    return run_platoon(load_example_scenario("3.2").model_copy(update={"string_stability": None}))
+    """Example 3.2 without its noise: Theorem 3.1 followers, exact convergence."""
+    return run_platoon(_ex32(noisy=False))
+
+
+@pytest.fixture(scope="module")
+def ex32_noisy():
+    return run_platoon(_ex32(noisy=True, batch=40))
 
 
 def test_example_3_2_inputs_stay_below_their_guaranteed_bounds(ex32):
@@ -150,3 +167,31 @@ def test_column_50_summary_reports_rho_bounds_and_string_stability(tmp_path):
     mag = control.frequency_response(control.ss(A_eff, -B[:, :1], K_eff[:1], 0), w).magnitude.ravel()
     assert st["analysis"]["peak_gain"] == pytest.approx(mag.max(), rel=1e-5)
     assert sc.n_robots == 50 and {p.name for p in out.glob("*.png")} >= {"formation.png", "amplification.png"}
+
+
+def test_noisy_level_bound_dominates_every_realisation(ex32_noisy):
+    # the noise-aware comparison bound W (cortege.bounds) holds for each realisation's V
+    e = ex32_noisy.trajectory.outputs["e"]  # (T, batch, n, 4)
+    for i, lk in enumerate(ex32_noisy.design.links):
+        V = np.einsum("tbi,ij,tbj->tb", e[:, :, i], lk.certificate.P, e[:, :, i])
+        W = ex32_noisy.design.levels[i][:, None]
+        assert np.all(V <= W * (1 + 1e-9) + 1e-18), (i, np.max(V / np.maximum(W, 1e-300)))
+    assert ex32_noisy.checks["all_envelopes_respected"] and ex32_noisy.checks["all_input_bounds_respected"]
+
+
+def test_remark_3_3_bound_fails_where_the_robust_term_meets_biased_noise(ex32_noisy):
+    mc = ex32_noisy.monte_carlo
+    assert mc["all_bounds_respected"]  # cortege's corrected bounds hold in steady state
+    leader, f1, f2 = mc["robots"]
+    assert leader["runs_above_certified_bound"] == 0
+    assert f1["runs_above_thesis_bound"] == 0  # small ρ: the thesis's (2.33) still holds
+    # follower 2 has ρ/ϑ ≈ 190: the biased noise becomes an offset far above (2.33) ...
+    assert f2["runs_above_thesis_bound"] == f2["steady_state_error"]["runs"]
+    # ... and that offset is the equilibrium of the linear layer regime, −(A+BK_eff)⁻¹BK_eff δ̄
+    lk = ex32_noisy.design.links[2]
+    from cortege.design.noise import steady_offset
+    from cortege.string_stability import effective_gain
+
+    K_eff = effective_gain(lk.certificate.K, B.T @ lk.certificate.P, lk.rho, lk.layer)
+    offset = np.linalg.norm(steady_offset(K_eff, ex32_noisy.scenario.noise.build().mean)[:2])
+    assert f2["steady_state_error"]["quantiles"]["q50"] == pytest.approx(offset, rel=0.1)

@@ -31,16 +31,65 @@ Consequences, each used by the platoon design:
 
 The bound needs ‖s‖ ≤ ρ (Assumption 3.2), no saturation and |v| ≥ v_min (so that the
 linearisation is exact); the summaries say when a run left those conditions.
+
+Measurement noise ((2.20), (3.17): the law sees ``ẽ = e + δ``).  Two terms appear in V̇
+(:class:`NoiseTerms`, suprema over the noise's support):
+
+- the linear part ``2eᵀPBKδ`` — by Cauchy–Schwarz ``≤ 2√V·g_K``, ``g_K = sup‖P^{1/2}BKδ‖``
+  (added to g in routes 2–3; in route 1 ``‖P(φ + BKδ)‖ ≤ ‖Pφ‖ + sup‖PBKδ‖``), or, when the
+  robot's (K, P) satisfy Theorem 2.3's (2.27) for some b, ``≤ −(α-part) + b·sup δᵀPδ``
+  (route 4: ``V̇ ≤ −αV + 2eᵀPφ + bN + c'``);
+- the robust term now acts on ``w̃ = BᵀP(e + δ)``, not on ``w = BᵀPe``: outside the
+  layer ``2wᵀ(r − s) ≤ 4ρM`` and inside it ``≤ ρϑ/2 + 4ρM`` with ``M = sup‖BᵀPδ‖``
+  (route 3's form: ``≤ 2ρ‖w‖ + 2ρM``).  So ``c' = ρϑ/2 + 4ρM``.
+
+The thesis's Remark 3.3 states the single-robot bound (2.33) for followers; it omits this
+robust-term/noise interaction, which the follower bounds here include.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from .model import B as B4
+
 #: Fractions f of σ_max = α·λ_min(P) tried in the pointwise minimum (ξ = α(1 − f)).
 SIGMA_FRACTIONS = np.linspace(0.05, 0.95, 19)
+
+
+@dataclass(frozen=True)
+class NoiseTerms:
+    """Suprema over the noise's support that enter V̇ for one robot with gain K and matrix P."""
+
+    gain: float  # g_K = sup ‖P^{1/2} B K δ‖
+    young: float  # sup ‖P B K δ‖
+    robust: float  # M = sup ‖Bᵀ P δ‖
+    input: float  # sup ‖K δ‖: the noise's share of ‖u‖
+    level: float  # N = sup δᵀ P δ
+    b: float | None = None  # Theorem 2.3's b when (2.27) holds for (K, P), else None
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def noise_terms(K: np.ndarray, P: np.ndarray, noise, b: float | None = None) -> NoiseTerms:
+    """The :class:`NoiseTerms` of (K, P) for a noise model of :mod:`cortege.noise`.
+
+    ``b`` only when (K, P) are certified by Theorem 2.3 at that b (enables route 4).
+    """
+    Lt = np.linalg.cholesky(P).T  # ‖P^{1/2}x‖ = ‖Lᵀx‖
+    BK = B4 @ K
+    return NoiseTerms(
+        gain=noise.sup_norm(Lt @ BK),
+        young=noise.sup_norm(P @ BK),
+        robust=noise.sup_norm(B4.T @ P),
+        input=noise.sup_norm(K),
+        level=noise.sup_quadratic(P),
+        b=b,
+    )
 
 
 def feedback_gain_bound(K: np.ndarray, P: np.ndarray) -> float:
@@ -63,8 +112,11 @@ def lyapunov_comparison(
     layer: float = 0.0,
     ddot_fn=None,
     refine: int = 8,
+    noise: NoiseTerms | None = None,
 ) -> np.ndarray:
-    """W(t) ≥ V(t) on the grid ``t`` (increasing, starting at 0): the minimum of routes 1 and 2.
+    """W(t) ≥ V(t) on the grid ``t`` (increasing, starting at 0): the minimum of the routes.
+
+    noise : the robot's :class:`NoiseTerms` under measurement noise, or None.
 
     ddot_fn : callable ``t -> ḋ(t)`` of shape ``t.shape + (2,)`` for this follower, or None
               for constant offsets (φ = 0).
@@ -78,23 +130,35 @@ def lyapunov_comparison(
         raise ValueError("`t` must be an increasing grid starting at 0.")
     c = 0.5 * rho * layer
     b = rho * float(np.linalg.norm(np.linalg.cholesky(P)[2:, :], 2))  # ρ‖BᵀP^{1/2}‖ (P = LLᵀ)
+    nz = noise or NoiseTerms(0.0, 0.0, 0.0, 0.0, 0.0)
+    c_n = c + 4.0 * rho * nz.robust  # layer residual with the robust term acting on ẽ
+    c3 = 2.0 * rho * nz.robust  # route 3's residual
+    c4 = None if nz.b is None else nz.b * nz.level + c_n  # route 4 (Theorem 2.3's (2.27))
     if ddot_fn is None:
-        route2 = V0 * np.exp(-alpha * t) + (c / alpha) * (1.0 - np.exp(-alpha * t))
-        route3 = (math.sqrt(V0) * np.exp(-0.5 * alpha * t) + (2 * b / alpha) * (1.0 - np.exp(-0.5 * alpha * t))) ** 2
-        return np.minimum(route2, route3)
+        decay, half = np.exp(-alpha * t), np.exp(-0.5 * alpha * t)
+        if noise is None:
+            route2 = V0 * decay + (c / alpha) * (1.0 - decay)
+        else:
+            route2 = (math.sqrt(V0) * half + (2 * nz.gain / alpha) * (1.0 - half) + math.sqrt(c_n / alpha)) ** 2
+        route3 = (math.sqrt(V0) * half + (2 * (b + nz.gain) / alpha) * (1.0 - half) + math.sqrt(c3 / alpha)) ** 2
+        W = np.minimum(route2, route3)
+        if c4 is not None:
+            W = np.minimum(W, V0 * decay + (c4 / alpha) * (1.0 - decay))
+        return W
     lam_min = float(np.linalg.eigvalsh(P)[0])
     fine = np.concatenate([np.linspace(a, b, refine, endpoint=False) for a, b in zip(t[:-1], t[1:])] + [t[-1:]])
     phi_p = -np.asarray(ddot_fn(fine))  # position rows of φ = [−ḋ; 0]
     Pphi = phi_p @ P[:2, :]
-    f_young = np.sum(Pphi * Pphi, axis=-1)
-    g_cs = np.sqrt(np.maximum(np.einsum("...i,ij,...j->...", phi_p, P[:2, :2], phi_p), 0.0))
+    f_young = (np.sqrt(np.sum(Pphi * Pphi, axis=-1)) + nz.young) ** 2
+    g_phi = np.sqrt(np.maximum(np.einsum("...i,ij,...j->...", phi_p, P[:2, :2], phi_p), 0.0))
+    g_cs = g_phi + nz.gain
     h = np.diff(fine)
 
     # route 1, vectorised over σ
     sigma = SIGMA_FRACTIONS * alpha * lam_min
     xi = alpha - sigma / lam_min
     decay = np.exp(-np.outer(h, xi))
-    forcing = (c + np.outer(np.maximum(f_young[:-1], f_young[1:]), 1.0 / sigma)) * (1.0 - decay) / xi
+    forcing = (c_n + np.outer(np.maximum(f_young[:-1], f_young[1:]), 1.0 / sigma)) * (1.0 - decay) / xi
     W1 = np.empty((fine.size, sigma.size))
     W1[0] = V0
     for k in range(h.size):
@@ -104,19 +168,35 @@ def lyapunov_comparison(
     d2 = np.exp(-0.5 * alpha * h)
     f2 = np.maximum(g_cs[:-1], g_cs[1:]) * (1.0 - d2) / (0.5 * alpha)
     f3 = f2 + b * (1.0 - d2) / (0.5 * alpha)
-    y = np.empty((fine.size, 2))
+    f4 = np.maximum(g_phi[:-1], g_phi[1:]) * (1.0 - d2) / (0.5 * alpha)
+    y = np.empty((fine.size, 3))
     y[0] = math.sqrt(V0)
     for k in range(h.size):
         y[k + 1, 0] = d2[k] * y[k, 0] + f2[k]
         y[k + 1, 1] = d2[k] * y[k, 1] + f3[k]
-    W2 = (y[:, 0] + math.sqrt(c / alpha)) ** 2
-    W3 = y[:, 1] ** 2
-    return np.minimum(np.minimum(W1.min(axis=1), W2), W3)[::refine]
+        y[k + 1, 2] = d2[k] * y[k, 2] + f4[k]
+    W2 = (y[:, 0] + math.sqrt(c_n / alpha)) ** 2
+    W3 = (y[:, 1] + math.sqrt(c3 / alpha)) ** 2
+    W = np.minimum(np.minimum(W1.min(axis=1), W2), W3)
+    if c4 is not None:  # route 4: y' ≤ −(α/2)y + ‖P^{1/2}φ‖ + c4/(2y)
+        W = np.minimum(W, (y[:, 2] + math.sqrt(c4 / alpha)) ** 2)
+    return W[::refine]
 
 
-def ultimate_level(alpha: float, rho: float, layer: float) -> float:
-    """``ρϑ/(2α)``: the level V settles below with constant offsets (boundary-layer residual)."""
-    return 0.5 * rho * layer / alpha
+def ultimate_level(alpha: float, rho: float, layer: float, P: np.ndarray | None = None,
+                   noise: NoiseTerms | None = None) -> float:
+    """The level V settles below with constant offsets: ``ρϑ/(2α)`` without noise, else the
+    smallest limit of the noisy routes of :func:`lyapunov_comparison`."""
+    c = 0.5 * rho * layer
+    if noise is None:
+        return c / alpha
+    b = rho * float(np.linalg.norm(np.linalg.cholesky(P)[2:, :], 2))
+    c_n = c + 4.0 * rho * noise.robust
+    levels = [(2 * noise.gain / alpha + math.sqrt(c_n / alpha)) ** 2,
+              (2 * (b + noise.gain) / alpha + math.sqrt(2.0 * rho * noise.robust / alpha)) ** 2]
+    if noise.b is not None:
+        levels.append((noise.b * noise.level + c_n) / alpha)
+    return min(levels)
 
 
 def error_from_level(W: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

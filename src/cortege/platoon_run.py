@@ -22,7 +22,8 @@ from .errors import SimulationDiverged
 from .formation import ConstantOffsets, column
 from .model import A, B, planar_velocity
 from .references import Harmonic, Ramp, Sum
-from .results import to_dataset, tracking_metrics, write_dataset, write_json
+from .bounds import error_from_level, noise_terms
+from .results import distribution, to_dataset, tracking_metrics, write_dataset, write_json
 from .scenario import Scenario
 from .simulate import PlatoonLoop, Trajectory, simulate
 from .string_stability import acceleration_gain, effective_gain, peak_gain
@@ -44,8 +45,12 @@ def initial_errors(scenario: Scenario, x0: np.ndarray) -> np.ndarray:
     return np.vstack((lead, foll))
 
 
-def design_for(scenario: Scenario, leader: TrackingCertificate, follower: TrackingCertificate) -> PlatoonDesign:
-    """Chain one follower certificate (shared by every follower) behind the leader."""
+def design_for(scenario: Scenario, leader: TrackingCertificate, follower: TrackingCertificate,
+               noise: list | None = None) -> PlatoonDesign:
+    """Chain one follower certificate (shared by every follower) behind the leader.
+
+    noise : per robot :class:`cortege.bounds.NoiseTerms` under measurement noise, or None.
+    """
     x0 = scenario.initial_states()[0]
     sim = scenario.simulation
     t = np.arange(sim.n_records) * (sim.record_interval or sim.dt)
@@ -63,6 +68,7 @@ def design_for(scenario: Scenario, leader: TrackingCertificate, follower: Tracki
         layer=layer,
         layer_gain=gain,
         rule=scenario.followers.rule,
+        noise=noise,
     )
 
 
@@ -227,6 +233,37 @@ def simulated_amplification(scenario: Scenario, leader: TrackingCertificate, fol
     }
 
 
+# --------------------------------------------------------------------------- noise
+def platoon_noise_metrics(ds: xr.Dataset, design: PlatoonDesign, steady_state_fraction: float,
+                          claimed: float | None) -> dict:
+    """Per robot: the steady-state ‖e_p‖ of every noise realisation against the certified bounds.
+
+    ``certified_bound`` is the largest ‖e_p‖ bound of the design's envelope over the
+    steady-state window (rigorous at every sample), ``ultimate_bound`` its limit for
+    t → ∞; ``claimed`` is the bound the thesis's Remark 3.3 states for every follower
+    ((2.33) of the follower's certificate), which omits the robust term's noise terms.
+    """
+    t = ds["time"].values
+    window = t >= t[-1] * (1.0 - steady_state_fraction)
+    _, env_p = design.envelopes()
+    ep = np.hypot(ds["ex"].values, ds["ey"].values)  # (T, batch, n)
+    steady = ep[window].max(axis=0)  # (batch, n)
+    robots = []
+    for i, lk in enumerate(design.links):
+        bound = float(env_p[window, i].max())
+        _, ult = error_from_level(np.array(lk.ultimate_level), lk.certificate.P)
+        dist = distribution(steady[:, i])
+        row = {"robot": lk.robot, "steady_state_error": dist, "certified_bound": bound, "ultimate_bound": float(ult),
+               "runs_above_certified_bound": int(np.sum(steady[:, i] > bound)),
+               "ratio_max_to_certified_bound": dist["max"] / bound if bound > 0 else None}
+        if i > 0 and claimed is not None:
+            row["thesis_remark_3_3_bound"] = claimed
+            row["runs_above_thesis_bound"] = int(np.sum(steady[:, i] > claimed))
+        robots.append(row)
+    return {"steady_state_window_s": [float(t[window][0]), float(t[-1])], "robots": robots,
+            "all_bounds_respected": all(r["runs_above_certified_bound"] == 0 for r in robots)}
+
+
 # --------------------------------------------------------------------------- the run
 @dataclass(frozen=True)
 class PlatoonRunResult:
@@ -240,6 +277,9 @@ class PlatoonRunResult:
     checks: dict
     stability: dict
     timings: dict
+    noise_certificates: tuple | None = None  # (leader, follower) NoiseCertificate or None each
+    noise_terms: tuple | None = None  # per robot NoiseTerms
+    monte_carlo: dict | None = None
 
     @property
     def certificate(self) -> TrackingCertificate:
@@ -249,7 +289,7 @@ class PlatoonRunResult:
         s = self.scenario
         d = self.design.to_dict()
         for r in d["robots"][1:]:
-            r["theorem"] = {"2.1": "3.1", "2.2": "3.2"}[r["theorem"]]
+            r["theorem"] = {"2.1": "3.1", "2.2": "3.2", "2.3": "3.3"}.get(r["theorem"], r["theorem"])
         stiff = layer_stiffness(self.design, s.simulation.dt)
         return {
             "cortege_version": __version__,
@@ -276,20 +316,50 @@ class PlatoonRunResult:
                 "v_min": s.simulation.v_min,
             },
             "timings_s": self.timings,
+            **({"noise": self.noise_summary()} if s.noise is not None else {}),
+        }
+
+    def noise_summary(self) -> dict:
+        lead, foll = self.noise_certificates or (None, None)
+        return {
+            "model": self.scenario.noise.build().to_dict(),
+            "hold_steps": self.scenario.noise_hold_steps,
+            "leader_certificate": None if lead is None else lead.to_dict(),
+            "follower_certificate": None if foll is None else foll.to_dict(),
+            "noise_terms": [t.to_dict() for t in self.noise_terms] if self.noise_terms else None,
+            "monte_carlo": self.monte_carlo,
         }
 
 
-def run_platoon(scenario: Scenario) -> PlatoonRunResult:
-    from .pipeline import certificate_for
+def _certificates(scenario: Scenario, design_section, noise):
+    """(TrackingCertificate, NoiseCertificate or None) for one design section."""
+    from .pipeline import certificate_for, noise_certificate_for
 
+    if design_section.theorem == "2.3":
+        ncert, _ = noise_certificate_for(design_section, noise)
+        return ncert.tracking(), ncert
+    return certificate_for(design_section), None
+
+
+def run_platoon(scenario: Scenario) -> PlatoonRunResult:
     t0 = time.perf_counter()
-    leader = certificate_for(scenario.design)
-    follower = certificate_for(scenario.followers.as_design())
-    design = design_for(scenario, leader, follower)
+    noise = scenario.noise.build() if scenario.noise is not None else None
+    leader, n_lead = _certificates(scenario, scenario.design, noise)
+    follower, n_foll = _certificates(scenario, scenario.followers.as_design(), noise)
+    terms = None
+    if noise is not None:
+        def term(cert, ncert):
+            b = ncert.spec.b if ncert is not None and ncert.certified else None
+            return noise_terms(cert.K, cert.P, noise, b) if cert.certified else None
+
+        t_lead, t_foll = term(leader, n_lead), term(follower, n_foll)
+        terms = [t_lead] + [t_foll] * (scenario.n_robots - 1)
+    design = design_for(scenario, leader, follower, terms)
     t1 = time.perf_counter()
     sim = scenario.simulation
     traj = simulate(loop_for(scenario, design), scenario.initial_states(), dt=sim.dt, t_final=sim.t_final,
-                    record_interval=sim.record_interval, divergence_bound=sim.divergence_bound)
+                    record_interval=sim.record_interval, divergence_bound=sim.divergence_bound,
+                    noise=scenario.noise_stream())
     t2 = time.perf_counter()
     ref_pos, _, _ = scenario.build_reference().evaluate(traj.time)
     ds = to_dataset(traj, ref_pos, attrs={"scenario": scenario.name, "thesis": scenario.thesis})
@@ -302,9 +372,14 @@ def run_platoon(scenario: Scenario) -> PlatoonRunResult:
     t3 = time.perf_counter()
     stability = string_stability(scenario, leader, follower, design)
     t4 = time.perf_counter()
+    mc = None
+    if noise is not None:
+        claimed = n_foll.bound if n_foll is not None and n_foll.certified else None
+        mc = platoon_noise_metrics(ds, design, sim.steady_state_fraction, claimed)
     timings = {"design": t1 - t0, "lmi_solve": leader.solve_time + follower.solve_time, "simulate": t2 - t1,
                "analyse": t3 - t2, "string_stability": t4 - t3}
-    return PlatoonRunResult(scenario, leader, follower, design, traj, ds, metrics, checks, stability, timings)
+    return PlatoonRunResult(scenario, leader, follower, design, traj, ds, metrics, checks, stability, timings,
+                            None if noise is None else (n_lead, n_foll), None if terms is None else tuple(terms), mc)
 
 
 def write_platoon_figures(result: PlatoonRunResult, out: Path, label: str = "") -> dict[str, Path]:
@@ -320,6 +395,11 @@ def write_platoon_figures(result: PlatoonRunResult, out: Path, label: str = "") 
         "u_norms": plots.input_norms(ds, bounds, f"{tag}‖u‖ of leader and followers against their bounds"),
         "error_bounds": plots.follower_errors(ds, env_p, f"{tag}‖e_p‖ per robot against the certified bound"),
     }
+    if result.monte_carlo is not None:
+        foll = result.noise_certificates[1]
+        claimed = foll.bound if foll is not None and foll.certified else None
+        figs["noise_monte_carlo"] = plots.platoon_noise(
+            ds, env_p, claimed, f"{tag}‖e_p(t)‖ under noise against the bounds")
     sim = result.stability.get("simulation")
     if sim and not sim.get("diverged") and "per_robot_amplitude" in sim:
         figs["amplification"] = plots.amplification(np.array(sim["per_robot_amplitude"]),

@@ -257,3 +257,24 @@ def amplification(amplitudes: np.ndarray, peak: float, title: str):
     ax.set_ylabel("amplitude ratio")
     ax.legend(fontsize=8)
     return fig
+
+
+def platoon_noise(ds: xr.Dataset, envelope_p: np.ndarray, claimed: float | None, title: str):
+    """Per robot: the largest ‖e_p(t)‖ over all noise realisations against its certified
+    envelope, and the bound Remark 3.3 states for every follower (log scale)."""
+    fig, ax = _figure(title)
+    t = ds["time"].values
+    ep = np.hypot(ds["ex"].values, ds["ey"].values).max(axis=1)  # (T, n)
+    n = ep.shape[1]
+    floor = 1e-9
+    for i in range(n):
+        who = "leader" if i == 0 else f"follower {i}"
+        ax.semilogy(t, np.maximum(ep[:, i], floor), color=f"C{i}", lw=1.2,
+                    label=f"{who}: max over {ds.sizes['batch']} runs")
+        ax.semilogy(t, np.maximum(envelope_p[:, i], floor), color=f"C{i}", ls="--", lw=0.9, label=f"{who}: certified")
+    if claimed is not None:
+        ax.axhline(claimed, color="k", ls=":", label=f"Remark 3.3 as stated = {claimed:.3g}")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("‖e_p‖ [m]")
+    ax.legend(fontsize=7, ncol=2)
+    return fig

@@ -131,9 +131,13 @@ def design_platoon(
     layer: float | None = None,
     layer_gain: float | None = None,
     rule: str = "thesis",
+    noise: list | None = None,
 ) -> PlatoonDesign:
     """Chain the certificates into a platoon design.
 
+    noise : per robot, the :class:`cortege.bounds.NoiseTerms` of its (K, P) under the
+    measurement noise, or None without noise.  With noise, every level bound W includes
+    the noise terms, and the feedback bound adds ``sup‖Kδ‖`` (the law applies K to e + δ).
     initial_errors : shape (n, 4): e(0) of the leader (2.2) and of every follower (3.4)–(3.5).
     offsets : formation offsets (``evaluate(t) -> (d, ḋ)``) of the n−1 followers.
     time : the grid, from 0, on which the level bounds W(t) are computed.
@@ -166,22 +170,27 @@ def design_platoon(
     links, levels = [], []
     certs = [leader, *followers]
     rho = 0.0
+    if noise is not None and len(noise) != n:
+        raise ValueError(f"noise terms must be given for all {n} robots; got {len(noise)}.")
     for i, cert in enumerate(certs):
+        nz = None if noise is None else noise[i]
+        extra_noise = 0.0 if nz is None else nz.input
         V0 = float(cert.lyapunov_level(e0[i])) if cert.certified else math.inf
         width = 0.0 if i == 0 else (layer if layer is not None else rho / layer_gain)
         if cert.certified:
             W = lyapunov_comparison(
-                time, V0, cert.spec.alpha, cert.P, rho, width, None if (i == 0 or constant) else ddot_of(i - 1)
+                time, V0, cert.spec.alpha, cert.P, rho, width, None if (i == 0 or constant) else ddot_of(i - 1),
+                noise=nz,
             )
             sup = float(W.max())
-            certified_fb = feedback_gain_bound(cert.K, cert.P) * math.sqrt(sup)
+            certified_fb = feedback_gain_bound(cert.K, cert.P) * math.sqrt(sup) + extra_noise
         else:
             W = np.full(time.shape, np.inf)
             sup, certified_fb = math.inf, math.inf
         extra = reference_acceleration if i == 0 else rho
         thesis_bound = None if cert.spec.eta is None else cert.spec.eta + extra
         if rule == "thesis":
-            fb, valid = cert.spec.eta, cert.certified and sup < 1.0
+            fb, valid = cert.spec.eta + extra_noise, cert.certified and sup < 1.0
         else:
             fb, valid = certified_fb, cert.certified
         links.append(
@@ -196,7 +205,7 @@ def design_platoon(
                 input_bound=fb + extra,
                 thesis_input_bound=thesis_bound,
                 certified_input_bound=certified_fb + extra,
-                ultimate_level=ultimate_level(cert.spec.alpha, rho, width) if i else 0.0,
+                ultimate_level=ultimate_level(cert.spec.alpha, rho, width, cert.P, nz) if (i or nz) else 0.0,
                 valid=valid,
             )
         )

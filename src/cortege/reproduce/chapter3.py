@@ -113,7 +113,9 @@ def _convergence_rows(r: PlatoonRunResult, figs: str) -> list[Comparison]:
                 f"‖e_p‖ = {fmt(m['initial_error_norm'][i])} at t = 0 → {fmt(final)} m at t = {r.scenario.simulation.t_final:g} s; "
                 f"steady ‖e_v‖ = {fmt(m['steady_state_velocity_error'][i])} m/s",
                 "matched" if final < 1e-2 else "differs",
-                "" if final < 1e-2 else "the follower has not settled within the horizon",
+                "" if final < 1e-2 else (
+                    "with measurement noise the follower settles at an offset (see the noise rows)"
+                    if r.scenario.noise is not None else "the follower has not settled within the horizon"),
             )
         )
     env_ok = r.checks["all_envelopes_respected"]
@@ -179,45 +181,89 @@ def example_3_1(out: Path) -> ExampleReport:
     return ExampleReport("3.1", "Example 3.1", tuple(rows), figures, notes)
 
 
+def _noise_rows(r: PlatoonRunResult) -> list[Comparison]:
+    """Remark 3.3 as stated beside cortege's corrected follower bounds and the Monte Carlo."""
+    lead, foll = r.noise_certificates
+    mc = r.monte_carlo["robots"]
+    claimed = foll.bound if foll is not None and foll.certified else None
+    runs = mc[0]["steady_state_error"]["runs"]
+    rows = [
+        Comparison(
+            "steady-state position bound of the followers (Remark 3.3 as stated: (2.33))",
+            "9.7e-03",
+            f"{fmt(claimed) if claimed else 'not certified'} (Theorem 2.3 at b = {foll.spec.b:g} for the printed K, "
+            f"Δ_ep = {foll.spec.delta_p:.3g}, Δ_ev = {foll.spec.delta_v:.3g})",
+            "differs",
+            "as in Example 2.2: the printed K is certified from b ≈ 1.5505 on, and the thesis's Δ is about twice "
+            "this noise's max ‖δ‖²",
+        ),
+        Comparison(
+            "simulated steady-state position error, follower 1 (robot 2)",
+            "≈ 3e-03",
+            f"max {fmt(mc[1]['steady_state_error']['max'])} m over {runs} realisations "
+            f"(median {fmt(mc[1]['steady_state_error']['quantiles']['q50'])})",
+            "differs",
+            "this noise's mean leaves an offset of a few 1e-4 m per link; 3e-3 m is about ten times more",
+        ),
+    ]
+    for row, lk in zip(mc[1:], r.design.links[1:]):
+        above = row.get("runs_above_thesis_bound", 0)
+        rows.append(
+            Comparison(
+                f"follower {lk.robot - 1} (robot {lk.robot}): simulated error against the bounds",
+                "below (2.33)",
+                f"max {fmt(row['steady_state_error']['max'])} m; Remark 3.3's bound exceeded in {above} of {runs} runs; "
+                f"cortege's certified bound {fmt(row['certified_bound'])} (ultimate {fmt(row['ultimate_bound'])}) "
+                f"exceeded in {row['runs_above_certified_bound']} runs",
+                "matched" if above == 0 else "differs",
+                "" if above == 0 else (
+                    f"Remark 3.3 omits the robust term acting on the noisy error: with ρ = {fmt(lk.rho)}, "
+                    f"ϑ = {fmt(lk.layer)} the layer's gain ρ/ϑ = {fmt(lk.rho / lk.layer)} turns the noise's mean "
+                    "into a steady offset; cortege's bound includes 4ρ·sup‖BᵀPδ‖ and holds"),
+            )
+        )
+    rows.append(
+        Comparison(
+            "every realisation inside cortege's certified bounds (every robot, every sample)",
+            "not printed",
+            f"steady state: {sum(x['runs_above_certified_bound'] for x in mc)} runs above; over time: "
+            f"envelopes respected: {r.checks['all_envelopes_respected']}",
+            "beyond",
+            "noise-aware comparison bounds (cortege.bounds): Cauchy–Schwarz, Young and Theorem 2.3 routes",
+        )
+    )
+    return rows
+
+
 def example_3_2(out: Path) -> ExampleReport:
     r = _run("3.2", out)
     figs = write_platoon_figures(r, out, label="Example 3.2")
     K = r.follower.K
-    cert22 = certify_gain(K, r.follower.spec)
+    lead_n, foll_n = r.noise_certificates
     d_end = r.scenario.build_offsets().final()
     rel = np.stack([r.dataset[a].isel(batch=0, time=-1).values for a in ("x", "y")], -1)
     side = [np.linalg.norm(rel[1] - rel[0]), np.linalg.norm(rel[2] - rel[0]), np.linalg.norm(rel[2] - rel[1])]
+    side_ok = max(abs(x - 1.0) for x in side) < 1e-2
     rows = [
         Comparison(
             "follower gain K (Remark 3.3, α = 0.04, b = 1.55)",
             "k1 = -1.6724, k2 = -0.7615",
-            f"thesis K used; Theorem 3.1 at α = 0.04: {'certified' if cert22.certified else 'NOT certified'} "
-            f"(largest α {fmt(spectral_alpha(K) or 0)})",
-            "matched" if cert22.certified else "differs",
-            "Remark 3.3's noise-bound synthesis is not part of this noise-free run",
+            f"thesis K used; Theorem 2.3 at b = {foll_n.spec.b:g}: {'certified' if foll_n.certified else 'NOT certified'} "
+            f"(Theorem 3.1 decay rate up to {fmt(spectral_alpha(K) or 0)})",
+            "matched" if foll_n.certified else "differs",
+            "certified at b = 1.6: at the printed b = 1.55 the K sits on the feasibility boundary (Example 2.2)",
         ),
         Comparison(
             "final triangle side",
             "1 m (equilateral)",
-            f"sides {', '.join(fmt(x) for x in side)} m at t = {r.scenario.simulation.t_final:g} s; target offsets {d_end.round(4).tolist()}",
-            "matched" if max(abs(x - 1.0) for x in side) < 1e-2 else "differs",
-        ),
-        Comparison(
-            "steady-state position error bound (Remark 3.3)",
-            "9.7e-03",
-            "not computed in this noise-free run",
-            "differs",
-            "the noisy-measurement bound needs the noise design (Remark 3.3); this run has no noise",
-        ),
-        Comparison(
-            "simulated steady-state position error",
-            "≈ 3e-03 (with noise)",
-            f"{fmt(max(r.metrics['steady_state_position_error'][1:]))} m without noise",
-            "differs",
-            "the thesis's value comes from its noisy simulation; without noise the followers converge",
+            f"sides {', '.join(fmt(x) for x in side)} m at t = {r.scenario.simulation.t_final:g} s (realisation 0); "
+            f"target offsets {d_end.round(4).tolist()}",
+            "matched" if side_ok else "differs",
+            "" if side_ok else "the noise offsets of the followers (rows below) distort the triangle",
         ),
         _rho_row(r, "not printed"),
     ]
+    rows += _noise_rows(r)
     rows += _input_rows(r, "not shown in the thesis")
     rows += _convergence_rows(r, "Figs 3.7–3.8")
     rows += [_chatter_row(r)] + _stability_rows(r)
@@ -229,7 +275,11 @@ def example_3_2(out: Path) -> ExampleReport:
         "‖u‖ of every robot against its bound": figs["u_norms"].name,
         "‖e_p‖ per robot against the certified bound": figs["error_bounds"].name,
     }
+    if "noise_monte_carlo" in figs:
+        figures["steady-state ‖e_p‖ of every realisation against the bounds"] = figs["noise_monte_carlo"].name
     if "amplification" in figs:
         figures["disturbance amplitude along a 200-robot chain"] = figs["amplification"].name
-    notes = (f"Simulation {r.timings['simulate']:.2f} s; string-stability experiment {r.timings['string_stability']:.2f} s.",)
-    return ExampleReport("3.2", "Example 3.2 (noise-free)", tuple(rows), figures, notes)
+    notes = (f"Simulation ({r.trajectory.batch} noise realisations, {r.trajectory.n_robots} robots, "
+             f"{r.trajectory.n_steps} steps) {r.timings['simulate']:.2f} s; "
+             f"string-stability experiment {r.timings['string_stability']:.2f} s.",)
+    return ExampleReport("3.2", "Example 3.2 (noisy measurements, Remark 3.3)", tuple(rows), figures, notes)
