@@ -142,3 +142,14 @@ def test_run_noisy_scenario_writes_the_monte_carlo_summary(tmp_path):
     assert mc["steady_state_error"]["runs"] == 20 and mc["bound_respected"]
     assert summary["noise"]["certificate"]["formulation"] == "well-posed"
     assert (tmp_path / "out" / "noise_monte_carlo.png").stat().st_size > 10_000
+
+
+def test_velocity_target_runs_remark_2_1(tmp_path):
+    sc = (ROOT / "scenarios" / "example-2.2.toml").read_text().replace("batch = 1000", "batch = 10")
+    sc = sc.replace('formulation = "well-posed"', 'formulation = "well-posed"\ntarget = "velocity"')
+    path = tmp_path / "v.toml"
+    path.write_text(sc)
+    res = _run("run", str(path), "--out", str(tmp_path / "out"), "--no-figures")
+    assert res.exit_code == 0, res.output
+    mc = json.loads((tmp_path / "out" / "summary.json").read_text())["noise"]["monte_carlo"]
+    assert mc["target"] == "velocity" and mc["bound_respected"]

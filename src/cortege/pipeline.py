@@ -26,7 +26,7 @@ def noise_certificate_for(design: DesignSpec, noise) -> tuple[NoiseCertificate, 
 
     One b when the section gives ``b``; otherwise the line search over ``b_range``.
     """
-    spec = NoiseSpec(design.alpha, design.b or 1.0, noise.delta_p, noise.delta_v)
+    spec = NoiseSpec(design.alpha, design.b or 1.0, noise.delta_p, noise.delta_v, design.target)
     K = design.gain_matrix()
     common = {"solver": design.solver, "margin": design.margin}
     if design.search_range is None:

@@ -182,6 +182,7 @@ class DesignSpec(_Model):
     formulation: Literal["well-posed", "thesis"] = "well-posed"
     eps0: Positive = 2e-9
     weights: tuple[Finite, Finite, Finite] = (-1.0, -2.0, 1.0)
+    target: Literal["position", "velocity"] = "position"  # Theorem 2.3 or Remark 2.1
 
     @model_validator(mode="after")
     def _theorem_fields(self):
