@@ -153,3 +153,39 @@ def test_velocity_target_runs_remark_2_1(tmp_path):
     assert res.exit_code == 0, res.output
     mc = json.loads((tmp_path / "out" / "summary.json").read_text())["noise"]["monte_carlo"]
     assert mc["target"] == "velocity" and mc["bound_respected"]
+
+
+DELAY_ARGS = ["--gain=-4,-3", "--alpha", "0.2", "--xi", "0.1", "--b", "0.2"]
+
+
+def test_design_delay_json_has_the_documented_keys():
+    res = _run("design", "delay", *DELAY_ARGS, "--h", "0.25", "--rho", "0.00125", "--json")
+    assert res.exit_code == 0, res.output
+    cert = json.loads(res.output)
+    assert {"status", "radius", "rate", "verification"} <= set(cert)
+    assert cert["certified"] and cert["rate"] == pytest.approx(0.05) and cert["radius"] < 0.0286
+
+
+def test_margin_delay_json_has_the_documented_keys():
+    res = _run("margin", "delay", *DELAY_ARGS, "--json")
+    assert res.exit_code == 0, res.output
+    m = json.loads(res.output)
+    assert {"lmi_h_max", "exact_constant_delay", "crossover_frequency"} <= set(m)
+    assert m["lmi_h_max"] < m["exact_constant_delay"] == pytest.approx(0.36404, abs=1e-4)
+
+
+def test_bounds_dwell_both_ways():
+    common = [*DELAY_ARGS, "--h", "0.25", "--rho", "0.00125", "--epsilon", "3", "--lambda", "1", "--json"]
+    r = json.loads(_run("bounds", "dwell", *common, "--dwell", "20").output)
+    T = json.loads(_run("bounds", "dwell", *common, "--radius", str(r["radius_4_29"])).output)["smallest_dwell_time"]
+    assert T == pytest.approx(20.0, rel=1e-6)
+    none = json.loads(_run("bounds", "dwell", *common, "--radius", "1").output)
+    assert none["smallest_dwell_time"] is None
+    avg = json.loads(_run("bounds", "dwell", *common, "--average-dwell", "20", "--chatter", "2").output)
+    assert avg["radius_4_34"] > r["radius_4_29"]
+
+
+def test_design_delay_rejects_b_at_least_one():
+    res = CliRunner().invoke(main, ["design", "delay", "--gain=-4,-3", "--alpha", "0.2", "--xi", "0.1", "--b", "1.0",
+                                    "--h", "0.25"])
+    assert res.exit_code == 2 and "b < 1" in res.output

@@ -69,3 +69,19 @@ def test_reproduce_chapter_3_writes_figs_3_2_to_3_9(tmp_path):
         assert all(v in ("matched", "differs", "beyond") for v in verdicts.values())
         assert any(q.startswith("string stability") for q in verdicts)
         assert all(v == "matched" for q, v in verdicts.items() if q.startswith("input bound"))
+
+
+def test_reproduce_chapter_4_writes_figs_4_1_to_4_6(tmp_path):
+    reports = reproduce(tmp_path, ["4.1", "4.2"])
+    text = (tmp_path / "report.md").read_text()
+    for n in range(1, 7):
+        assert f"Fig. 4.{n} equivalent" in text
+    for rep in reports:
+        for path in rep.figures.values():
+            assert (tmp_path / rep.example_id / path).stat().st_size > 10_000
+    rows = {r.quantity: r for rep in reports for r in rep.rows}
+    assert rows["radius (4.14) from the printed P, ς1, δ1"].verdict == "matched"
+    assert rows["radius (4.29) for T_d = 20 s, printed σ"].verdict == "matched"
+    assert rows["printed (P, ς1, δ1, δ2 = 9) satisfy (4.12) for some Q, Z, N"].verdict == "differs"
+    assert rows["'unstable for ‖τ(t)‖ > 0.3'"].verdict == "differs"
+    assert rows["simulated ‖e‖ of the follower in steady state vs the radius"].verdict == "matched"

@@ -19,6 +19,7 @@ BASE = {
 
 
 NOISE = {"kind": "uniform", "position": [0.0, 2e-5], "velocity": [0.0, 1e-3]}
+DELAY = {"kind": "sinusoidal", "mean": 0.15, "amplitude": 0.1, "frequency": 2.0}
 
 
 def _with(**changes):
@@ -87,7 +88,15 @@ CASES = [
     (_with(noise=NOISE, design={"theorem": "2.3", "alpha": 0.04, "weights": [1, -2, 1]}), r"weights are \(Ω_β1, Ω_β2, Ω_γ1\)"),
     (_with(noise={"kind": "uniform", "position": [0, 0], "velocity": [0, 0]}, design={"theorem": "2.3", "alpha": 0.04}),
      r"the noise is identically zero"),
+    # delay and switching (Chapter 4)
+    (_with(delay=DELAY), r"\[delay\] is Chapter 4's delayed platoon; it needs \[followers\]"),
+    (_with(delay={**DELAY, "amplitude": 0.3, "frequency": 5.0}), r"\|amplitude\| \(0\.3\) exceeds mean"),
+    (_with(delay={**DELAY, "frequency": 20.0}), r"b = 2 ≥ 1, outside Theorem 4\.1's 0 < b < 1"),
+    (_with(delay={**DELAY, "xi": 0.5}), r"needs 0 < xi < alpha"),
+    (_with(delay={"kind": "sinus"}), r"delay: unknown kind 'sinus'; use one of constant, sinusoidal"),
+    (_with(delay={**DELAY, "freqency": 2.0}), r"delay\.freqency: unknown key 'freqency'; did you mean 'frequency'\?"),
 ]
+
 
 
 @pytest.mark.parametrize("data, message", CASES, ids=[m[:40] for _, m in CASES])
@@ -114,3 +123,34 @@ def test_batch_members_are_seeded_perturbations():
     np.testing.assert_array_equal(a, b)
     np.testing.assert_allclose(a[0, 0], [1.9, 0.1, np.pi / 2, 0.05])
     assert np.all(a[1:, 0, :2] != a[0, 0, :2])
+
+
+PLATOON = {
+    "name": "p", "reference": {"kind": "circle"}, "robots": [{"x": 2.0, "y": 0.0}],
+    "design": {"theorem": "2.1", "alpha": 0.2, "gain": [-4.0, -3.0]},
+    "followers": {"theorem": "3.1", "alpha": 0.2, "gain": [-4.0, -3.0], "robust_term": False, "count": 1},
+    "formation": {"start": [[1.0, -1.0]], "targets": [[[-1.0, 1.0]], [[1.0, 1.0]]], "dwell": 20.0, "rate": 1.0},
+    "simulation": {"dt": 0.01, "t_final": 100.0},
+}
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"formation": {**PLATOON["formation"], "end": [[0.0, 1.0]]}}, r"give `end` .* or `targets` .*, not both"),
+    ({"formation": {**PLATOON["formation"], "times": [10.0]}}, r"exactly one schedule"),
+    ({"formation": {k: v for k, v in PLATOON["formation"].items() if k != "dwell"} | {"times": [10.0, 5.0], "order": [0, 1, 0]}},
+     r"strictly increasing"),
+    ({"formation": {k: v for k, v in PLATOON["formation"].items() if k != "dwell"} | {"average_dwell": 20.0}},
+     r"`average_dwell` needs `chatter`"),
+    ({"formation": {"start": [[1.0, -1.0]], "dwell": 20.0}}, r"dwell belong to switching offsets"),
+    ({"delay": {"kind": "constant", "tau": 0.2}, "followers": {**PLATOON["followers"], "gain": None}},
+     r"Theorem 4\.1 certifies a given gain"),
+])
+def test_malformed_chapter_4_scenarios(change, message):
+    with pytest.raises(ScenarioError, match=message):
+        parse_scenario(copy.deepcopy(PLATOON) | change)
+
+
+def test_switching_scenario_builds_a_continuous_schedule():
+    sc = parse_scenario(copy.deepcopy(PLATOON))
+    d = sc.build_offsets()
+    assert d.times.tolist() == [20.0, 40.0, 60.0, 80.0] and d.order == (0, 1, 0, 1, 0)

@@ -56,6 +56,17 @@ def run(scenario: Path, out: Path | None, no_figures: bool) -> None:
     result = run_any(sc)
     out = out or Path("runs") / sc.name
     write_any(result, out, figures=not no_figures)
+    if sc.delay is not None:
+        click.echo(result.certificate.summary_line())
+        for row in result.checks["robots"][1:]:
+            click.echo(f"  robot {row['robot']}: ρ = {row['rho']:.4g}, radius (4.14) = {row['radius_4_14']:.4g}, "
+                       f"steady-state ‖e‖ = {row['steady_state_error']:.4g}, envelope "
+                       f"{'respected' if row['envelope_respected'] else 'VIOLATED'}")
+        if result.margins:
+            click.echo(f"  delay margins: LMI h_max = {result.margins['lmi_h_max']:.4g} s, exact constant "
+                       f"{result.margins['exact_constant_delay']:.4g} s")
+        click.echo(f"wrote {out}/ in {time.perf_counter() - t0:.2f} s (simulation {result.timings['simulate']:.2f} s)")
+        return
     if sc.followers is not None:
         _echo_platoon(result)
         click.echo(f"wrote {out}/ in {time.perf_counter() - t0:.2f} s (simulation {result.timings['simulate']:.2f} s)")
@@ -333,6 +344,138 @@ def certify_noise_cmd(gain, alpha, b, delta_p, delta_v, position_interval, veloc
     _print_noise(cert, as_json, search)
     if not cert.certified:
         sys.exit(1)
+
+
+# --------------------------------------------------------------------------- delay (Chapter 4)
+def _delay_options(f):
+    opts = [
+        click.option("--json", "as_json", is_flag=True, help="Print one JSON object."),
+        click.option("--solver", type=click.Choice(["CLARABEL", "SCS"], case_sensitive=False), default="CLARABEL"),
+        click.option("--b", "b", type=float, required=True, help="Bound on |dτ/dt| (4.11b), 0 ≤ b < 1."),
+        click.option("--xi", type=float, required=True, help="ξ of Theorem 4.1 (rate ξ/2), 0 < ξ < α."),
+        click.option("--alpha", type=float, required=True, help="α of Theorem 4.1."),
+        click.option("--gain", "gain", required=True, help="'k1,k2' for K = [k1·I, k2·I], or 8 numbers row by row."),
+    ]
+    for opt in opts:
+        f = opt(f)
+    return f
+
+
+@design.command("delay")
+@click.option("--tightest/--feasible", default=True, show_default=True,
+              help="Minimise the radius (4.14) (P ⪰ I, min ς1 + hδ1), or return a feasible point.")
+@click.option("--rho", type=float, default=0.0, show_default=True, help="ρ: bound on the predecessor's acceleration.")
+@click.option("--h", "h", type=float, required=True, help="Delay bound h (4.11a) [s].")
+@_delay_options
+def design_delay_cmd(tightest, rho, h, gain, alpha, xi, b, solver, as_json) -> None:
+    """Theorem 4.1: certify K under a delay τ ≤ h, |τ̇| ≤ b; radius (4.14) and rate ξ/2."""
+    from .design.delay import DelaySpec, design_delay
+
+    cert = design_delay(_parse_gain(gain), DelaySpec(alpha, xi, h, b, rho), tightest=tightest, solver=solver.upper())
+    if as_json:
+        from .results import dumps
+
+        click.echo(dumps(cert.to_dict()))
+    else:
+        click.echo(cert.summary_line())
+        click.echo(f"P =\n{np.array2string(cert.P, precision=6)}")
+        click.echo(f"ς1 = {cert.varsigma1:.6g}, δ1 = {cert.delta1:.6g}, δ2 = {cert.delta2:.6g}, λ_min(P) = "
+                   f"{np.linalg.eigvalsh(cert.P)[0]:.6g}")
+        for c in cert.verification.checks:
+            click.echo(f"  [{'ok' if c.passed else 'FAIL'}] {c.equation}: {c.min_eigenvalue:.4g} (needs ≥ {c.threshold:.2g})")
+    if not cert.certified:
+        sys.exit(1)
+
+
+@main.group()
+def margin() -> None:
+    """How much of a perturbation a gain tolerates."""
+
+
+@margin.command("delay")
+@_delay_options
+def margin_delay_cmd(gain, alpha, xi, b, solver, as_json) -> None:
+    """Largest h for which (4.12) is feasible, and the exact margin for a constant delay."""
+    from .delay_margin import exact_constant_delay_margin
+    from .design.delay import max_delay_bound
+
+    K = _parse_gain(gain)
+    exact = exact_constant_delay_margin(K)
+    payload = {"lmi_h_max": max_delay_bound(K, alpha, xi, b, solver=solver.upper()), "for_b": b,
+               "alpha": alpha, "xi": xi} | exact.to_dict()
+    if as_json:
+        from .results import dumps
+
+        click.echo(dumps(payload))
+        return
+    h = payload["lmi_h_max"]
+    click.echo(f"Theorem 4.1 (LMI 4.12) feasible up to h = {h:.4g} s (b = {b:g})" if h else
+               f"Theorem 4.1 is infeasible for every h (b = {b:g})")
+    if exact.tau is None:
+        click.echo("constant delay: stable for every delay (no imaginary-axis crossing)")
+    else:
+        click.echo(f"constant delay: exact margin τ* = {exact.tau:.6g} s (crossing at ω = {exact.frequency:.6g} rad/s)")
+
+
+@main.group()
+def bounds() -> None:
+    """Closed-form radii and the inverse questions (Theorems 4.2 and 4.3)."""
+
+
+@bounds.command("dwell")
+@click.option("--h", "h", type=float, required=True, help="Delay bound h [s].")
+@click.option("--rho", type=float, required=True, help="ρ: bound on the predecessor's acceleration.")
+@click.option("--epsilon", type=float, required=True, help="ε of Assumption 3.1 (4.4): ‖φ‖ ≤ εe^{−λt} per piece.")
+@click.option("--lambda", "lam", type=float, required=True, help="λ of Assumption 3.1 (2λ > ξ).")
+@click.option("--dwell", type=float, default=None, help="Dwell time T_d [s]: print the radius (4.29).")
+@click.option("--average-dwell", type=float, default=None, help="Average dwell time T_a [s]: radius (4.34).")
+@click.option("--chatter", type=float, default=None, help="Chatter bound N0 (with --average-dwell).")
+@click.option("--radius", "target", type=float, default=None,
+              help="Target radius: print the smallest T_d (or T_a with --chatter) that guarantees it.")
+@click.option("--rule", type=click.Choice(["corrected", "thesis"]), default="corrected", show_default=True,
+              help="σ from the corrected (4.24a) or as printed.")
+@_delay_options
+def bounds_dwell_cmd(h, rho, epsilon, lam, dwell, average_dwell, chatter, target, rule, gain, alpha, xi, b, solver,
+                     as_json) -> None:
+    """Radius for a (average) dwell time, or the dwell time for a radius, from Theorem 4.1's certificate."""
+    from .design.delay import DelaySpec, design_delay
+    from .dwell import constants
+
+    asked = [x is not None for x in (dwell, average_dwell, target)]
+    if sum(asked) != 1 and not (target is not None and chatter is not None and average_dwell is None):
+        raise click.UsageError("give one of --dwell, --average-dwell (with --chatter), or --radius")
+    if average_dwell is not None and chatter is None:
+        raise click.UsageError("--average-dwell needs --chatter (N0)")
+    cert = design_delay(_parse_gain(gain), DelaySpec(alpha, xi, h, b, rho), solver=solver.upper())
+    if not cert.certified:
+        raise click.ClickException(f"Theorem 4.1 did not certify the gain ({cert.status}); no radius follows")
+    c = constants(cert.P, cert.varsigma1, cert.delta1, cert.delta2, h=h, alpha=alpha, xi=xi, rho=rho,
+                  epsilon=epsilon, lam=lam, rule=rule)
+    out = {"theorem_4_1": {"radius_4_14": cert.radius, "status": cert.status, "certified": cert.certified},
+           "constants": c.to_dict()}
+    if dwell is not None:
+        out["dwell_time"], out["radius_4_29"] = dwell, c.dwell_radius(dwell)
+    elif average_dwell is not None:
+        out["average_dwell_time"], out["chatter"] = average_dwell, chatter
+        out["radius_4_34"] = c.average_dwell_radius(average_dwell, chatter)
+    elif chatter is None:
+        out["radius"], out["smallest_dwell_time"] = target, c.dwell_for_radius(target)
+    else:
+        out["radius"], out["chatter"] = target, chatter
+        out["smallest_average_dwell_time"] = c.average_dwell_for_radius(target, chatter)
+    if as_json:
+        from .results import dumps
+
+        click.echo(dumps(out))
+        return
+    click.echo(f"σ ({rule}) = {c.sigma:.4g}, ς = {c.varsigma:.4g}, γ = {c.gamma:.4g}, ζ_f = {c.zeta_f:.4g}, "
+               f"λ_min(P) = {c.lam_min:.4g}")
+    for k in ("radius_4_29", "radius_4_34", "smallest_dwell_time", "smallest_average_dwell_time"):
+        if k in out:
+            v = out[k]
+            click.echo(f"{k}: {v:.6g}" if v is not None else
+                       f"{k}: none — the radius is below √(C/λ_min(P)) = {np.sqrt(c.level / c.lam_min):.4g}, "
+                       "which no dwell time reaches")
 
 
 # --------------------------------------------------------------------------- reproduce

@@ -128,7 +128,11 @@ class RunResult:
 
 
 def run_any(scenario: Scenario):
-    """Run a single-robot tracking scenario or a platoon scenario ([followers] present)."""
+    """Run a single-robot tracking scenario, a platoon ([followers]) or a delayed platoon ([delay])."""
+    if scenario.delay is not None:
+        from .delay_run import run_delayed
+
+        return run_delayed(scenario)
     if scenario.followers is not None:
         from .platoon_run import run_platoon
 
@@ -139,6 +143,10 @@ def run_any(scenario: Scenario):
 def write_any(result, out: str | Path, figures: bool = True) -> list[Path]:
     if isinstance(result, RunResult):
         return write_run(result, out, figures)
+    from .delay_run import DelayRunResult, write_delay_run
+
+    if isinstance(result, DelayRunResult):
+        return write_delay_run(result, out, figures)
     from .platoon_run import write_platoon_run
 
     return write_platoon_run(result, out, figures)

@@ -278,3 +278,22 @@ def platoon_noise(ds: xr.Dataset, envelope_p: np.ndarray, claimed: float | None,
     ax.set_ylabel("‖e_p‖ [m]")
     ax.legend(fontsize=7, ncol=2)
     return fig
+
+
+def error_against_envelope(ds: xr.Dataset, envelope: np.ndarray, radii: np.ndarray, title: str):
+    """‖eⁱ(t)‖ of every robot (max over the batch) against its certified envelope and, for
+    followers, Theorem 4.1's radius (4.14) (log scale)."""
+    fig, ax = _figure(title)
+    t = ds["time"].values
+    e = ds["e_norm"].values.max(axis=1)
+    floor = 1e-9
+    for i in range(min(e.shape[1], 6)):
+        who = "leader" if i == 0 else f"robot {i + 1}"
+        ax.semilogy(t, np.maximum(e[:, i], floor), color=f"C{i}", lw=1.2, label=f"{who}: ‖e‖ simulated")
+        ax.semilogy(t, np.maximum(envelope[:, i], floor), color=f"C{i}", ls="--", lw=0.9, label=f"{who}: certified")
+        if i > 0 and radii[i] > 0:
+            ax.axhline(radii[i], color=f"C{i}", ls=":", lw=0.9, label=f"{who}: radius (4.14) = {radii[i]:.3g}")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("‖e‖")
+    ax.legend(fontsize=7, ncol=2)
+    return fig

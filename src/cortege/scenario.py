@@ -256,14 +256,57 @@ class FormationSpec(_Model):
     start: list[Pair] | ShapeSpec
     end: list[Pair] | ShapeSpec | None = None
     rate: Positive | None = None
+    # switching among known offsets (Section 4.3.2): targets and a schedule
+    targets: list[list[Pair] | ShapeSpec] | None = None
+    dwell: Positive | None = None
+    times: list[Positive] | None = None
+    order: list[Annotated[int, Field(ge=0)]] | None = None
+    average_dwell: Positive | None = None
+    chatter: Annotated[int, Field(ge=1)] | None = None
+    seed: Annotated[int, Field(ge=0)] = 0
 
     @model_validator(mode="after")
     def _rate(self):
+        if self.targets is not None:
+            if self.end is not None:
+                raise ValueError("give `end` (one formation change) or `targets` (switching), not both")
+            if self.rate is None:
+                raise ValueError("switching offsets need `rate` (λ of each transition)")
+            if len(self.targets) < 2:
+                raise ValueError("switching needs at least two `targets`")
+            schedules = [name for name, on in (("dwell", self.dwell is not None), ("times", self.times is not None),
+                                               ("average_dwell", self.average_dwell is not None)) if on]
+            if len(schedules) != 1:
+                raise ValueError("switching needs exactly one schedule: `dwell`, `times` (with `order`), or "
+                                 f"`average_dwell` (with `chatter`); got {schedules or 'none'}")
+            if self.times is not None:
+                if self.order is None or len(self.order) != len(self.times) + 1:
+                    raise ValueError("`times` needs `order`: one target index per piece (len(times) + 1)")
+                if any(b <= a for a, b in zip(self.times, self.times[1:])):
+                    raise ValueError("switching `times` must be strictly increasing")
+                if max(self.order) >= len(self.targets):
+                    raise ValueError(f"`order` indexes {len(self.targets)} targets; got index {max(self.order)}")
+            if self.average_dwell is not None and self.chatter is None:
+                raise ValueError("`average_dwell` needs `chatter` (N₀)")
+            return self
+        stray = [n for n in ("dwell", "times", "order", "average_dwell", "chatter") if getattr(self, n) is not None]
+        if stray:
+            raise ValueError(f"{', '.join(stray)} belong to switching offsets; add `targets` or remove them")
         if (self.end is None) != (self.rate is None):
             raise ValueError("a formation change needs both `end` and `rate` (λ); give neither for constant offsets")
         if isinstance(self.start, list) and isinstance(self.end, list) and len(self.start) != len(self.end):
             raise ValueError(f"start has {len(self.start)} offsets but end has {len(self.end)}")
         return self
+
+    def schedule(self, t_end: float) -> tuple[np.ndarray, tuple]:
+        """(switch times, target order) of a switching formation over [0, t_end]."""
+        from .switching import average_dwell_schedule, dwell_schedule
+
+        if self.dwell is not None:
+            return dwell_schedule(t_end, self.dwell, len(self.targets))
+        if self.times is not None:
+            return np.asarray(self.times, dtype=float), tuple(self.order)
+        return average_dwell_schedule(t_end, self.average_dwell, self.chatter, len(self.targets), seed=self.seed)
 
     def _predecessor(self, rows, n_followers: int) -> np.ndarray:
         from .formation import predecessor_offsets
@@ -278,15 +321,20 @@ class FormationSpec(_Model):
         return arr
 
     def n_followers(self, default: int | None) -> int | None:
-        for rows in (self.start, self.end):
+        for rows in (self.start, self.end, *(self.targets or [])):
             if isinstance(rows, list):
                 return len(rows)
         return default
 
-    def build(self, n_followers: int):
+    def build(self, n_followers: int, t_end: float | None = None):
         from .formation import ConstantOffsets, TransitionOffsets
+        from .switching import SwitchedOffsets
 
         start = self._predecessor(self.start, n_followers)
+        if self.targets is not None:
+            targets = np.stack([self._predecessor(t, n_followers) for t in self.targets])
+            times, order = self.schedule(t_end if t_end is not None else 1e4)
+            return SwitchedOffsets(start, targets, times, order, self.rate)
         if self.end is None:
             return ConstantOffsets(start)
         return TransitionOffsets(start, self._predecessor(self.end, n_followers), self.rate)
@@ -309,6 +357,7 @@ class FollowersSpec(_Model):
     eps0: Positive = 2e-9
     weights: tuple[Finite, Finite, Finite] = (-1.0, -2.0, 1.0)
     count: Annotated[int, Field(ge=1, le=10**6)] | None = None
+    robust_term: bool = True  # false: uⁱ = Kⁱeⁱ only, as in Chapter 4's (4.10)
     boundary_layer: Positive | None = None
     layer_gain: Positive | None = None
     rho_rule: Literal["thesis", "certified"] | None = None
@@ -406,6 +455,88 @@ class DiscNoiseSpec(_Model):
         return DiscNoise(self.position_radius, self.velocity_radius)
 
 
+class _DelayCommon(_Model):
+    alpha: Positive = 0.2  # Theorem 4.1's α
+    xi: Positive = 0.1  # Theorem 4.1's ξ (rate ξ/2), 0 < ξ < α
+    robots: Literal["followers", "all"] = "followers"
+    tightest: bool = True
+
+    @model_validator(mode="after")
+    def _rates(self):
+        if not self.xi < self.alpha:
+            raise ValueError(f"Theorem 4.1 needs 0 < xi < alpha; got xi = {self.xi:g}, alpha = {self.alpha:g}")
+        delay = self.build()
+        if delay.b >= 1.0:
+            raise ValueError(
+                f"the delay's rate |dτ/dt| reaches b = {delay.b:.4g} ≥ 1, outside Theorem 4.1's 0 < b < 1 (4.11b); "
+                "lower its amplitude or frequency, or lengthen its period")
+        return self
+
+
+class ConstantDelaySpec(_DelayCommon):
+    kind: Literal["constant"]
+    tau: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+    def build(self):
+        from .delay import ConstantDelay
+
+        return ConstantDelay(self.tau)
+
+
+class SinusoidalDelaySpec(_DelayCommon):
+    """``τ(t) = mean + amplitude·sin(frequency·t + phase)`` (Example 4.1: 0.15 + 0.1 sin 2t)."""
+
+    kind: Literal["sinusoidal"]
+    mean: Positive
+    amplitude: Finite
+    frequency: Positive
+    phase: Finite = 0.0
+
+    @model_validator(mode="before")
+    @classmethod
+    def _nonnegative(cls, data):
+        if isinstance(data, dict) and isinstance(data.get("mean"), (int, float)) and isinstance(data.get("amplitude"), (int, float)):
+            if abs(data["amplitude"]) > data["mean"]:
+                raise ValueError(f"|amplitude| ({abs(data['amplitude']):g}) exceeds mean ({data['mean']:g}): τ would be negative")
+        return data
+
+    def build(self):
+        from .delay import SinusoidalDelay
+
+        return SinusoidalDelay(self.mean, self.amplitude, self.frequency, self.phase)
+
+
+class SawtoothDelaySpec(_DelayCommon):
+    kind: Literal["sawtooth"]
+    low: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    high: Positive
+    period: Positive
+    rise: Annotated[float, Field(gt=0, lt=1)] = 0.9
+
+    def build(self):
+        from .delay import SawtoothDelay
+
+        return SawtoothDelay(self.low, self.high, self.period, self.rise)
+
+
+class RandomDelaySpec(_DelayCommon):
+    kind: Literal["random"]
+    low: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    high: Positive
+    rate: Annotated[float, Field(gt=0, lt=1)]
+    seed: Annotated[int, Field(ge=0)] = 0
+
+    def build(self):
+        from .delay import RandomDelay
+
+        return RandomDelay(self.low, self.high, self.rate, self.seed, horizon=1e5)
+
+
+DelaySection = Annotated[Union[ConstantDelaySpec, SinusoidalDelaySpec, SawtoothDelaySpec, RandomDelaySpec],
+                         Field(discriminator="kind")]
+_DELAY_KINDS = {"constant": ConstantDelaySpec, "sinusoidal": SinusoidalDelaySpec, "sawtooth": SawtoothDelaySpec,
+                "random": RandomDelaySpec}
+
 NoiseSection = Annotated[Union[UniformNoiseSpec, GaussianNoiseSpec, DiscNoiseSpec], Field(discriminator="kind")]
 _NOISE_KINDS = {"uniform": UniformNoiseSpec, "gaussian": GaussianNoiseSpec, "disc": DiscNoiseSpec}
 
@@ -470,6 +601,19 @@ class Scenario(_Model):
     formation: FormationSpec | None = None
     string_stability: StringStabilitySpec | None = None
     noise: NoiseSection | None = None
+    delay: DelaySection | None = None
+
+    @model_validator(mode="after")
+    def _delayed(self):
+        if self.delay is None:
+            return self
+        if self.followers is None:
+            raise ValueError("[delay] is Chapter 4's delayed platoon; it needs [followers] and [formation]")
+        if self.followers.gain is None:
+            raise ValueError("Theorem 4.1 certifies a given gain: set followers.gain (e.g. [-4, -3])")
+        if self.delay.build().h >= self.simulation.t_final:
+            raise ValueError("the delay bound h must be shorter than simulation.t_final")
+        return self
 
     @model_validator(mode="after")
     def _noise(self):
@@ -525,7 +669,7 @@ class Scenario(_Model):
             raise ValueError(f"followers.count = {self.followers.count} but the formation has {n_f} offsets")
         if len(self.robots) not in (1, n_f + 1):
             raise ValueError(f"list only the leader, or all {n_f + 1} robots, under [[robots]]; got {len(self.robots)}")
-        self.formation.build(n_f)  # raises on inconsistent rows
+        self.formation.build(n_f, self.simulation.t_final)  # raises on inconsistent rows
         return self
 
     @property
@@ -536,7 +680,9 @@ class Scenario(_Model):
         return (n_f if n_f is not None else len(self.robots) - 1) + 1
 
     def build_offsets(self):
-        return self.formation.build(self.n_robots - 1) if self.formation is not None else None
+        if self.formation is None:
+            return None
+        return self.formation.build(self.n_robots - 1, self.simulation.t_final)
 
     @model_validator(mode="after")
     def _sizes(self):
@@ -599,8 +745,8 @@ def _fields_at(loc: tuple, data: Any) -> list[str]:
             return []
         field = model.model_fields.get(part)
         if field is None:
-            if part in _REFERENCE_KINDS or part in _NOISE_KINDS:
-                model = _REFERENCE_KINDS.get(part) or _NOISE_KINDS[part]
+            if part in _REFERENCE_KINDS or part in _NOISE_KINDS or part in _DELAY_KINDS:
+                model = _REFERENCE_KINDS.get(part) or _NOISE_KINDS.get(part) or _DELAY_KINDS[part]
                 continue
             return []
         node = node.get(part) if isinstance(node, dict) else None
@@ -614,6 +760,8 @@ def _fields_at(loc: tuple, data: Any) -> list[str]:
             model = _REFERENCE_KINDS[node["kind"]]
         if part == "noise" and isinstance(node, dict) and node.get("kind") in _NOISE_KINDS:
             model = _NOISE_KINDS[node["kind"]]
+        if part == "delay" and isinstance(node, dict) and node.get("kind") in _DELAY_KINDS:
+            model = _DELAY_KINDS[node["kind"]]
     return list(model.model_fields) if model is not None else []
 
 
@@ -624,7 +772,8 @@ def _format_error(err: dict, data: dict) -> str:
         if isinstance(part, int):
             shown += f"[{part}]"
         elif not (i == 1 and ((loc[0] == "reference" and part in _REFERENCE_KINDS)
-                              or (loc[0] == "noise" and part in _NOISE_KINDS))):
+                              or (loc[0] == "noise" and part in _NOISE_KINDS)
+                              or (loc[0] == "delay" and part in _DELAY_KINDS))):
             shown += ("." if shown else "") + str(part)
     if err["type"] == "extra_forbidden":
         key = str(loc[-1])
@@ -635,7 +784,7 @@ def _format_error(err: dict, data: dict) -> str:
     if err["type"] == "missing":
         return f"{shown}: required field is missing"
     if err["type"] == "union_tag_invalid":
-        kinds = _NOISE_KINDS if loc and loc[0] == "noise" else _REFERENCE_KINDS
+        kinds = {"noise": _NOISE_KINDS, "delay": _DELAY_KINDS}.get(loc[0] if loc else "", _REFERENCE_KINDS)
         return f"{shown}: unknown kind {err.get('input', {}).get('kind')!r}; use one of {', '.join(kinds)}"
     msg = err["msg"].removeprefix("Value error, ")
     got = err.get("input")

@@ -13,6 +13,7 @@ from pathlib import Path
 from ..scenario import Scenario, load_scenario
 from .chapter2 import example_2_1, example_2_2
 from .chapter3 import example_3_1, example_3_2
+from .chapter4 import example_4_1, example_4_2
 from .report import VERDICTS, Comparison, ExampleReport, scenario_path, write_report
 
 EXAMPLES: dict[str, tuple[str, Callable[[Path], ExampleReport]]] = {
@@ -20,7 +21,9 @@ EXAMPLES: dict[str, tuple[str, Callable[[Path], ExampleReport]]] = {
     "2.1b": ("Example 2.1(b): figure eight, Theorem 2.2", lambda out: example_2_1("b", out)),
     "2.2": ("Example 2.2: ramp with noisy measurements, Theorem 2.3", example_2_2),
     "3.1": ("Example 3.1: leader and follower on the circle, Theorem 3.2", example_3_1),
-    "3.2": ("Example 3.2: shrinking triangle on the ramp, Theorem 3.1", example_3_2),
+    "3.2": ("Example 3.2: shrinking triangle on the ramp with noise, Remark 3.3", example_3_2),
+    "4.1": ("Example 4.1: time-varying measurement delay, Theorem 4.1", example_4_1),
+    "4.2": ("Example 4.2: switching offsets under delay, Theorem 4.2", example_4_2),
 }
 
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import SimulationDiverged
+from .history import DelayLine
 
 
 @dataclass(frozen=True)
@@ -55,15 +56,19 @@ class Trajectory:
         return self.state.shape[2]
 
 
-def rk4_step(rhs, X: np.ndarray, dt: float, exo0, exoh, exo1, noise=None):
+def rk4_step(rhs, X: np.ndarray, dt: float, exo0, exoh, exo1, noise=None, delayed=None):
     """One classical RK4 step; returns ``(X_next, outputs at the start of the step)``.
 
-    ``noise`` (shape (batch, robot, 4) or None) is the measurement noise held over the step.
+    ``noise`` (shape (batch, robot, 4) or None) is the measurement noise held over the step;
+    ``delayed`` (None, or the measured errors ``(start, middle, end)`` read from the delay
+    line at ``t − τ(t)`` for the stage times) replaces the current measurement of the
+    robots a loop delays.
     """
-    k1, out = rhs(X, exo0, noise)
-    k2, _ = rhs(X + (0.5 * dt) * k1, exoh, noise)
-    k3, _ = rhs(X + (0.5 * dt) * k2, exoh, noise)
-    k4, _ = rhs(X + dt * k3, exo1, noise)
+    d0, dh, d1 = delayed if delayed is not None else (None, None, None)
+    k1, out = rhs(X, exo0, noise, d0)
+    k2, _ = rhs(X + (0.5 * dt) * k1, exoh, noise, dh)
+    k3, _ = rhs(X + (0.5 * dt) * k2, exoh, noise, dh)
+    k4, _ = rhs(X + dt * k3, exo1, noise, d1)
     return X + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), out
 
 
@@ -85,6 +90,7 @@ def simulate(
     divergence_bound: float = 1e6,
     block: int = 256,
     noise=None,
+    delay=None,
 ) -> Trajectory:
     """Integrate ``loop`` from ``x0`` over ``[0, t_final]`` with RK4 step ``dt``.
 
@@ -104,6 +110,10 @@ def simulate(
     noise : :class:`cortege.noise.NoiseStream`, optional
         Measurement noise added to the error each law measures ((2.20), (3.17)); drawn per
         block of steps for the whole ``(batch, robot)`` array at once.
+    delay : a delay model of :mod:`cortege.delay` (``evaluate(t)`` of shape () or
+        (batch,), bound ``h``), optional
+        The robots in ``loop.delay_mask`` use their measured error at ``t − τ(t)`` (4.10),
+        read from a :class:`~.history.DelayLine` (memory ∝ h/dt).
     """
     x0 = np.asarray(x0, dtype=float)
     if x0.ndim != 3 or x0.shape[-1] != 4:
@@ -143,6 +153,19 @@ def simulate(
     start = _time.perf_counter()
     X = x0.copy()
     rhs = loop.rhs
+    line = held = None
+    if delay is not None:
+        first_exo = tuple(a[0] for a in loop.exogenous(np.array([0.0])))
+        e_first = loop.error(X, first_exo)
+        line = DelayLine(e_first, dt, float(delay.h))
+        if noise is not None:
+            held = DelayLine(np.zeros_like(e_first), dt, float(delay.h))
+
+    def delayed_at(tau_s: np.ndarray, t: float) -> np.ndarray:
+        s_ = t - tau_s
+        m_ = line.read(s_)
+        return m_ if held is None else m_ + held.read_held(s_)
+
     if noise is not None:
         # keep a block of noise below ~32 MB whatever the batch and robot counts
         block = max(1, min(block, (1 << 22) // max(1, batch * robots * 4)))
@@ -150,12 +173,21 @@ def simulate(
         m = min(block, n_steps - k0)
         exo = loop.exogenous((k0 + 0.5 * np.arange(2 * m + 1)) * dt)
         delta = None if noise is None else noise.block(k0, m)
+        taus = None if delay is None else np.asarray(delay.evaluate((k0 + 0.5 * np.arange(2 * m + 1)) * dt))
         for j in range(m):
             k = k0 + j
             e0 = tuple(a[2 * j] for a in exo)
             eh = tuple(a[2 * j + 1] for a in exo)
             e1 = tuple(a[2 * j + 2] for a in exo)
-            X_next, out = rk4_step(rhs, X, dt, e0, eh, e1, None if delta is None else delta[j])
+            dl = None
+            if line is not None:
+                line.push(k, loop.error(X, e0))
+                if held is not None:
+                    held.push(k, delta[j])
+                t_k = k * dt
+                dl = (delayed_at(taus[2 * j], t_k), delayed_at(taus[2 * j + 1], t_k + 0.5 * dt),
+                      delayed_at(taus[2 * j + 2], t_k + dt))
+            X_next, out = rk4_step(rhs, X, dt, e0, eh, e1, None if delta is None else delta[j], dl)
             if k % record_every == 0:
                 record(k // record_every, X, out, k * dt)
             for name, mask in out["counts"].items():
@@ -171,7 +203,14 @@ def simulate(
                 previous[name] = y
             X = X_next
     last_noise = None if noise is None else noise.block(n_steps, 1)[0]
-    _, out = rhs(X, tuple(a[-1] for a in loop.exogenous(np.array([n_steps * dt]))), last_noise)
+    exo_end = tuple(a[-1] for a in loop.exogenous(np.array([n_steps * dt])))
+    d_end = None
+    if line is not None:
+        line.push(n_steps, loop.error(X, exo_end))
+        if held is not None:
+            held.push(n_steps, last_noise)
+        d_end = delayed_at(np.asarray(delay.evaluate(n_steps * dt)), n_steps * dt)
+    _, out = rhs(X, exo_end, last_noise, d_end)
     record(n_rec - 1, X, out, n_steps * dt)
     wall = _time.perf_counter() - start
     return Trajectory(

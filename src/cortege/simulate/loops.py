@@ -84,11 +84,22 @@ class TrackingLoop:
     def exogenous(self, times: np.ndarray) -> tuple[np.ndarray, ...]:
         return self.reference.evaluate(times)
 
-    def rhs(self, X: np.ndarray, exo: tuple[np.ndarray, ...], noise=None):
+    delay_mask = None  # a tracking loop delays every robot when the simulator is given a delay
+
+    def error(self, X: np.ndarray, exo: tuple[np.ndarray, ...]) -> np.ndarray:
+        """The tracking error (2.2) of every robot, shape (batch, robot, 4)."""
+        ref_pos, ref_vel, _ = exo
+        return np.concatenate((X[..., :2] - ref_pos, planar_velocity(X) - ref_vel), axis=-1)
+
+    def rhs(self, X: np.ndarray, exo: tuple[np.ndarray, ...], noise=None, delayed=None):
         ref_pos, ref_vel, ref_acc = exo
         vel = planar_velocity(X)
         e = np.concatenate((X[..., :2] - ref_pos, vel - ref_vel), axis=-1)
-        u_fb = feedback(self.K, e if noise is None else e + noise)  # (2.20): u = K(e + δ) + a_r
+        if delayed is not None:
+            measured = delayed  # (4.10): the law sees e(t − τ(t)) (+ the noise held then)
+        else:
+            measured = e if noise is None else e + noise  # (2.20): u = K(e + δ) + a_r
+        u_fb = feedback(self.K, measured)
         dX, u, inputs, counts = realise(X, vel, u_fb + ref_acc, self.v_min, self.saturation)
         return dX, {"e": e, "u": u, "u_fb": u_fb, "inputs": inputs, "counts": counts}
 
@@ -105,7 +116,7 @@ class OpenLoop:
     def exogenous(self, times: np.ndarray) -> tuple[np.ndarray, ...]:
         return (np.zeros(np.shape(times)),)
 
-    def rhs(self, X: np.ndarray, exo, noise=None):
+    def rhs(self, X: np.ndarray, exo, noise=None, delayed=None):
         v = X[..., 3]
         th = X[..., 2]
         one = np.ones_like(v)
@@ -138,6 +149,8 @@ class PlatoonLoop:
     layer: np.ndarray
     v_min: float = DEFAULT_V_MIN
     saturation: Saturation = field(default_factory=Saturation)
+    #: which robots measure late when the simulator is given a delay (4.10); default: the followers
+    delay_mask: np.ndarray | None = None
 
     output_sizes = {"e": 4, "u": 2, "u_fb": 2, "u_robust": 2, "inputs": 2}
     varying = ("u",)
@@ -159,6 +172,10 @@ class PlatoonLoop:
         for name, arr in (("K", K), ("BtP", BtP), ("rho", rho), ("layer", layer)):
             if not np.all(np.isfinite(arr)):
                 raise ValueError(f"platoon `{name}` must be finite.")
+        mask = np.arange(n) > 0 if self.delay_mask is None else np.asarray(self.delay_mask, dtype=bool)
+        if mask.shape != (n,):
+            raise ValueError(f"delay_mask must have one entry per robot ({n}); got shape {mask.shape}.")
+        object.__setattr__(self, "delay_mask", mask)
         object.__setattr__(self, "K", K)
         object.__setattr__(self, "BtP", BtP)
         object.__setattr__(self, "rho", rho)
@@ -176,11 +193,17 @@ class PlatoonLoop:
         foll = np.concatenate((p[..., 1:, :] - p[..., :-1, :] - d, vel[..., 1:, :] - vel[..., :-1, :]), axis=-1)
         return np.concatenate((lead, foll), axis=-2)
 
-    def rhs(self, X: np.ndarray, exo: tuple[np.ndarray, ...], noise=None):
+    def error(self, X: np.ndarray, exo: tuple[np.ndarray, ...]) -> np.ndarray:
+        ref_pos, ref_vel, _, d = exo
+        return self.errors(X, planar_velocity(X), ref_pos, ref_vel, d)
+
+    def rhs(self, X: np.ndarray, exo: tuple[np.ndarray, ...], noise=None, delayed=None):
         ref_pos, ref_vel, ref_acc, d = exo
         vel = planar_velocity(X)
         e = self.errors(X, vel, ref_pos, ref_vel, d)
         measured = e if noise is None else e + noise  # (3.17): the law sees ẽ = e + δ
+        if delayed is not None:  # (4.10): the delayed robots see ẽ(t − τ(t))
+            measured = np.where(self.delay_mask[:, None], delayed, measured)
         u_fb = feedback(self.K, measured)
         u_rob, outside = robust_term(feedback(self.BtP, measured), self.rho, self.layer)
         u = u_fb + u_rob

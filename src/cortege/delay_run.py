@@ -1,0 +1,305 @@
+"""A Chapter 4 run: followers measuring late (4.10), offsets that may switch, Theorem 4.1's
+certificate, the envelope and radii it implies, and the delay margins.
+
+The followers use ``uⁱ = Kⁱ eⁱ(t − τ(t))`` (no robust term, as in (4.10)); the leader
+tracks its reference with (2.7), undelayed unless ``delay.robots = "all"``.  ρ along the
+chain: the leader's input bound (its reference acceleration plus its certified feedback),
+then ``ρᵢ₊₁ = ‖K‖₂·sup‖eⁱ‖`` from follower i's certified envelope (its input is K eⁱ(t − τ)).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from . import __version__, plots
+from .bounds import feedback_gain_bound
+from .delay import check_bounds
+from .delay_margin import exact_constant_delay_margin
+from .design import TrackingCertificate
+from .design.delay import DelayCertificate, DelaySpec, design_delay, max_delay_bound
+from .dwell import DwellConstants, constants, initial_functional, level_envelope
+from .formation import ConstantOffsets, TransitionOffsets
+from .references import Ramp
+from .platoon_run import initial_errors
+from .results import to_dataset, tracking_metrics, write_dataset, write_json
+from .scenario import Scenario
+from .simulate import PlatoonLoop, Trajectory, simulate
+from .switching import SwitchedOffsets, check_schedule
+
+
+def pieces(offsets, n_followers: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """(switch times, ε per piece and follower (pieces, n), λ) of Assumption 3.1 for the offsets."""
+    if isinstance(offsets, SwitchedOffsets):
+        gaps = offsets.knots - offsets.targets[np.asarray(offsets.order)]  # (pieces, n, 2)
+        return offsets.times, offsets.rate * np.linalg.norm(gaps, axis=-1), offsets.rate
+    if isinstance(offsets, TransitionOffsets):
+        gap = np.linalg.norm(offsets.start - offsets.end, axis=-1)
+        return np.zeros(0), (offsets.rate * gap)[None], offsets.rate
+    if isinstance(offsets, ConstantOffsets):
+        return np.zeros(0), np.zeros((1, n_followers)), 1.0
+    raise ValueError(f"offsets of type {type(offsets).__name__} have no known (ε, λ); use constant, "
+                     "transition or switching offsets with a delay.")
+
+
+@dataclass(frozen=True)
+class DelayRunResult:
+    scenario: Scenario
+    leader: TrackingCertificate
+    follower: TrackingCertificate
+    certificate: DelayCertificate
+    rho: np.ndarray  # (n,), ρ of each follower (0 for the leader)
+    constants: tuple[DwellConstants, ...]  # corrected σ, per follower
+    envelope: np.ndarray  # (T, n) certified bound on ‖eⁱ(t)‖ (leader: its own)
+    trajectory: Trajectory = field(repr=False)
+    dataset: xr.Dataset = field(repr=False)
+    metrics: dict = field(default_factory=dict)
+    checks: dict = field(default_factory=dict)
+    margins: dict = field(default_factory=dict)
+    switching: dict | None = None
+    timings: dict = field(default_factory=dict)
+
+    def radii(self) -> list[float]:
+        """Theorem 4.1's radius (4.14) of every follower with its ρ."""
+        c = self.certificate
+        lam = float(np.linalg.eigvalsh(c.P)[0])
+        return [math.sqrt(r**2 / (c.spec.xi * c.varsigma * lam)) for r in self.rho[1:]]
+
+    def summary(self) -> dict:
+        s = self.scenario
+        return {
+            "cortege_version": __version__,
+            "scenario": s.name,
+            "thesis": s.thesis,
+            "description": s.description,
+            "leader_certificate": self.leader.to_dict(),
+            "follower_gain_certificate": self.follower.to_dict(),
+            "delay": {"model": s.delay.build().to_dict(), "robots": s.delay.robots},
+            "theorem_4_1": self.certificate.to_dict(),
+            "rho": self.rho.tolist(),
+            "radius_4_14": self.radii(),
+            "dwell_constants_corrected": [c.to_dict() for c in self.constants],
+            "switching": self.switching,
+            "margins": self.margins,
+            "bound_check": self.checks,
+            "measured": self.metrics,
+            "simulation": {"dt": s.simulation.dt, "t_final": s.simulation.t_final, "steps": self.trajectory.n_steps,
+                           "batch": self.trajectory.batch, "robots": self.trajectory.n_robots},
+            "timings_s": self.timings,
+        }
+
+
+def _leader_rho(scenario: Scenario, leader: TrackingCertificate, e0: np.ndarray) -> float:
+    acc = scenario.build_reference().acceleration_bound()
+    if acc is None:
+        raise ValueError("the leader's reference has no known acceleration bound; ρ cannot be computed")
+    if not leader.certified:
+        raise ValueError("the leader's gain is not certified, so no bound on its acceleration (ρ) exists")
+    return acc + feedback_gain_bound(leader.K, leader.P) * math.sqrt(float(leader.lyapunov_level(e0)))
+
+
+def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
+    from .pipeline import certificate_for
+
+    if scenario.followers.robust_term:
+        raise ValueError("Theorem 4.1 is for uⁱ = Kⁱeⁱ(t − τ(t)) without the robust term; "
+                         "set followers.robust_term = false")
+    if scenario.delay.robots == "all":
+        raise ValueError("delay.robots = \"all\" is not certified by Theorem 4.1 here (its leader has a reference, "
+                         "not a predecessor); use \"followers\"")
+    t0 = time.perf_counter()
+    delay = scenario.delay.build()
+    check_bounds(delay, "delay")
+    leader = certificate_for(scenario.design)
+    follower = certificate_for(scenario.followers.as_design())
+    K = follower.K
+    n = scenario.n_robots
+    x0 = scenario.initial_states()
+    e0 = initial_errors(scenario, x0[0])
+    rho1 = _leader_rho(scenario, leader, e0[0])
+    d = scenario.delay
+    cert = design_delay(K, DelaySpec(d.alpha, d.xi, delay.h, delay.b, rho1), tightest=d.tightest)
+    t1 = time.perf_counter()
+    if not cert.certified:
+        raise ValueError(f"Theorem 4.1 did not certify the followers' gain ({cert.status}); lower h, b or α")
+
+    sim = scenario.simulation
+    t_grid = np.arange(sim.n_records) * (sim.record_interval or sim.dt)
+    offsets = scenario.build_offsets()
+    switch_times, eps, lam = pieces(offsets, n - 1)
+    lam_min = float(np.linalg.eigvalsh(cert.P)[0])
+    K_norm = float(np.linalg.norm(K, 2))
+    rho = np.zeros(n)
+    env = np.zeros((t_grid.size, n))
+    lead_level = float(leader.lyapunov_level(e0[0]))
+    env[:, 0] = np.sqrt(lead_level / float(np.linalg.eigvalsh(leader.P)[0])) * np.exp(-0.5 * leader.spec.alpha * t_grid)
+    consts = []
+    r = rho1
+    for i in range(1, n):
+        rho[i] = r
+        c = constants(cert.P, cert.varsigma1, cert.delta1, cert.delta2, h=delay.h, alpha=d.alpha, xi=d.xi, rho=r,
+                      epsilon=float(eps[:, i - 1].max()), lam=max(lam, d.xi))
+        consts.append(c)
+        V0 = initial_functional(e0[i], cert, float(delay.evaluate(0.0)))
+        W = level_envelope(t_grid, V0, c, switch_times, eps[:, i - 1])
+        env[:, i] = np.sqrt(W / lam_min)
+        r = K_norm * float(env[:, i].max())  # the next follower's ρ: sup‖u_i‖ = sup‖K eⁱ(t − τ)‖
+
+    loop = PlatoonLoop(
+        reference=scenario.build_reference(), offsets=offsets, K=np.stack([leader.K] + [K] * (n - 1)),
+        BtP=np.zeros((n, 2, 4)), rho=np.zeros(n), layer=np.ones(n), v_min=sim.v_min,
+        saturation=scenario.saturation.build(), delay_mask=np.arange(n) > 0,
+    )
+    traj = simulate(loop, x0, dt=sim.dt, t_final=sim.t_final, record_interval=sim.record_interval,
+                    divergence_bound=sim.divergence_bound, noise=scenario.noise_stream(), delay=delay)
+    t2 = time.perf_counter()
+    ref_pos, _, _ = scenario.build_reference().evaluate(traj.time)
+    ds = to_dataset(traj, ref_pos, attrs={"scenario": scenario.name, "thesis": scenario.thesis})
+    dd, _ = offsets.evaluate(traj.time)
+    dd = np.concatenate((np.zeros((traj.time.size, 1, 2)), dd), axis=1)
+    for k, axis in enumerate("xy"):
+        ds[f"d{axis}"] = (("time", "robot"), dd[..., k], {"long_name": f"desired offset d_{axis}", "units": "m"})
+    ds["tau"] = (("time",), np.asarray(delay.evaluate(traj.time)), {"long_name": "measurement delay τ(t)", "units": "s"})
+    metrics = tracking_metrics(ds, sim.steady_state_fraction)
+    checks = _checks(ds, env, rho, traj, sim.steady_state_fraction, cert)
+    result_switching = None
+    if isinstance(offsets, SwitchedOffsets):
+        result_switching = _switching(scenario, offsets, consts, ds, sim.steady_state_fraction)
+    margin = {}
+    t3 = time.perf_counter()
+    if margins:
+        exact = exact_constant_delay_margin(K)
+        margin = exact.to_dict() | {"lmi_h_max": max_delay_bound(K, d.alpha, d.xi, delay.b), "for_b": delay.b}
+    t4 = time.perf_counter()
+    timings = {"design": t1 - t0, "lmi_solve": cert.solve_time, "simulate": t2 - t1, "analyse": t3 - t2,
+               "margins": t4 - t3}
+    return DelayRunResult(scenario, leader, follower, cert, rho, tuple(consts), env, traj, ds, metrics, checks,
+                          margin, result_switching, timings)
+
+
+def _checks(ds, env, rho, traj, fraction, cert) -> dict:
+    e = ds["e_norm"].values  # (T, batch, n)
+    t = ds["time"].values
+    window = t >= t[-1] * (1 - fraction)
+    floor = 1e-9  # round-off allowance [m]: a robot that starts on its target has a zero envelope
+    envb = env[:, None, :]
+    ratio = np.max(np.where(envb > floor, e / np.maximum(envb, floor), 0.0), axis=(0, 1))
+    inside = np.all(e <= envb * (1 + 1e-9) + floor, axis=(0, 1))
+    lam = float(np.linalg.eigvalsh(cert.P)[0])
+    robots = []
+    for i in range(e.shape[2]):
+        row = {"robot": i + 1, "max_error_to_envelope_ratio": float(ratio[i]),
+               "envelope_respected": bool(inside[i]),
+               "steady_state_error": float(e[window, :, i].max())}
+        if i > 0:
+            row["rho"] = float(rho[i])
+            row["radius_4_14"] = math.sqrt(rho[i] ** 2 / (cert.spec.xi * cert.varsigma * lam))
+        robots.append(row)
+    return {"robots": robots, "all_envelopes_respected": all(r["envelope_respected"] for r in robots),
+            "saturation_active": any(int(c.sum()) > 0 for c in traj.counts.values()),
+            "min_speed": float(ds["v"].min())}
+
+
+def _switching(scenario, offsets: SwitchedOffsets, consts, ds, fraction) -> dict:
+    f = scenario.formation
+    sched = check_schedule(offsets.times, dwell=f.dwell, average_dwell=f.average_dwell, chatter=f.chatter)
+    gaps = np.diff(np.concatenate(([0.0], offsets.times)))
+    dwell = float(gaps.min()) if gaps.size else math.inf
+    out = {"schedule": sched, "epsilon": offsets.epsilon, "lambda": offsets.rate, "followers": []}
+    e = ds["e_norm"].values
+    t = ds["time"].values
+    after = t >= (offsets.times[0] if offsets.times.size else 0.0)
+    for i, c in enumerate(consts, start=1):
+        at = np.searchsorted(t, offsets.times)  # first recorded sample at or after each switch
+        at = at[at < t.size]
+        row = {"robot": i + 1, "simulated_max_error_after_first_switch": float(e[after, :, i].max()),
+               "simulated_max_error_at_switch_instants": float(e[at, :, i].max()) if at.size else None}
+        if math.isfinite(dwell):
+            row["dwell_time"] = dwell
+            row["radius_4_29"] = c.dwell_radius(dwell)
+        if f.average_dwell is not None:
+            row["radius_4_34"] = c.average_dwell_radius(f.average_dwell, f.chatter)
+        out["followers"].append(row)
+    return out
+
+
+def write_delay_figures(result: DelayRunResult, out: Path, label: str = "") -> dict[str, Path]:
+    ds = result.dataset
+    tag = f"{label}: " if label else ""
+    radii = np.array([0.0] + result.radii())
+    figs = {
+        "relative_x": plots.relative_position(ds, "x", f"{tag}relative position along x"),
+        "relative_y": plots.relative_position(ds, "y", f"{tag}relative position along y"),
+        "formation": plots.formation_motion(ds, f"{tag}planar motion"),
+        "error_envelope": plots.error_against_envelope(ds, result.envelope, radii,
+                                                       f"{tag}‖eⁱ(t)‖ against Theorem 4.1's envelope and radius"),
+    }
+    return {name: plots.save_figure(fig, out / f"{name}.png") for name, fig in figs.items()}
+
+
+def write_delay_run(result: DelayRunResult, out: str | Path, figures: bool = True) -> list[Path]:
+    out = Path(out)
+    written = [write_dataset(out / "run.nc", result.dataset)]
+    if figures:
+        written += list(write_delay_figures(result, out).values())
+    written.append(write_json(out / "summary.json", result.summary()))
+    return written
+
+
+def simulated_growth(scenario: Scenario, delays, *, t_final: float | None = None, e0_scale: float = 1e-3) -> np.ndarray:
+    """Does the follower's error grow under each delay model?  One batched simulation.
+
+    A two-robot platoon (the scenario's gains, a leader moving straight at the reference's
+    initial velocity, constant offsets at the final formation), the follower starting
+    ``e0_scale`` m off its offset; batch member j uses ``delays[j]``.  Returns, per member, the ratio of the largest ‖e‖ over the last
+    third of the run to that over the middle third: above 1 the error grows.
+    """
+    from .delay import DelayBatch
+    from .pipeline import certificate_for
+
+    leader = certificate_for(scenario.design)
+    K = certificate_for(scenario.followers.as_design()).K
+    offsets = ConstantOffsets(scenario.build_offsets().final()[:1])
+    batch = DelayBatch(tuple(delays))
+    pos0, vel0, _ = scenario.build_reference().evaluate(0.0)
+    ref = Ramp(vel0, start=pos0)  # a straight leader: no forced response, so a stable loop decays to 0
+    heading, speed = math.atan2(vel0[1], vel0[0]), float(np.hypot(*vel0))
+    lead = np.array([pos0[0], pos0[1], heading, speed])
+    foll = lead.copy()
+    foll[:2] += offsets.offsets[0] + e0_scale
+    x0 = np.broadcast_to(np.stack((lead, foll)), (len(batch.models), 2, 4)).copy()
+    loop = PlatoonLoop(reference=ref, offsets=offsets, K=np.stack((leader.K, K)), BtP=np.zeros((2, 2, 4)),
+                       rho=np.zeros(2), layer=np.ones(2), v_min=scenario.simulation.v_min, delay_mask=np.array([False, True]))
+    dt = scenario.simulation.dt
+    t_final = t_final or 30.0
+    traj = simulate(loop, x0, dt=dt, t_final=t_final, record_interval=10 * dt, delay=batch, divergence_bound=1e12)
+    e = np.linalg.norm(traj.outputs["e"][:, :, 1], axis=-1)  # (T, batch)
+    n = e.shape[0]
+    return e[2 * n // 3:].max(axis=0) / np.maximum(e[n // 3: 2 * n // 3].max(axis=0), 1e-300)
+
+
+def simulated_margin(scenario: Scenario, family, lo: float, hi: float, *, points: int = 21, rounds: int = 2,
+                     t_final: float | None = None) -> dict:
+    """The smallest parameter c in [lo, hi] at which ``family(c)`` (a delay model) makes the
+    simulated error grow, refined over ``rounds`` grids of ``points`` members each."""
+    grid_lo, grid_hi = lo, hi
+    history = []
+    found = None
+    for _ in range(rounds):
+        cs = np.linspace(grid_lo, grid_hi, points)
+        growth = simulated_growth(scenario, [family(float(c)) for c in cs], t_final=t_final)
+        history.append({"c": cs.tolist(), "growth": growth.tolist()})
+        grows = np.flatnonzero(growth > 1.0)
+        if grows.size == 0:
+            return {"smallest_growing": None, "largest_decaying": float(cs[-1]), "scans": history}
+        j = int(grows[0])
+        if j == 0:
+            return {"smallest_growing": float(cs[0]), "largest_decaying": None, "scans": history}
+        found = (float(cs[j - 1]), float(cs[j]))
+        grid_lo, grid_hi = found
+    return {"largest_decaying": found[0], "smallest_growing": found[1], "scans": history}
