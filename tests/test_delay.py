@@ -157,3 +157,18 @@ def test_simulation_decays_just_below_the_margin_and_grows_just_above():
     growth = simulated_growth(load_example_scenario("4.1"), [ConstantDelay(0.97 * tau), ConstantDelay(1.03 * tau)],
                               t_final=40.0)
     assert growth[0] < 1.0 < growth[1]
+
+
+def test_delay_and_noise_together_read_the_noise_held_at_the_delayed_time():
+    from cortege.noise import NoiseStream, UniformNoise
+
+    delta = np.array([1e-3, -2e-3, 0.0, 0.0])
+    noise = NoiseStream(UniformNoise(delta, delta), np.random.default_rng(0), (1, 1))
+    ref = Ramp(velocity=(0.4, 0.3))
+    x0 = state_from_planar(np.zeros(2), np.array([0.4, 0.3]))[None, None]
+    traj = simulate(TrackingLoop(ref, K), x0, dt=0.01, t_final=30.0, record_interval=1.0,
+                    noise=noise, delay=ConstantDelay(0.2))
+    # constant δ measured late is still constant δ: the robot settles at −(A+BK)⁻¹BKδ
+    from cortege.design.noise import steady_offset
+
+    np.testing.assert_allclose(traj.outputs["e"][-1, 0, 0], steady_offset(K, delta), atol=1e-9)
