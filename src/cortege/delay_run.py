@@ -103,6 +103,16 @@ def _leader_rho(scenario: Scenario, leader: TrackingCertificate, e0: np.ndarray)
     return acc + feedback_gain_bound(leader.K, leader.P) * math.sqrt(float(leader.lyapunov_level(e0)))
 
 
+def delayed_loop(scenario: Scenario, K_leader: np.ndarray, K: np.ndarray, offsets=None) -> PlatoonLoop:
+    """The closed loop (4.10): followers apply K to their delayed error, no robust term."""
+    n = scenario.n_robots
+    return PlatoonLoop(
+        reference=scenario.build_reference(), offsets=offsets or scenario.build_offsets(),
+        K=np.stack([K_leader] + [K] * (n - 1)), BtP=np.zeros((n, 2, 4)), rho=np.zeros(n), layer=np.ones(n),
+        v_min=scenario.simulation.v_min, saturation=scenario.saturation.build(), delay_mask=np.arange(n) > 0,
+    )
+
+
 def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
     from .pipeline import certificate_for
 
@@ -150,11 +160,7 @@ def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
         env[:, i] = np.sqrt(W / lam_min)
         r = K_norm * float(env[:, i].max())  # the next follower's ρ: sup‖u_i‖ = sup‖K eⁱ(t − τ)‖
 
-    loop = PlatoonLoop(
-        reference=scenario.build_reference(), offsets=offsets, K=np.stack([leader.K] + [K] * (n - 1)),
-        BtP=np.zeros((n, 2, 4)), rho=np.zeros(n), layer=np.ones(n), v_min=sim.v_min,
-        saturation=scenario.saturation.build(), delay_mask=np.arange(n) > 0,
-    )
+    loop = delayed_loop(scenario, leader.K, K, offsets)
     traj = simulate(loop, x0, dt=sim.dt, t_final=sim.t_final, record_interval=sim.record_interval,
                     divergence_bound=sim.divergence_bound, noise=scenario.noise_stream(), delay=delay)
     t2 = time.perf_counter()

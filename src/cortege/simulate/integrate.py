@@ -91,6 +91,7 @@ def simulate(
     block: int = 256,
     noise=None,
     delay=None,
+    engine: str = "auto",
 ) -> Trajectory:
     """Integrate ``loop`` from ``x0`` over ``[0, t_final]`` with RK4 step ``dt``.
 
@@ -114,6 +115,9 @@ def simulate(
         (batch,), bound ``h``), optional
         The robots in ``loop.delay_mask`` use their measured error at ``t − τ(t)`` (4.10),
         read from a :class:`~.history.DelayLine` (memory ∝ h/dt).
+    engine : ``"numpy"`` (the reference), ``"numba"`` (the fused kernel of :mod:`.kernel`;
+        needs the ``fast`` extra), or ``"auto"`` (numba when installed and the loop is
+        supported).  Both give the same result to round-off.
     """
     x0 = np.asarray(x0, dtype=float)
     if x0.ndim != 3 or x0.shape[-1] != 4:
@@ -129,6 +133,16 @@ def simulate(
             f"`t_final` = {t_final!r} must be a whole multiple of `record_interval` = {record_interval!r}."
         )
     n_rec = n_steps // record_every + 1
+
+    if engine not in ("auto", "numpy", "numba"):
+        raise ValueError(f"`engine` must be 'auto', 'numpy' or 'numba'; got {engine!r}.")
+    from . import kernel
+
+    if engine == "numba" and not kernel.supports(loop):
+        raise ValueError("the numba engine needs numba installed (pip install 'cortege[fast]') and a tracking or "
+                         "platoon loop; use engine='numpy'.")
+    if engine != "numpy" and kernel.supports(loop):
+        return _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay)
 
     batch, robots = x0.shape[:2]
     state_rec = np.empty((n_rec,) + x0.shape)
@@ -222,5 +236,118 @@ def simulate(
         dt=dt,
         n_steps=n_steps,
         record_every=record_every,
+        wall_time=wall,
+    )
+
+
+def _diverged(t: float, what: str) -> SimulationDiverged:
+    return SimulationDiverged(
+        f"simulation diverged at t = {t:g} s ({what}); check the gain's certificate, "
+        "reduce dt, or raise `divergence_bound` if the motion is meant to be this large."
+    )
+
+
+def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay) -> Trajectory:
+    """:func:`simulate` through the fused numba kernel (same inputs, same Trajectory)."""
+    from . import kernel
+    from .loops import PlatoonLoop
+
+    platoon = isinstance(loop, PlatoonLoop)
+    batch, n = x0.shape[:2]
+    n_rec = n_steps // record_every + 1
+    K = np.ascontiguousarray(np.broadcast_to(loop.K, (n, 2, 4)), dtype=float)
+    if platoon:
+        pred = np.arange(n) - 1
+        BtP, rho, layer = loop.BtP, loop.rho, loop.layer
+        dmask = np.asarray(loop.delay_mask, dtype=bool)
+    else:
+        pred = np.full(n, -1)
+        BtP, rho, layer = np.zeros((n, 2, 4)), np.zeros(n), np.ones(n)
+        dmask = np.ones(n, dtype=bool)
+    sat = loop.saturation
+    lim = [float(x) if x is not None else 0.0 for x in (sat.u_max, sat.a_max, sat.omega_max)]
+    names = list(loop.output_sizes)
+    state_rec = np.empty((n_rec, batch, n, 4))
+    rec_out = np.empty((n_rec, batch, n, 12))
+    counts = np.zeros((4, batch, n), dtype=np.int64)
+    variation = np.zeros((batch, n))
+    prev_u = np.zeros((batch, n, 2))
+    has_prev = np.zeros(1, dtype=np.bool_)
+    status = np.zeros(2, dtype=np.int64)
+    use_delay = delay is not None
+    X = np.ascontiguousarray(x0, dtype=float).copy()
+    if use_delay:
+        exo0 = tuple(a[0] for a in loop.exogenous(np.array([0.0])))
+        first = loop.error(X, exo0)
+        dsize = int(math.ceil(float(delay.h) / dt)) + 6
+        dbuf = np.empty((dsize, batch, n, 4))
+        dinit = first.copy()
+        nbuf = np.zeros((dsize, batch, n, 4))
+    else:
+        dsize, dbuf, dinit, nbuf = 1, np.zeros((1, 1, 1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 1, 1, 1))
+    dcount = np.zeros(1, dtype=np.int64)
+    if noise is not None:
+        block = max(1, min(block, (1 << 22) // max(1, batch * n * 4)))
+
+    from ..formation import ConstantOffsets
+
+    constant_d = not platoon or isinstance(loop.offsets, ConstantOffsets)
+    if constant_d:  # one row, whatever the block length (memory and time ∝ robots, not robots × steps)
+        d_const = np.zeros((1, n, 2))
+        if platoon:
+            d_const[0, 1:] = loop.offsets.offsets
+
+    def exo_arrays(times):
+        if constant_d:
+            pos, vel, acc = loop.reference.evaluate(times)
+            return np.ascontiguousarray(np.concatenate([pos, vel, acc], axis=-1)), d_const
+        exo = loop.exogenous(times)
+        ref = np.concatenate([exo[0], exo[1], exo[2]], axis=-1)  # (T, 6)
+        d = np.concatenate((np.zeros((times.size, 1, 2)), exo[3]), axis=1)
+        return np.ascontiguousarray(ref), np.ascontiguousarray(d)
+
+    def tau_arrays(times):
+        if not use_delay:
+            return np.zeros((times.size, batch))
+        tau = np.asarray(delay.evaluate(times), dtype=float)
+        return np.ascontiguousarray(np.broadcast_to(tau.reshape(times.size, -1), (times.size, batch)))
+
+    start = _time.perf_counter()
+    empty_noise = np.zeros((1, batch, n, 4))
+    for k0 in range(0, n_steps, block):
+        m = min(block, n_steps - k0)
+        times = (k0 + 0.5 * np.arange(2 * m + 1)) * dt
+        ref, d = exo_arrays(times)
+        delta = np.ascontiguousarray(noise.block(k0, m)) if noise is not None else empty_noise
+        kernel.run_block(X, k0, m, dt, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2], sat.active,
+                         float(loop.v_min), delta, noise is not None, tau_arrays(times), use_delay, dmask, dbuf, dcount,
+                         dsize, dinit, nbuf, record_every, state_rec, rec_out, counts, variation, prev_u, has_prev,
+                         platoon, float(divergence_bound), status, kernel.threads())
+        if status[0] == kernel.DIVERGED:
+            raise _diverged(status[1] * dt, f"non-finite values or a magnitude > {divergence_bound:g}")
+        if status[0] == kernel.DELAY_TOO_FAR:
+            raise ValueError("delay line read further back than its bound h; raise the model's h.")
+    t_end = np.array([n_steps * dt])
+    ref, d = exo_arrays(t_end)
+    last = np.ascontiguousarray(noise.block(n_steps, 1)) if noise is not None else empty_noise
+    rec = np.empty((batch, n, 17))
+    kernel.final_outputs(X, dt, n_steps, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2],
+                         sat.active, float(loop.v_min), last, noise is not None, tau_arrays(t_end), use_delay, dmask,
+                         dbuf, dcount, dsize, dinit, nbuf, rec, kernel.threads())
+    if int(rec[..., 16].astype(np.int64).max()) & 16:
+        raise ValueError("delay line read further back than its bound h; raise the model's h.")
+    state_rec[-1] = X
+    rec_out[-1] = rec[..., 4:16]
+    worst = max(float(np.max(np.abs(X))), float(np.max(np.abs(rec_out[-1]))))
+    if not math.isfinite(worst) or worst > divergence_bound:
+        raise _diverged(n_steps * dt, "non-finite values" if not math.isfinite(worst) else f"a magnitude {worst:.3g}")
+    wall = _time.perf_counter() - start
+    slices = {"e": slice(0, 4), "u": slice(4, 6), "u_fb": slice(6, 8), "u_robust": slice(8, 10), "inputs": slice(10, 12)}
+    outputs = {name: rec_out[..., slices[name]] for name in names}
+    count_names = ["u_max", "a_max", "omega_max"] + (["outside_layer"] if platoon else [])
+    count_dict = {name: counts[f] for f, name in enumerate(count_names)}
+    return Trajectory(
+        time=np.arange(n_rec) * (record_every * dt), state=state_rec, outputs=outputs, counts=count_dict,
+        variation={"u": variation} if platoon else {}, dt=dt, n_steps=n_steps, record_every=record_every,
         wall_time=wall,
     )

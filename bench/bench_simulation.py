@@ -1,0 +1,208 @@
+"""Simulation throughput: cortege's fused kernel, cortege's numpy path and a naive per-robot loop.
+
+Prints robot-steps per second for a closed-loop platoon (RK4, dt = 0.01, the robust law (3.8)
+with its boundary layer, a leader on a straight line, constant column offsets, the robots
+starting in formation) at N robots — so that a 10⁴-robot chain, which is string unstable
+(cortege.string_stability), stays bounded over the benchmark's horizon; the cost per step
+does not depend on the size of the errors — the
+ratios between the engines measured in this same process (machines are shared and noisy:
+compare ratios, not absolute numbers), and the peak memory of each run (tracemalloc: numpy
+arrays, including the recorded samples).  Then the issue-6 targets: delay + noise on,
+a 3-robot 10⁵-step thesis example, a 10⁴-robot 10⁴-step platoon, a 10³-realisation Monte
+Carlo of Example 2.2, and the LMI solve times.
+
+    .venv/bin/python bench/bench_simulation.py [--sizes 10 100 1000 10000] [--budget 1.0] [--quick]
+
+Never run as a timed test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+import tracemalloc
+
+import numpy as np
+
+from cortege.delay import SinusoidalDelay
+from cortege.design import TrackingSpec, certify_gain, design_tracking, gain_from_pair
+from cortege.formation import ConstantOffsets, column, predecessor_offsets
+from cortege.model import B
+from cortege.noise import NoiseStream, UniformNoise
+from cortege.references import Ramp
+from cortege.simulate import PlatoonLoop, kernel, simulate
+
+DT = 0.01
+K = gain_from_pair(-1.6724, -0.7615)
+
+
+def platoon(n: int, delay_mask=None) -> tuple[PlatoonLoop, np.ndarray]:
+    cert = certify_gain(K, TrackingSpec(0.04))
+    BtP = B.T @ cert.P
+    offsets = ConstantOffsets(predecessor_offsets(column(n, 0.5, math.pi)))
+    loop = PlatoonLoop(reference=Ramp((0.4, 0.0)), offsets=offsets, K=np.stack([K] * n),
+                       BtP=np.stack([np.zeros((2, 4))] + [BtP] * (n - 1)), rho=np.array([0.0] + [0.05] * (n - 1)),
+                       layer=np.array([1.0] + [0.05] * (n - 1)), delay_mask=delay_mask)
+    pos = np.vstack((np.zeros(2), np.cumsum(offsets.offsets, axis=0)))
+    x0 = np.column_stack((pos, np.zeros(n), np.full(n, 0.4)))[None]
+    return loop, x0
+
+
+def naive(loop: PlatoonLoop, x0: np.ndarray, steps: int) -> np.ndarray:
+    """A plain Python loop over robots and RK4 stages, scalar math: the baseline a user writes first."""
+    X = [list(r) for r in x0[0]]
+    n = len(X)
+    Kl, BtP, rho, layer = loop.K.tolist(), loop.BtP.tolist(), loop.rho.tolist(), loop.layer.tolist()
+    d = loop.offsets.offsets.tolist()
+
+    def f(S, t):
+        (rx, ry), (rvx, rvy), (rax, ray) = (a.tolist() for a in loop.reference.evaluate(t))
+        out = []
+        for i in range(n):
+            x, y, th, v = S[i]
+            c, s = math.cos(th), math.sin(th)
+            vx, vy = v * c, v * s
+            if i == 0:
+                e = (x - rx, y - ry, vx - rvx, vy - rvy)
+            else:
+                xp, yp, thp, vp = S[i - 1]
+                e = (x - xp - d[i - 1][0], y - yp - d[i - 1][1], vx - vp * math.cos(thp), vy - vp * math.sin(thp))
+            u = [sum(Kl[i][r][j] * e[j] for j in range(4)) for r in range(2)]
+            if i > 0:
+                w = [sum(BtP[i][r][j] * e[j] for j in range(4)) for r in range(2)]
+                coef = -rho[i] / max(math.hypot(*w), layer[i])
+                u = [u[0] + coef * w[0], u[1] + coef * w[1]]
+            else:
+                u = [u[0] + rax, u[1] + ray]
+            a = c * u[0] + s * u[1]
+            om = (c * u[1] - s * u[0]) / max(v, 1e-3)
+            out.append((vx, vy, om, a))
+        return out
+
+    for k in range(steps):
+        t = k * DT
+        k1 = f(X, t)
+        k2 = f([[X[i][c] + 0.5 * DT * k1[i][c] for c in range(4)] for i in range(n)], t + 0.5 * DT)
+        k3 = f([[X[i][c] + 0.5 * DT * k2[i][c] for c in range(4)] for i in range(n)], t + 0.5 * DT)
+        k4 = f([[X[i][c] + DT * k3[i][c] for c in range(4)] for i in range(n)], t + DT)
+        X = [[X[i][c] + DT / 6 * (k1[i][c] + 2 * (k2[i][c] + k3[i][c]) + k4[i][c]) for c in range(4)] for i in range(n)]
+    return np.array(X)[None]
+
+
+def measure(fn, steps_for, budget: float, max_steps: int = 4096):
+    """Steps/s of fn(steps) over about ``budget`` seconds (calls of at most ``max_steps``
+    steps, repeated); also the peak traced memory [MB] of one call."""
+    steps = 8
+    while True:
+        t0 = time.perf_counter()
+        fn(steps)
+        el = time.perf_counter() - t0
+        if el > 0.05 * budget or steps >= max_steps:
+            break
+        steps = min(4 * steps, max_steps)
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    fn(steps)
+    el = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1] / 2**20
+    tracemalloc.stop()
+    done, total = steps, el
+    while total < budget:
+        t0 = time.perf_counter()
+        fn(steps)
+        total += time.perf_counter() - t0
+        done += steps
+    return done / total, peak, done
+
+
+def run(loop, x0, steps, engine, **kw):
+    return simulate(loop, x0, dt=DT, t_final=steps * DT, record_interval=steps * DT, engine=engine, **kw)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000, 10000])
+    ap.add_argument("--budget", type=float, default=1.0, help="seconds per measurement")
+    ap.add_argument("--quick", action="store_true", help="skip the large target runs")
+    args = ap.parse_args()
+    print(f"cortege simulation benchmark — numba kernel available: {kernel.AVAILABLE}, threads: {kernel.threads()}")
+    if kernel.AVAILABLE:
+        lp, x = platoon(3)
+        t0 = time.perf_counter()
+        run(lp, x, 10, "numba")
+        print(f"(compile or load from cache: {time.perf_counter() - t0:.2f} s)")
+    print(f"\n{'N':>6} {'kernel rs/s':>12} {'numpy rs/s':>12} {'naive rs/s':>12} {'kernel/numpy':>13} "
+          f"{'kernel/naive':>13} {'numpy/naive':>12}  peak MB (kernel, numpy)")
+    for n in args.sizes:
+        loop, x0 = platoon(n)
+        rk = measure(lambda s: run(loop, x0, s, "numba"), None, args.budget) if kernel.AVAILABLE else (math.nan, 0, 0)
+        rn = measure(lambda s: run(loop, x0, s, "numpy"), None, args.budget)
+        rv = measure(lambda s: naive(loop, x0, s), None, args.budget) if n <= 1000 else (math.nan, 0, 0)
+        print(f"{n:>6} {rk[0] * n:>12.3e} {rn[0] * n:>12.3e} {rv[0] * n:>12.3e} {rk[0] / rn[0]:>13.1f} "
+              f"{rk[0] / rv[0]:>13.1f} {rn[0] / rv[0]:>12.1f}  ({rk[1]:.1f}, {rn[1]:.1f})")
+    if not kernel.AVAILABLE:
+        return
+    n = 1000
+    loop, x0 = platoon(n, delay_mask=np.arange(n) > 0)
+    off = measure(lambda s: run(loop, x0, s, "numba"), None, args.budget)[0] * n
+    nz = UniformNoise([0, 0, 0, 0], [2e-5, 2e-5, 1e-3, 1e-3])
+    on = measure(lambda s: run(loop, x0, s, "numba", delay=SinusoidalDelay(0.15, 0.1, 2.0),
+                               noise=NoiseStream(nz, np.random.default_rng(0), (1, n))), None, args.budget)[0] * n
+    print(f"\nN = 1000: kernel {off:.3e} robot-steps/s without delay and noise, {on:.3e} with both "
+          f"(ratio {off / on:.2f})")
+    lp, x = platoon(3)
+    t0 = time.perf_counter()
+    tr = run(lp, x, 100_000, "numba")
+    print(f"3 robots, 10⁵ steps (kernel): {time.perf_counter() - t0:.2f} s (simulation {tr.wall_time:.2f} s)")
+    if not args.quick:
+        n = 10_000
+        loop, x0 = platoon(n)
+        tracemalloc.start()
+        t0 = time.perf_counter()
+        tr = simulate(loop, x0, dt=DT, t_final=100.0, record_interval=1.0, engine="numba")
+        el = time.perf_counter() - t0
+        peak = tracemalloc.get_traced_memory()[1] / 2**20
+        tracemalloc.stop()
+        rec = sum(a.nbytes for a in tr.outputs.values()) / 2**20 + tr.state.nbytes / 2**20
+        print(f"10⁴ robots × 10⁴ steps (kernel): {el:.1f} s ({n * 1e4 / el:.3e} robot-steps/s); peak traced "
+              f"{peak:.0f} MB, of which recorded samples {rec:.0f} MB")
+        from cortege.pipeline import run_scenario
+        from cortege.reproduce import load_example_scenario
+
+        sc = load_example_scenario("2.2")
+        for engine in ("numba", "numpy"):
+            import cortege.pipeline as pl
+
+            original = pl.simulate
+            pl.simulate = lambda *a, **k: original(*a, **{**k, "engine": engine})
+            tracemalloc.start()
+            t0 = time.perf_counter()
+            r = run_scenario(sc)
+            el = time.perf_counter() - t0
+            peak = tracemalloc.get_traced_memory()[1] / 2**20
+            tracemalloc.stop()
+            pl.simulate = original
+            print(f"Example 2.2, 1000 noise realisations ({engine}): run {el:.2f} s, simulation "
+                  f"{r.timings['simulate']:.2f} s, peak traced {peak:.0f} MB")
+    print("\nLMI solves (Clarabel), each the median of 5:")
+    from cortege.design.noise import NoiseSpec, design_noise
+
+    cases = {
+        "Theorem 2.1 synthesis": lambda: design_tracking(TrackingSpec(0.04)),
+        "Theorem 2.2 synthesis": lambda: design_tracking(TrackingSpec(0.04, 0.04, 4.0, 0.3)),
+        "Theorem 2.2 certify the thesis K": lambda: certify_gain(gain_from_pair(-0.0007, -0.0469),
+                                                                 TrackingSpec(0.04, 0.04, 4.0, 0.3)),
+        "Theorem 2.3 well-posed (b = 1.55)": lambda: design_noise(NoiseSpec(0.04, 1.55, 8e-10, 2e-6)),
+    }
+    for name, fn in cases.items():
+        times = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+        print(f"  {name}: {np.median(times) * 1e3:.1f} ms")
+
+
+if __name__ == "__main__":
+    main()

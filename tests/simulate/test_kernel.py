@@ -1,0 +1,93 @@
+"""The fused numba kernel against the numpy path (the reference): same results to round-off."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cortege.pipeline import certificate_for
+from cortege.scenario import load_scenario
+from cortege.simulate import TrackingLoop, simulate
+from cortege.simulate import kernel
+
+pytestmark = pytest.mark.skipif(not kernel.AVAILABLE, reason="numba (the 'fast' extra) is not installed")
+
+SCENARIOS = sorted((Path(__file__).parents[2] / "scenarios").glob("*.toml"))
+
+
+def _inputs(sc):
+    """(loop, x0, kwargs) exactly as `cortege run` builds them."""
+    sim = sc.simulation
+    kw = {"dt": sim.dt, "record_interval": sim.record_interval, "divergence_bound": sim.divergence_bound}
+    if sc.delay is not None:
+        from cortege.delay_run import delayed_loop
+
+        loop = delayed_loop(sc, certificate_for(sc.design).K, certificate_for(sc.followers.as_design()).K)
+        kw["delay"] = sc.delay.build()
+    elif sc.followers is not None:
+        from cortege.platoon_run import _certificates, design_for, loop_for
+
+        noise = sc.noise.build() if sc.noise is not None else None
+        leader, _ = _certificates(sc, sc.design, noise)
+        follower, _ = _certificates(sc, sc.followers.as_design(), noise)
+        loop = loop_for(sc, design_for(sc, leader, follower))
+    else:
+        noise = sc.noise.build() if sc.noise is not None else None
+        cert = certificate_for(sc.design, noise)
+        loop = TrackingLoop(sc.build_reference(), cert.K, v_min=sim.v_min, saturation=sc.saturation.build())
+    return loop, kw
+
+
+def _rel(a, b):
+    scale = max(float(np.max(np.abs(b))), 1e-300)
+    return float(np.max(np.abs(a - b))) / scale
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
+def test_kernel_agrees_with_numpy_on_every_shipped_scenario(path):
+    sc = load_scenario(path)
+    # a shortened horizon and batch keep the numpy reference quick; everything else as shipped
+    sim = sc.simulation
+    every = sim.record_interval or sim.dt
+    horizon = every * max(1, int(round(min(sim.t_final, 20.0) / every)))
+    sc = sc.model_copy(update={"simulation": sim.model_copy(update={"t_final": horizon, "batch": min(sim.batch, 8)})})
+    loop, kw = _inputs(sc)
+    x0 = sc.initial_states()
+    runs = [simulate(loop, x0, t_final=horizon, noise=sc.noise_stream(), engine=e, **kw) for e in ("numpy", "numba")]
+    ref, fast = runs
+    assert _rel(fast.state, ref.state) < 1e-12
+    for name in ref.outputs:
+        assert _rel(fast.outputs[name], ref.outputs[name]) < 1e-12, name
+    for name in ref.counts:
+        np.testing.assert_array_equal(fast.counts[name], ref.counts[name])
+    for name in ref.variation:
+        assert _rel(fast.variation[name], ref.variation[name]) < 1e-12
+
+
+def test_kernel_with_saturation_noise_and_delay_together():
+    from cortege.delay import SinusoidalDelay
+    from cortege.control import Saturation
+    from cortege.noise import NoiseStream, UniformNoise
+    from cortege.references import circle
+
+    K = np.hstack((-4.0 * np.eye(2), -3.0 * np.eye(2)))
+    loop = TrackingLoop(circle(2.0, 0.025), K, saturation=Saturation(u_max=0.3, a_max=0.2, omega_max=0.5))
+    x0 = np.tile(np.array([1.5, 0.3, 1.0, 0.0]), (5, 2, 1))  # v = 0 at the start: the v_min floor is exercised
+    noise = lambda: NoiseStream(UniformNoise([-1e-3] * 4, [1e-3] * 4), np.random.default_rng(3), (5, 2))  # noqa: E731
+    runs = [simulate(loop, x0, dt=0.01, t_final=20.0, record_interval=0.1, noise=noise(),
+                     delay=SinusoidalDelay(0.15, 0.1, 2.0), engine=e) for e in ("numpy", "numba")]
+    assert _rel(runs[1].state, runs[0].state) < 1e-12
+    for name in runs[0].counts:
+        np.testing.assert_array_equal(runs[1].counts[name], runs[0].counts[name])
+    assert runs[0].counts["u_max"].sum() > 0 and runs[0].counts["a_max"].sum() > 0
+
+
+def test_kernel_reports_divergence_like_numpy():
+    from cortege.errors import SimulationDiverged
+    from cortege.references import Ramp
+
+    loop = TrackingLoop(Ramp((0.4, 0.4)), np.hstack((1.0 * np.eye(2), 0.5 * np.eye(2))))  # unstable gain
+    x0 = np.array([[[0.1, 0.0, 0.7, 0.5]]])
+    for engine in ("numpy", "numba"):
+        with pytest.raises(SimulationDiverged, match="diverged"):
+            simulate(loop, x0, dt=0.05, t_final=200.0, divergence_bound=1e3, engine=engine)
