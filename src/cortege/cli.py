@@ -478,6 +478,28 @@ def bounds_dwell_cmd(h, rho, epsilon, lam, dwell, average_dwell, chatter, target
                        "which no dwell time reaches")
 
 
+# --------------------------------------------------------------------------- sweep
+@main.command()
+@click.argument("spec", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output folder (default: sweeps/<spec name>). Re-running resumes from it.")
+@click.option("--scheduler", default=None, help="Address of a Dask distributed scheduler (tcp://host:port).")
+@click.option("--workers", type=int, default=None, help="Local worker processes (default: one per core).")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+def sweep(spec: Path, out: Path | None, scheduler: str | None, workers: int | None, no_progress: bool) -> None:
+    """Run a parameter sweep (grid or random) over a scenario; results in OUT/sweep.nc."""
+    from .sweep import load_spec, run_sweep
+
+    sp = load_spec(spec)
+    out = out or Path("sweeps") / spec.stem
+    t0 = time.perf_counter()
+    res = run_sweep(sp, out, spec_dir=spec.parent, scheduler=scheduler, workers=workers, progress=not no_progress)
+    n = int(np.prod([v for v in res.dataset.sizes.values()]))
+    bad = int((res.dataset["status"] != b"ok").sum())
+    click.echo(f"{n} points ({res.computed} computed, {res.reused} reused){f', {bad} invalid or failed' if bad else ''}; "
+               f"wrote {out / 'sweep.nc'} in {time.perf_counter() - t0:.1f} s")
+
+
 # --------------------------------------------------------------------------- reproduce
 @main.command()
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("reproduction"),

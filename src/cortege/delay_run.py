@@ -262,8 +262,10 @@ def simulated_growth(scenario: Scenario, delays, *, t_final: float | None = None
 
     A two-robot platoon (the scenario's gains, a leader moving straight at the reference's
     initial velocity, constant offsets at the final formation), the follower starting
-    ``e0_scale`` m off its offset; batch member j uses ``delays[j]``.  Returns, per member, the ratio of the largest ‖e‖ over the last
-    third of the run to that over the middle third: above 1 the error grows.
+    ``e0_scale`` m off its offset; batch member j uses ``delays[j]``.  Returns, per member,
+    the ratio of the largest ‖e‖ over the last third of the run to that over the first
+    third: above 1 the error grows (a stable loop decays to round-off, so the ratio is then
+    tiny, never ≈ 1 by accident).
     """
     from .delay import DelayBatch
     from .pipeline import certificate_for
@@ -286,7 +288,7 @@ def simulated_growth(scenario: Scenario, delays, *, t_final: float | None = None
     traj = simulate(loop, x0, dt=dt, t_final=t_final, record_interval=10 * dt, delay=batch, divergence_bound=1e12)
     e = np.linalg.norm(traj.outputs["e"][:, :, 1], axis=-1)  # (T, batch)
     n = e.shape[0]
-    return e[2 * n // 3:].max(axis=0) / np.maximum(e[n // 3: 2 * n // 3].max(axis=0), 1e-300)
+    return e[2 * n // 3:].max(axis=0) / np.maximum(e[: n // 3].max(axis=0), 1e-300)
 
 
 def simulated_margin(scenario: Scenario, family, lo: float, hi: float, *, points: int = 21, rounds: int = 2,

@@ -297,3 +297,38 @@ def error_against_envelope(ds: xr.Dataset, envelope: np.ndarray, radii: np.ndarr
     ax.set_ylabel("‖e‖")
     ax.legend(fontsize=7, ncol=2)
     return fig
+
+
+def sweep_map(ds: xr.Dataset, quantity: str | None = None):
+    """A two-parameter sweep: the simulated quantity as a heat map, the certified region
+    outlined (contour of ``certified`` at ½) and hatched."""
+    dims = list(ds["certified"].dims)
+    if len(dims) != 2:
+        raise ValueError("a sweep map needs a two-parameter grid")
+    if quantity is None:
+        quantity = next((q for q in ("simulated_growth", "simulated_error", "bound")
+                         if np.any(np.isfinite(ds[q].values))), "certified")
+    y, x = dims
+    fig, ax = _figure(f"{ds.attrs.get('scenario', '')}: {quantity} over {ds.attrs.get('parameter_' + x, x)} × "
+                      f"{ds.attrs.get('parameter_' + y, y)}")
+    X, Y = np.meshgrid(ds[x].values, ds[y].values)
+    Z = ds[quantity].values
+    from matplotlib.colors import LogNorm
+
+    positive = Z[np.isfinite(Z) & (Z > 0)]
+    norm = LogNorm(vmin=max(positive.min(), 1e-6), vmax=positive.max()) if (
+        quantity == "simulated_growth" and positive.size and positive.max() > 10 * positive.min()) else None
+    mesh = ax.pcolormesh(X, Y, np.where(np.isfinite(Z) & (Z > 0), Z, np.nan) if norm else Z, shading="auto",
+                         cmap="viridis", norm=norm)
+    fig.colorbar(mesh, ax=ax, label=quantity)
+    cert = np.nan_to_num(ds["certified"].values, nan=0.0)
+    if np.any(cert > 0.5) and np.any(cert < 0.5) and min(cert.shape) > 1:
+        ax.contour(X, Y, cert, levels=[0.5], colors="w", linewidths=1.6)
+        ax.contourf(X, Y, cert, levels=[0.5, 1.5], colors="none", hatches=["//"])
+    if quantity == "simulated_growth" and min(Z.shape) > 1 and np.nanmin(Z) < 1 < np.nanmax(Z):
+        ax.contour(X, Y, Z, levels=[1.0], colors="r", linewidths=1.2, linestyles="--")
+    ax.set_xlabel(ds.attrs.get("parameter_" + x, x))
+    ax.set_ylabel(ds.attrs.get("parameter_" + y, y))
+    ax.set_title(ax.get_title() + "\nhatched: certified (Theorem 4.1); red dashed: simulated growth = 1; white: invalid",
+                 fontsize=8)
+    return fig

@@ -230,8 +230,18 @@ def write_json(path: str | Path, obj) -> Path:
     return write_atomic(path, lambda p: p.write_text(text + "\n", encoding="utf-8"))
 
 
-def write_dataset(path: str | Path, ds: xr.Dataset) -> Path:
+def write_dataset(path: str | Path, ds: xr.Dataset, missing: tuple[str, ...] = ()) -> Path:
+    """Write ``ds`` as NetCDF atomically; non-finite values are refused, except NaN in the
+    variables named in ``missing``, where it means "not applicable" (and says so in the
+    variable's attributes)."""
     for name, var in ds.data_vars.items():
-        if var.dtype.kind == "f" and not np.all(np.isfinite(var.values)):
+        if var.dtype.kind != "f":
+            continue
+        values = var.values
+        if name in missing:
+            if np.any(np.isinf(values)):
+                raise ValueError(f"refusing to write infinite values of `{name}` to {path}")
+            var.attrs["missing_value_meaning"] = "NaN: not applicable at this point (see `status`)"
+        elif not np.all(np.isfinite(values)):
             raise ValueError(f"refusing to write non-finite values of `{name}` to {path}")
     return write_atomic(path, lambda p: ds.to_netcdf(p, engine="scipy", format="NETCDF3_64BIT"))

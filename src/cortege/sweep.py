@@ -1,0 +1,367 @@
+"""Parameter sweeps and Monte Carlo over scenario parameters, resumable, local or on Dask.
+
+A sweep spec (TOML) names a base scenario and the parameters to vary, each a dotted path
+into the scenario file (``"delay.mean"``, ``"followers.alpha"``, ``"formation.dwell"``)::
+
+    scenario = "example-4.1"          # a shipped scenario, or a path to a TOML file
+    mode = "grid"                     # grid (every combination) | random (samples points)
+    samples = 20                      # random mode only
+    seed = 0
+    simulate = true                   # false: certificates only
+
+    [parameters]
+    "delay.mean" = { start = 0.1, stop = 0.4, num = 7 }
+    "delay.amplitude" = { values = [0.0, 0.05, 0.1] }
+
+Each point is evaluated by :func:`evaluate_point` — the design the scenario names, its
+certificate (certified or not, and the bound it gives), and unless ``simulate = false``
+the simulation with the measured quantities — and written atomically to
+``OUT/points/<key>.json`` as soon as it finishes.  A re-run skips points whose file exists,
+so an interrupted sweep (Ctrl-C, a lost worker) resumes where it stopped.  When all points
+are done they are collected into ``OUT/sweep.nc`` (an xarray Dataset: one dimension per
+parameter in grid mode, ``sample`` in random mode) and, for two-parameter grids, a heat map
+of the simulated quantity with the certified region outlined (``OUT/sweep.png``).
+
+Engines: ``processes`` (default; a local process pool) or a Dask distributed cluster
+(``scheduler = "tcp://…"`` or ``--scheduler``; the ``distributed`` extra).  Both run the same
+function on the same points, so they give the same Dataset.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import math
+import multiprocessing
+import tomllib
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from .errors import CortegeError, ScenarioError
+from .results import dumps, write_atomic, write_dataset
+
+#: the scalar quantities every point reports (NaN when not applicable)
+QUANTITIES = ("certified", "bound", "simulated_error", "simulated_growth", "max_u_norm", "envelope_respected")
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ParameterSpec(_Model):
+    values: list[float] | None = None
+    start: float | None = None
+    stop: float | None = None
+    num: int | None = Field(default=None, ge=1, le=10_000)
+    low: float | None = None
+    high: float | None = None
+    log: bool = False
+
+    @model_validator(mode="after")
+    def _one_form(self):
+        forms = [self.values is not None, self.start is not None or self.stop is not None or self.num is not None,
+                 self.low is not None or self.high is not None]
+        if sum(forms) != 1:
+            raise ValueError("give `values`, or `start`/`stop`/`num` (a grid), or `low`/`high` (random sampling)")
+        if forms[1] and None in (self.start, self.stop, self.num):
+            raise ValueError("a grid needs all of `start`, `stop` and `num`")
+        if forms[2] and None in (self.low, self.high):
+            raise ValueError("random sampling needs both `low` and `high`")
+        if self.log and any(x is not None and x <= 0 for x in (self.start, self.stop, self.low, self.high)):
+            raise ValueError("`log = true` needs positive bounds")
+        return self
+
+    def grid(self) -> np.ndarray:
+        if self.values is not None:
+            return np.asarray(self.values, dtype=float)
+        if self.start is not None:
+            return (np.geomspace if self.log else np.linspace)(self.start, self.stop, self.num)
+        raise ValueError("a `low`/`high` parameter can only be sampled (mode = \"random\")")
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        if self.low is None:
+            return rng.choice(self.grid(), size=n)
+        if self.log:
+            return np.exp(rng.uniform(math.log(self.low), math.log(self.high), n))
+        return rng.uniform(self.low, self.high, n)
+
+
+class SweepSpec(_Model):
+    scenario: str
+    mode: str = Field(default="grid", pattern="^(grid|random)$")
+    samples: int = Field(default=16, ge=1, le=10**6)
+    seed: int = Field(default=0, ge=0)
+    simulate: bool = True
+    engine: str = Field(default="processes", pattern="^(processes|dask)$")
+    workers: int | None = Field(default=None, ge=1, le=1024)
+    scheduler: str | None = None
+    parameters: dict[str, ParameterSpec] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _grid_size(self):
+        if self.mode == "grid":
+            size = math.prod(p.grid().size for p in self.parameters.values())
+            if size > 10**6:
+                raise ValueError(f"the grid has {size} points; use mode = \"random\" or fewer values")
+        return self
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such sweep spec") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        spec = SweepSpec.model_validate(data)
+    except Exception as exc:  # pydantic ValidationError: first message, with the field
+        errs = getattr(exc, "errors", lambda: [])()
+        if errs:
+            e = errs[0]
+            loc = ".".join(str(x) for x in e["loc"])
+            raise ScenarioError(f"{path}: {loc}: {e['msg'].removeprefix('Value error, ')}") from None
+        raise
+    base = _base_dict(spec.scenario, path.parent)
+    for name in spec.parameters:
+        _set(copy.deepcopy(base), name, 0.0, check=True)
+    return spec
+
+
+def _base_dict(name: str, relative_to: Path | None = None) -> dict:
+    from .reproduce.report import scenario_path
+
+    candidates = [Path(name)]
+    if relative_to is not None:
+        candidates.insert(0, relative_to / name)
+    candidates.append(scenario_path(name.removesuffix(".toml")))
+    for c in candidates:
+        if c.is_file():
+            return tomllib.loads(c.read_text(encoding="utf-8"))
+    raise ScenarioError(f"sweep: scenario {name!r} is neither a file nor a shipped scenario")
+
+
+def _set(data: dict, dotted: str, value: float, check: bool = False) -> dict:
+    keys = dotted.split(".")
+    node = data
+    for k in keys[:-1]:
+        if isinstance(node, list):
+            node = node[int(k)]
+        elif k not in node:
+            if check:
+                raise ScenarioError(f"sweep: parameter {dotted!r}: the scenario has no [{k}] section")
+            node[k] = {}
+            node = node[k]
+        else:
+            node = node[k]
+    last = keys[-1]
+    if isinstance(node, list):
+        node[int(last)] = value
+    else:
+        node[last] = value
+    return data
+
+
+def points(spec: SweepSpec) -> list[dict[str, float]]:
+    """Every point of the sweep, as {parameter: value}, in a fixed order."""
+    names = list(spec.parameters)
+    if spec.mode == "grid":
+        grids = [spec.parameters[n].grid() for n in names]
+        return [dict(zip(names, map(float, combo))) for combo in itertools.product(*grids)]
+    rng = np.random.default_rng(spec.seed)
+    cols = [spec.parameters[n].sample(rng, spec.samples) for n in names]
+    return [dict(zip(names, (float(c[i]) for c in cols))) for i in range(spec.samples)]
+
+
+def point_key(point: dict[str, float]) -> str:
+    text = json.dumps(point, sort_keys=True)
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------- evaluation
+def evaluate_point(base: dict, point: dict[str, float], simulate: bool = True) -> dict:
+    """Design, certify and (optionally) simulate the base scenario at one point.
+
+    Never raises for a bad point: an invalid or infeasible point is a result
+    (``status``) like any other, so a sweep maps the whole region.
+    """
+    from .scenario import parse_scenario
+
+    data = copy.deepcopy(base)
+    for name, value in point.items():
+        _set(data, name, value)
+    data["name"] = data.get("name", "sweep")
+    out = {q: math.nan for q in QUANTITIES} | {"status": "ok", "message": ""}
+    try:
+        sc = parse_scenario(data, "sweep point")
+        if sc.delay is not None:
+            out |= _delay_point(sc, simulate)
+        else:
+            out |= _general_point(sc, simulate)
+    except (CortegeError, ValueError) as exc:
+        out["status"], out["message"] = type(exc).__name__, str(exc).splitlines()[0][:300]
+    return out
+
+
+def _delay_point(sc, simulate: bool) -> dict:
+    from .design.delay import DelaySpec, design_delay
+    from .errors import InfeasibleDesign, SolverFailure
+    from .pipeline import certificate_for
+
+    delay = sc.delay.build()
+    K = certificate_for(sc.followers.as_design()).K
+    res = {}
+    try:
+        rho = sc.build_reference().acceleration_bound() or 0.0
+        cert = design_delay(K, DelaySpec(sc.delay.alpha, sc.delay.xi, max(delay.h, 1e-9), delay.b, rho),
+                            tightest=False, fallback=False)
+        res["certified"] = float(cert.certified)
+        res["bound"] = cert.radius if cert.certified else math.nan
+    except (InfeasibleDesign, SolverFailure):
+        res["certified"] = 0.0
+    if simulate:
+        from .delay_run import simulated_growth
+
+        g = simulated_growth(sc, [delay], t_final=min(sc.simulation.t_final, 40.0))
+        res["simulated_growth"] = float(g[0])
+    return res
+
+
+def _general_point(sc, simulate: bool) -> dict:
+    from .pipeline import run_any
+
+    if not simulate:
+        from .pipeline import certificate_for
+
+        noise = sc.noise.build() if sc.noise is not None else None
+        cert = certificate_for(sc.design, noise)
+        return {"certified": float(cert.certified)}
+    r = run_any(sc)
+    res = {"certified": float(r.certificate.certified), "max_u_norm": float(max(r.metrics["max_u_norm"])),
+           "simulated_error": float(max(r.metrics["steady_state_position_error"]))}
+    mc = getattr(r, "monte_carlo", None)
+    if isinstance(mc, dict) and "bound" in mc:
+        res["bound"] = float(mc["bound"])
+    checks = getattr(r, "checks", None) or getattr(r, "bound_check", None) or {}
+    if "all_envelopes_respected" in checks:
+        res["envelope_respected"] = float(checks["all_envelopes_respected"])
+    elif "envelope_respected" in checks:
+        res["envelope_respected"] = float(checks["envelope_respected"])
+    return res
+
+
+# --------------------------------------------------------------------------- running
+class SweepInterrupted(CortegeError):
+    """Ctrl-C during a sweep: the finished points are on disk; re-running resumes."""
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    dataset: xr.Dataset
+    computed: int
+    reused: int
+    out: Path
+
+
+def _progress(total: int, initial: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="point", disable=not enabled, desc="sweep")
+
+
+def run_sweep(spec: SweepSpec, out: str | Path, *, spec_dir: Path | None = None, scheduler: str | None = None,
+              workers: int | None = None, progress: bool = True) -> SweepResult:
+    """Evaluate every point not already on disk, then collect ``sweep.nc`` (and the heat map)."""
+    out = Path(out)
+    (out / "points").mkdir(parents=True, exist_ok=True)
+    base = _base_dict(spec.scenario, spec_dir)
+    pts = points(spec)
+    todo = [(i, p) for i, p in enumerate(pts) if not (out / "points" / f"{point_key(p)}.json").exists()]
+    scheduler = scheduler or spec.scheduler
+    bar = _progress(len(pts), len(pts) - len(todo), progress)
+
+    def save(p, res):
+        res = {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in res.items()}
+        write_atomic(out / "points" / f"{point_key(p)}.json",
+                     lambda path: path.write_text(dumps({"point": p, "result": res}), encoding="utf-8"))
+        bar.update(1)
+
+    try:
+        if not todo:
+            pass
+        elif scheduler or spec.engine == "dask":
+            from dask.distributed import Client, as_completed as dask_completed
+
+            client = Client(scheduler) if scheduler else Client(processes=True, n_workers=workers or spec.workers)
+            try:
+                futures = {client.submit(evaluate_point, base, p, spec.simulate, pure=False): p for _, p in todo}
+                for fut in dask_completed(futures):
+                    save(futures[fut], fut.result())
+            finally:
+                client.close()
+        else:
+            n = workers or spec.workers or None
+            if n == 1 or len(todo) == 1:
+                for _, p in todo:
+                    save(p, evaluate_point(base, p, spec.simulate))
+            else:
+                # spawn, not fork: forking after numba's thread pool has started can deadlock the child
+                pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"))
+                try:
+                    futures = {pool.submit(evaluate_point, base, p, spec.simulate): p for _, p in todo}
+                    for fut in as_completed(futures):
+                        save(futures[fut], fut.result())
+                except BaseException:  # Ctrl-C included: drop the queue, keep what is saved
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
+                pool.shutdown()
+    except KeyboardInterrupt:
+        done = sum(1 for p in pts if (out / "points" / f"{point_key(p)}.json").exists())
+        raise SweepInterrupted(f"sweep interrupted: {done} of {len(pts)} points saved in {out / 'points'}; "
+                               "run the same command again to resume") from None
+    finally:
+        bar.close()
+    ds = collect(spec, out)
+    write_dataset(out / "sweep.nc", ds, missing=QUANTITIES)
+    if spec.mode == "grid" and len(spec.parameters) == 2:
+        from . import plots
+
+        plots.save_figure(plots.sweep_map(ds), out / "sweep.png")
+    return SweepResult(ds, len(todo), len(pts) - len(todo), out)
+
+
+def collect(spec: SweepSpec, out: Path) -> xr.Dataset:
+    """The finished points as a Dataset (grid: one dimension per parameter; random: ``sample``)."""
+    pts = points(spec)
+    rows = []
+    for p in pts:
+        path = out / "points" / f"{point_key(p)}.json"
+        rows.append(json.loads(path.read_text(encoding="utf-8"))["result"] if path.exists() else None)
+    names = list(spec.parameters)
+    attrs = {"scenario": spec.scenario, "sweep_mode": spec.mode, "simulate": int(spec.simulate)}  # not "mode": scipy's netcdf_file uses it
+    # NetCDF3 (scipy) stores text as fixed-width bytes
+    status = np.array([(r["status"] if r else "missing").encode()[:40] for r in rows], dtype="S40")
+    data = {q: np.array([float(r[q]) if r and r[q] is not None else math.nan for r in rows]) for q in QUANTITIES}
+    if spec.mode == "grid":
+        shape = tuple(spec.parameters[n].grid().size for n in names)
+        coords = {n.replace(".", "_"): spec.parameters[n].grid() for n in names}
+        dims = tuple(coords)
+        ds = xr.Dataset({q: (dims, v.reshape(shape)) for q, v in data.items()}, coords=coords, attrs=attrs)
+        ds["status"] = (dims, status.reshape(shape))
+    else:
+        ds = xr.Dataset({q: (("sample",), v) for q, v in data.items()},
+                        coords={"sample": np.arange(len(pts))}, attrs=attrs)
+        for n in names:
+            ds[n.replace(".", "_")] = (("sample",), np.array([p[n] for p in pts]))
+        ds["status"] = (("sample",), status)
+    for n in names:
+        ds.attrs[f"parameter_{n.replace('.', '_')}"] = n
+    return ds

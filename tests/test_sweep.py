@@ -1,0 +1,96 @@
+"""Sweeps: grid and random points, resumption, the Dask engine, the heat map."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from cortege.errors import ScenarioError
+from cortege.sweep import collect, load_spec, point_key, points, run_sweep
+
+SPEC = """
+scenario = "example-4.1"
+mode = "grid"
+simulate = true
+
+[parameters]
+"delay.mean" = { values = [0.1, 0.45] }
+"delay.amplitude" = { values = [0.0, 0.1] }
+"""
+
+
+def _spec(tmp_path, text=SPEC):
+    path = tmp_path / "spec.toml"
+    path.write_text(text)
+    return load_spec(path), path
+
+
+def test_grid_sweep_maps_certified_and_simulated_regions(tmp_path):
+    spec, _ = _spec(tmp_path)
+    res = run_sweep(spec, tmp_path / "out", workers=1, progress=False)
+    ds = res.dataset
+    assert ds["certified"].dims == ("delay_mean", "delay_amplitude") and res.computed == 4
+    # τ ≤ 0.2 is certified by Theorem 4.1 (h_max ≈ 0.27 at b ≤ 0.2) and decays; τ ≥ 0.45 is neither
+    assert ds["certified"].sel(delay_mean=0.1).values.tolist() == [1.0, 1.0]
+    assert ds["certified"].sel(delay_mean=0.45).values.tolist() == [0.0, 0.0]
+    assert np.all(ds["simulated_growth"].sel(delay_mean=0.1) < 1) and np.all(ds["simulated_growth"].sel(delay_mean=0.45) > 1)
+    assert np.isfinite(ds["bound"].sel(delay_mean=0.1)).all() and np.isnan(ds["bound"].sel(delay_mean=0.45)).all()
+    assert (tmp_path / "out" / "sweep.png").stat().st_size > 10_000
+    assert xr.load_dataset(tmp_path / "out" / "sweep.nc")["certified"].equals(ds["certified"])
+
+
+def test_a_second_run_resumes_instead_of_recomputing(tmp_path):
+    spec, _ = _spec(tmp_path)
+    out = tmp_path / "out"
+    first = run_sweep(spec, out, workers=1, progress=False)
+    # an interrupted sweep: one point lost; its file is the only thing recomputed
+    lost = points(spec)[2]
+    (out / "points" / f"{point_key(lost)}.json").unlink()
+    stamp = {p.name: p.stat().st_mtime_ns for p in (out / "points").iterdir()}
+    second = run_sweep(spec, out, workers=1, progress=False)
+    assert (second.computed, second.reused) == (1, 3)
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "points").iterdir() if p.name in stamp} == stamp
+    assert second.dataset["certified"].equals(first.dataset["certified"])
+    assert np.allclose(second.dataset["simulated_growth"], first.dataset["simulated_growth"])
+
+
+def test_dask_local_cluster_gives_the_same_dataset(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    spec, _ = _spec(tmp_path)
+    local = run_sweep(spec, tmp_path / "local", workers=2, progress=False).dataset
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        remote = run_sweep(spec, tmp_path / "dask", scheduler=cluster.scheduler_address, progress=False).dataset
+    for name in local.data_vars:
+        np.testing.assert_array_equal(np.asarray(local[name]), np.asarray(remote[name]))
+
+
+def test_random_sweep_and_invalid_points(tmp_path):
+    spec, _ = _spec(tmp_path, """
+scenario = "example-4.1"
+mode = "random"
+samples = 3
+seed = 5
+simulate = false
+[parameters]
+"delay.mean" = { low = 0.05, high = 0.3 }
+"delay.amplitude" = { values = [0.0, 0.5] }
+""")
+    ds = run_sweep(spec, tmp_path / "out", workers=1, progress=False).dataset
+    assert ds.sizes["sample"] == 3 and "delay_mean" in ds
+    # amplitude 0.5 > mean makes τ negative: an invalid point is a result, not a crash
+    bad = ds["delay_amplitude"].values == 0.5
+    assert all(s != b"ok" for s in ds["status"].values[bad])
+    assert all(s == b"ok" for s in ds["status"].values[~bad])
+
+
+@pytest.mark.parametrize("text, message", [
+    (SPEC.replace('"delay.mean"', '"dely.mean"'), "the scenario has no \\[dely\\] section"),
+    (SPEC.replace("{ values = [0.1, 0.45] }", "{ start = 0.1 }"), "a grid needs all of"),
+    (SPEC.replace('mode = "grid"', 'mode = "gird"'), "mode"),
+    (SPEC.replace('scenario = "example-4.1"', 'scenario = "nope"'), "neither a file nor a shipped scenario"),
+])
+def test_bad_sweep_specs_are_named(tmp_path, text, message):
+    with pytest.raises(ScenarioError, match=message):
+        _spec(tmp_path, text)
