@@ -94,3 +94,24 @@ simulate = false
 def test_bad_sweep_specs_are_named(tmp_path, text, message):
     with pytest.raises(ScenarioError, match=message):
         _spec(tmp_path, text)
+
+
+def test_ctrl_c_keeps_the_finished_points(tmp_path, monkeypatch):
+    import cortege.sweep as sw
+
+    spec, _ = _spec(tmp_path)
+    real = sw.evaluate_point
+    calls = []
+
+    def interrupted(base, point, simulate=True):
+        calls.append(point)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(base, point, simulate)
+
+    monkeypatch.setattr(sw, "evaluate_point", interrupted)
+    with pytest.raises(sw.SweepInterrupted, match="2 of 4 points saved"):
+        run_sweep(spec, tmp_path / "out", workers=1, progress=False)
+    monkeypatch.setattr(sw, "evaluate_point", real)
+    again = run_sweep(spec, tmp_path / "out", workers=1, progress=False)
+    assert (again.computed, again.reused) == (2, 2)

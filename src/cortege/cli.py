@@ -19,14 +19,24 @@ from . import __version__
 from .errors import CortegeError
 
 EXIT_USER_ERROR = 2
+EXIT_INTERRUPTED = 130
 
 
 class _Group(click.Group):
     """Turns cortege's own errors into one line on stderr."""
 
     def invoke(self, ctx):
+        from .sweep import SweepInterrupted
+
         try:
             return super().invoke(ctx)
+        except SweepInterrupted as exc:
+            click.echo(f"cortege: {exc}", err=True)
+            ctx.exit(EXIT_INTERRUPTED)
+        except KeyboardInterrupt:
+            click.echo("cortege: interrupted; files are written atomically at the end, so nothing half-written "
+                       "was left (a sweep keeps its finished points)", err=True)
+            ctx.exit(EXIT_INTERRUPTED)
         except (CortegeError, ValueError) as exc:
             if os.environ.get("CORTEGE_DEBUG"):
                 raise
@@ -51,8 +61,12 @@ def run(scenario: Path, out: Path | None, no_figures: bool) -> None:
     from .pipeline import run_any, write_any
     from .scenario import load_scenario
 
+    from .simulate.integrate import SHOW_PROGRESS
+
     t0 = time.perf_counter()
     sc = load_scenario(scenario)
+    long_run = sc.simulation.n_steps * sc.simulation.batch * sc.n_robots > 5_000_000
+    SHOW_PROGRESS.set(bool(long_run and sys.stderr.isatty()))
     result = run_any(sc)
     out = out or Path("runs") / sc.name
     write_any(result, out, figures=not no_figures)

@@ -77,15 +77,21 @@ class DelaySpec:
         return dict(self.__dict__)
 
 
-def lmi_matrix(K, P, Q, Z1, Z2, N, delta1, delta2, varsigma1, spec: DelaySpec, xp=np):
-    """𝔼 of (4.12) as a 24×24 block matrix (numpy arrays, or cvxpy expressions with ``xp`` = the builder)."""
-    h, b, a, xi = spec.h, spec.b, spec.alpha, spec.xi
-    g = math.exp(-xi * h)
+def lmi_matrix(K, P, Q, Z1, Z2, N, delta1, delta2, varsigma1, spec: DelaySpec, xp=np, h=None, g=None, hg=None):
+    """𝔼 of (4.12) as a 24×24 block matrix (numpy arrays, or cvxpy expressions with ``xp`` = the builder).
+
+    ``h``, ``g = e^{−ξh}`` and ``hg = h·g`` may be given as cvxpy Parameters (a bisection on h
+    then re-solves one problem); by default they come from ``spec``."""
+    b, a, xi = spec.b, spec.alpha, spec.xi
+    if h is None:
+        h = spec.h
+        g = math.exp(-xi * h)
+        hg = h * g
     BK = B @ K
     N1, N2 = N[:4, :], N[4:, :]
     O = np.zeros
     block = xp.block
-    E = block([[P @ A + A.T @ P + Q + a * P, P @ BK], [BK.T @ P, -(1 - b) * g * Q]])
+    E = block([[P @ A + A.T @ P + Q + a * P, P @ BK], [BK.T @ P, -(1 - b) * (g * Q)]])
     Zd = block([[Z1, O((4, 4))], [O((4, 4)), Z2]])
     Nt = block([[N1 + N1.T, -N1 + N2.T], [-N1.T + N2, -N2 - N2.T]])
     ABK = np.hstack((A, BK))  # [A  BK], 4×8
@@ -93,9 +99,9 @@ def lmi_matrix(K, P, Q, Z1, Z2, N, delta1, delta2, varsigma1, spec: DelaySpec, x
     I2, I4 = np.eye(2), np.eye(4)
     return block([
         [E + h * Zd + Nt, h * (N @ ABK), h * (N @ B), h * N, PB0],
-        [h * (N @ ABK).T, -h * g * Zd, O((8, 2)), O((8, 4)), O((8, 2))],
-        [h * (N @ B).T, O((2, 8)), -h * delta1 * I2, O((2, 4)), O((2, 2))],
-        [h * N.T, O((4, 8)), O((4, 2)), -h * delta2 * I4, O((4, 2))],
+        [h * (N @ ABK).T, -(hg * Zd), O((8, 2)), O((8, 4)), O((8, 2))],
+        [h * (N @ B).T, O((2, 8)), -(h * delta1) * I2, O((2, 4)), O((2, 2))],
+        [h * N.T, O((4, 8)), O((4, 2)), -(h * delta2) * I4, O((4, 2))],
         [PB0.T, O((2, 8)), O((2, 2)), O((2, 4)), -varsigma1 * I2],
     ])
 
@@ -187,8 +193,12 @@ class DelayCertificate:
 
 
 def _build(K, spec: DelaySpec, margin: float, tightest: bool, fixed: dict | None = None,
-           cap: float | None = None):
+           cap: float | None = None, h_parameter: bool = False):
     prob = LMIProblem()
+    hp = gp = hgp = None
+    if h_parameter:  # h, e^{−ξh}, h·e^{−ξh} as Parameters (set them together with set_h)
+        g = math.exp(-spec.xi * spec.h)
+        hp, gp, hgp = prob.parameter("h", spec.h), prob.parameter("g", g), prob.parameter("hg", spec.h * g)
     fixed = fixed or {}
     P = fixed["P"] if "P" in fixed else prob.symmetric("P", 4)
     Q = prob.symmetric("Q", 4)
@@ -198,7 +208,7 @@ def _build(K, spec: DelaySpec, margin: float, tightest: bool, fixed: dict | None
     d1 = fixed["delta1"] if "delta1" in fixed else prob.scalar("delta1")
     d2 = fixed["delta2"] if "delta2" in fixed else prob.scalar("delta2")
     s1 = fixed["varsigma1"] if "varsigma1" in fixed else prob.scalar("varsigma1")
-    E = lmi_matrix(K, P, Q, Z1, Z2, N, d1, d2, s1, spec, xp=prob)
+    E = lmi_matrix(K, P, Q, Z1, Z2, N, d1, d2, s1, spec, xp=prob, h=hp, g=gp, hg=hgp)
     prob.psd(-E - margin * np.eye(24))
     if "P" not in fixed:
         prob.psd(P - np.eye(4))  # normalisation: (4.12) is homogeneous
@@ -207,8 +217,8 @@ def _build(K, spec: DelaySpec, margin: float, tightest: bool, fixed: dict | None
     for name, v in (("delta1", d1), ("delta2", d2), ("varsigma1", s1)):
         if name not in fixed:
             prob.scalar_le(margin, v)
-    if cap is not None:
-        prob.scalar_le(s1 + spec.h * d1, cap)
+    if cap is not None:  # a Parameter: the bisection re-solves one canonicalised problem
+        prob.scalar_le(s1 + spec.h * d1, prob.parameter("cap", cap))
     return prob
 
 
@@ -238,9 +248,11 @@ def design_delay(K: np.ndarray, spec: DelaySpec, *, tightest: bool = True, solve
     # with feasibility problems (robust), keeping the best verified certificate.
     best, lo, hi = cert, 0.0, cert.varsigma1 + spec.h * cert.delta1
     total = result.solve_time
+    capped = _build(K, spec, margin, False, cap=hi)
     while hi - lo > rel_tol * hi:
         mid = 0.5 * (lo + hi)
-        r = _build(K, spec, margin, False, cap=mid).solve(solver, fallback=False)
+        capped.set("cap", mid)
+        r = capped.solve(solver, fallback=False)
         total += r.solve_time
         c = _certificate(K, spec, r, rtol, True) if r.status == "optimal" else None
         if c is not None and c.certified:
@@ -294,11 +306,17 @@ def max_delay_bound(K: np.ndarray, alpha: float, xi: float, b: float, *, h_hi: f
     Feasibility is monotone in h for this LMI family (a solution for h serves every smaller
     h' after the free-weighting terms are rescaled), which the bisection assumes.
     """
+    K = np.asarray(K, dtype=float)
+    built = _build(K, DelaySpec(alpha, xi, 0.01, b), DEFAULT_DELAY_MARGIN, False, h_parameter=True)
+
     def ok(h: float) -> bool:
-        try:
-            return design_delay(K, DelaySpec(alpha, xi, h, b), tightest=False, solver=solver, fallback=False).certified
-        except (InfeasibleDesign, SolverFailure):
-            return False
+        spec = DelaySpec(alpha, xi, h, b)
+        g = math.exp(-xi * h)
+        built.set("h", h)
+        built.set("g", g)
+        built.set("hg", h * g)
+        r = built.solve(solver, fallback=False)
+        return r.status == "optimal" and _certificate(K, spec, r, DEFAULT_RTOL, False).certified
 
     lo, hi = 0.0, None
     h = 0.01

@@ -343,6 +343,23 @@ def _certificate(spec, formulation, result, margin, rtol, K=None, eps0=None, wei
     )
 
 
+#: built problems kept for reuse across b (b is a cvxpy Parameter): a line search or a
+#: bisection over b re-solves the same canonicalised problem instead of rebuilding it
+_BUILT: dict = {}
+
+
+def _built(spec, formulation, margin, K, eps0, weights) -> LMIProblem:
+    key = (spec.alpha, spec.delta_p, spec.delta_v, spec.target, formulation, margin,
+           None if K is None else np.asarray(K, dtype=float).tobytes(), eps0, weights)
+    prob = _BUILT.get(key)
+    if prob is None:
+        if len(_BUILT) > 32:
+            _BUILT.clear()
+        prob = _BUILT[key] = _problem(spec, formulation, margin, K, eps0, weights)
+    prob.set("b", spec.b)
+    return prob
+
+
 def _solve(spec, formulation, *, K=None, solver, margin, rtol, eps0, weights, fallback=True):
     if formulation not in FORMULATIONS:
         raise ValueError(f"`formulation` must be one of {FORMULATIONS}; got {formulation!r}.")
@@ -352,7 +369,7 @@ def _solve(spec, formulation, *, K=None, solver, margin, rtol, eps0, weights, fa
         if len(w) != 3 or not (w[0] < 0 and w[1] < 0 and w[2] > 0):
             raise ValueError(f"Theorem 2.3 needs weights Ω_β1 < 0, Ω_β2 < 0, Ω_γ1 > 0; got {weights!r}.")
         weights = w
-    result = _problem(spec, formulation, margin, K, eps0, weights).solve(solver, fallback=fallback)
+    result = _built(spec, formulation, margin, K, eps0, weights).solve(solver, fallback=fallback)
     what = f"Theorem 2.3 ({formulation}, b = {spec.b:g})"
     if result.status in ("failed", "unbounded"):
         raise SolverFailure(f"{what}: solver {result.solver} failed ({result.solver_status}); "

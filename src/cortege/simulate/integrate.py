@@ -14,6 +14,7 @@ sample is non-finite or leaves ``divergence_bound``; nothing non-finite is retur
 
 from __future__ import annotations
 
+import contextvars
 import math
 import time as _time
 from dataclasses import dataclass, field
@@ -21,6 +22,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import SimulationDiverged
+
+#: default of ``simulate(progress=None)``; a context variable so callers (the CLI) can set it
+#: for everything a command runs without threading a flag through every function
+SHOW_PROGRESS: contextvars.ContextVar[bool] = contextvars.ContextVar("cortege_show_progress", default=False)
 from .history import DelayLine
 
 
@@ -92,6 +97,7 @@ def simulate(
     noise=None,
     delay=None,
     engine: str = "auto",
+    progress: bool | None = None,
 ) -> Trajectory:
     """Integrate ``loop`` from ``x0`` over ``[0, t_final]`` with RK4 step ``dt``.
 
@@ -118,6 +124,8 @@ def simulate(
     engine : ``"numpy"`` (the reference), ``"numba"`` (the fused kernel of :mod:`.kernel`;
         needs the ``fast`` extra), or ``"auto"`` (numba when installed and the loop is
         supported).  Both give the same result to round-off.
+    progress : show a progress bar (tqdm, on stderr) over the steps; None: the value of
+        :data:`SHOW_PROGRESS` (the CLI turns it on for long runs on a terminal).
     """
     x0 = np.asarray(x0, dtype=float)
     if x0.ndim != 3 or x0.shape[-1] != 4:
@@ -132,8 +140,6 @@ def simulate(
         raise ValueError(
             f"`t_final` = {t_final!r} must be a whole multiple of `record_interval` = {record_interval!r}."
         )
-    n_rec = n_steps // record_every + 1
-
     if engine not in ("auto", "numpy", "numba"):
         raise ValueError(f"`engine` must be 'auto', 'numpy' or 'numba'; got {engine!r}.")
     from . import kernel
@@ -141,8 +147,23 @@ def simulate(
     if engine == "numba" and not kernel.supports(loop):
         raise ValueError("the numba engine needs numba installed (pip install 'cortege[fast]') and a tracking or "
                          "platoon loop; use engine='numpy'.")
-    if engine != "numpy" and kernel.supports(loop):
-        return _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay)
+    from tqdm import tqdm
+
+    show = SHOW_PROGRESS.get() if progress is None else progress
+    bar = tqdm(total=n_steps, unit="step", desc="simulate", disable=not show, mininterval=0.5)
+    try:
+        if engine != "numpy" and kernel.supports(loop):
+            return _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar)
+        return _simulate_numpy(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar,
+                               record_interval)
+    finally:
+        bar.close()
+
+
+def _simulate_numpy(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar,
+                    record_interval) -> Trajectory:
+    """:func:`simulate` with numpy array operations (the reference path)."""
+    n_rec = n_steps // record_every + 1
 
     batch, robots = x0.shape[:2]
     state_rec = np.empty((n_rec,) + x0.shape)
@@ -216,6 +237,7 @@ def simulate(
                     variation[name] += np.sqrt(np.sum(d * d, axis=-1))
                 previous[name] = y
             X = X_next
+        bar.update(m)
     last_noise = None if noise is None else noise.block(n_steps, 1)[0]
     exo_end = tuple(a[-1] for a in loop.exogenous(np.array([n_steps * dt])))
     d_end = None
@@ -247,7 +269,7 @@ def _diverged(t: float, what: str) -> SimulationDiverged:
     )
 
 
-def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay) -> Trajectory:
+def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar) -> Trajectory:
     """:func:`simulate` through the fused numba kernel (same inputs, same Trajectory)."""
     from . import kernel
     from .loops import PlatoonLoop
@@ -327,6 +349,7 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
             raise _diverged(status[1] * dt, f"non-finite values or a magnitude > {divergence_bound:g}")
         if status[0] == kernel.DELAY_TOO_FAR:
             raise ValueError("delay line read further back than its bound h; raise the model's h.")
+        bar.update(m)
     t_end = np.array([n_steps * dt])
     ref, d = exo_arrays(t_end)
     last = np.ascontiguousarray(noise.block(n_steps, 1)) if noise is not None else empty_noise
