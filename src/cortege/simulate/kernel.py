@@ -200,10 +200,12 @@ if AVAILABLE:
         if par > 1:
             chunks = par
             for c in prange(chunks):
-                _trig_range(X, a, kprev, Xs, trig, total * c // chunks, total * (c + 1) // chunks)
-            for c in prange(chunks):
                 lo = total * c // chunks
                 hi = total * (c + 1) // chunks
+                # a point needs its predecessor (the previous point): each chunk also prepares the
+                # point just before it — written by two chunks with identical values, so one
+                # parallel region per stage suffices
+                _trig_range(X, a, kprev, Xs, trig, max(lo - 1, 0), hi)
                 _stage_range(lo, hi, Xs, kout, rec, t, jx, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
                              a_max, w_max, sat, v_min, noise, use_noise, j_noise, use_delay, dmask, taus, dbuf,
                              dcount, dsize, dinit, nbuf, dt, trig, d_row)
