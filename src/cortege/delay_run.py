@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import __version__, plots
+from . import plots
 from .bounds import feedback_gain_bound
 from .delay import check_bounds
 from .delay_margin import exact_constant_delay_margin
@@ -27,7 +27,7 @@ from .dwell import DwellConstants, constants, initial_functional, level_envelope
 from .formation import ConstantOffsets, TransitionOffsets
 from .references import Ramp
 from .platoon_run import initial_errors
-from .results import to_dataset, tracking_metrics, write_dataset, write_json
+from .results import summary_header, to_dataset, tracking_metrics, write_run_files
 from .scenario import Scenario
 from .simulate import PlatoonLoop, Trajectory, simulate
 from .switching import SwitchedOffsets, check_schedule
@@ -73,10 +73,7 @@ class DelayRunResult:
     def summary(self) -> dict:
         s = self.scenario
         return {
-            "cortege_version": __version__,
-            "scenario": s.name,
-            "thesis": s.thesis,
-            "description": s.description,
+            **summary_header(s),
             "leader_certificate": self.leader.to_dict(),
             "follower_gain_certificate": self.follower.to_dict(),
             "delay": {"model": s.delay.build().to_dict(), "robots": s.delay.robots},
@@ -249,12 +246,8 @@ def write_delay_figures(result: DelayRunResult, out: Path, label: str = "") -> d
 
 
 def write_delay_run(result: DelayRunResult, out: str | Path, figures: bool = True) -> list[Path]:
-    out = Path(out)
-    written = [write_dataset(out / "run.nc", result.dataset)]
-    if figures:
-        written += list(write_delay_figures(result, out).values())
-    written.append(write_json(out / "summary.json", result.summary()))
-    return written
+    return write_run_files(out, result.dataset, result.summary(),
+                           (lambda d: write_delay_figures(result, d)) if figures else None)
 
 
 def simulated_growth(scenario: Scenario, delays, *, t_final: float | None = None, e0_scale: float = 1e-3) -> np.ndarray:

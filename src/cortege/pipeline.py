@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import __version__, plots
+from . import plots
 from .design import TrackingCertificate, TrackingSpec, certify_gain, design_tracking
 from .design.noise import BSearch, NoiseCertificate, NoiseSpec, certify_noise_gain, design_noise, search_b
-from .results import envelope_check, noise_metrics, to_dataset, tracking_metrics, write_dataset, write_json
+from .results import envelope_check, noise_metrics, summary_header, to_dataset, tracking_metrics, write_run_files
 from .scenario import DesignSpec, Scenario
 from .simulate import TrackingLoop, Trajectory, simulate
 
@@ -94,10 +94,7 @@ class RunResult:
     def summary(self) -> dict:
         s = self.scenario
         return {
-            "cortege_version": __version__,
-            "scenario": s.name,
-            "thesis": s.thesis,
-            "description": s.description,
+            **summary_header(s),
             "certificate": self.certificate.to_dict(),
             "guaranteed": self.certificate.guarantees(),
             "bound_check": self.bound_check,
@@ -226,9 +223,4 @@ def write_figures(result: RunResult, out: Path, prefix: str = "", label: str = "
 
 def write_run(result: RunResult, out: str | Path, figures: bool = True) -> list[Path]:
     """Write ``summary.json``, ``run.nc`` and the figures into ``out``, each atomically."""
-    out = Path(out)
-    written = [write_dataset(out / "run.nc", result.dataset)]
-    if figures:
-        written += list(write_figures(result, out).values())
-    written.append(write_json(out / "summary.json", result.summary()))
-    return written
+    return write_run_files(out, result.dataset, result.summary(), (lambda d: write_figures(result, d)) if figures else None)

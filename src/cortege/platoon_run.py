@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import __version__, plots
+from . import plots
 from .design import TrackingCertificate
 from .design.platoon import PlatoonDesign, design_platoon
 from .errors import SimulationDiverged
@@ -23,7 +23,7 @@ from .formation import ConstantOffsets, column
 from .model import A, B, planar_velocity
 from .references import Harmonic, Ramp, Sum
 from .bounds import error_from_level, noise_terms
-from .results import distribution, to_dataset, tracking_metrics, write_dataset, write_json
+from .results import distribution, summary_header, to_dataset, tracking_metrics, write_run_files
 from .scenario import Scenario
 from .simulate import PlatoonLoop, Trajectory, simulate
 from .string_stability import acceleration_gain, effective_gain, peak_gain
@@ -292,10 +292,7 @@ class PlatoonRunResult:
             r["theorem"] = {"2.1": "3.1", "2.2": "3.2", "2.3": "3.3"}.get(r["theorem"], r["theorem"])
         stiff = layer_stiffness(self.design, s.simulation.dt)
         return {
-            "cortege_version": __version__,
-            "scenario": s.name,
-            "thesis": s.thesis,
-            "description": s.description,
+            **summary_header(s),
             "leader_certificate": self.leader.to_dict(),
             "follower_certificate": self.follower.to_dict(),
             "platoon": d,
@@ -409,9 +406,5 @@ def write_platoon_figures(result: PlatoonRunResult, out: Path, label: str = "") 
 
 
 def write_platoon_run(result: PlatoonRunResult, out: str | Path, figures: bool = True) -> list[Path]:
-    out = Path(out)
-    written = [write_dataset(out / "run.nc", result.dataset)]
-    if figures:
-        written += list(write_platoon_figures(result, out).values())
-    written.append(write_json(out / "summary.json", result.summary()))
-    return written
+    return write_run_files(out, result.dataset, result.summary(),
+                           (lambda d: write_platoon_figures(result, d)) if figures else None)

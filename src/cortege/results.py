@@ -245,3 +245,22 @@ def write_dataset(path: str | Path, ds: xr.Dataset, missing: tuple[str, ...] = (
         elif not np.all(np.isfinite(values)):
             raise ValueError(f"refusing to write non-finite values of `{name}` to {path}")
     return write_atomic(path, lambda p: ds.to_netcdf(p, engine="scipy", format="NETCDF3_64BIT"))
+
+
+def summary_header(scenario) -> dict:
+    """The fields every run's ``summary.json`` opens with."""
+    from . import __version__
+
+    return {"cortege_version": __version__, "scenario": scenario.name, "thesis": scenario.thesis,
+            "description": scenario.description}
+
+
+def write_run_files(out: str | Path, dataset: xr.Dataset, summary: dict, figures=None) -> list[Path]:
+    """``run.nc``, the figures (``figures(out) -> {name: path}``, optional) and ``summary.json``,
+    each written atomically, the summary last (its presence marks a complete run)."""
+    out = Path(out)
+    written = [write_dataset(out / "run.nc", dataset)]
+    if figures is not None:
+        written += list(figures(out).values())
+    written.append(write_json(out / "summary.json", summary))
+    return written
