@@ -80,7 +80,7 @@ if AVAILABLE:
     @njit(cache=True)
     def _stage_range(lo, hi, Xs, kout, rec, t, jx, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max,
                      w_max, sat, v_min, noise, use_noise, j_noise, use_delay, dmask, taus, dbuf, dcount, dsize,
-                     dinit, nbuf, dt, trig, d_row):
+                     dinit, nbuf, dt, trig, d_row, full):
         """The right-hand side for points q = b·n + i in [lo, hi): dX into kout, and into rec
         (17 slots per point: dX, e, u, u_fb, u_rob, a, ω, then packed flags: u_max, a_max,
         omega_max clipped, outside the layer, delay read out of range)."""
@@ -161,14 +161,14 @@ if AVAILABLE:
             if sat:
                 u0 = c * a - v * s_ * w
                 u1 = s_ * a + v * c * w
-            rec[b, i, 0], rec[b, i, 1], rec[b, i, 2], rec[b, i, 3] = vx, vy, w, a
-            rec[b, i, 4], rec[b, i, 5], rec[b, i, 6], rec[b, i, 7] = e0, e1, e2, e3
-            rec[b, i, 8], rec[b, i, 9], rec[b, i, 10], rec[b, i, 11], rec[b, i, 12], rec[b, i, 13] = u0, u1, fb0, fb1, r0, r1
-            rec[b, i, 14], rec[b, i, 15] = a, w
-            rec[b, i, 16] = (1.0 if cu else 0.0) + (2.0 if ca else 0.0) + (4.0 if cw else 0.0) + (8.0 if outside else 0.0) \
-                + (16.0 if bad else 0.0)
-            for c in range(4):
-                kout[b, i, c] = rec[b, i, c]
+            kout[b, i, 0], kout[b, i, 1], kout[b, i, 2], kout[b, i, 3] = vx, vy, w, a
+            if full:  # outputs and flags are only needed at stage 1 (recording, counts)
+                rec[b, i, 0], rec[b, i, 1], rec[b, i, 2], rec[b, i, 3] = vx, vy, w, a
+                rec[b, i, 4], rec[b, i, 5], rec[b, i, 6], rec[b, i, 7] = e0, e1, e2, e3
+                rec[b, i, 8], rec[b, i, 9], rec[b, i, 10], rec[b, i, 11] = u0, u1, fb0, fb1
+                rec[b, i, 12], rec[b, i, 13], rec[b, i, 14], rec[b, i, 15] = r0, r1, a, w
+                rec[b, i, 16] = (1.0 if cu else 0.0) + (2.0 if ca else 0.0) + (4.0 if cw else 0.0) \
+                    + (8.0 if outside else 0.0) + (16.0 if bad else 0.0)
 
     @njit(cache=True)
     def _trig_range(X, a, kprev, Xs, trig, lo, hi):
@@ -190,7 +190,7 @@ if AVAILABLE:
     @njit(cache=True, parallel=True)
     def _stage(X, a, kprev, Xs, kout, rec, t, jx, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max, w_max,
                sat, v_min, noise, use_noise, j_noise, use_delay, dmask, taus, dbuf, dcount, dsize, dinit, nbuf, dt,
-               par):
+               par, full):
         """One RK4 stage for every (batch, robot); ``par`` > 1 spreads that many contiguous chunks
         of points over the threads (one call per chunk, so arrays are passed once per chunk)."""
         B, n = Xs.shape[0], Xs.shape[1]
@@ -208,12 +208,12 @@ if AVAILABLE:
                 _trig_range(X, a, kprev, Xs, trig, max(lo - 1, 0), hi)
                 _stage_range(lo, hi, Xs, kout, rec, t, jx, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
                              a_max, w_max, sat, v_min, noise, use_noise, j_noise, use_delay, dmask, taus, dbuf,
-                             dcount, dsize, dinit, nbuf, dt, trig, d_row)
+                             dcount, dsize, dinit, nbuf, dt, trig, d_row, full)
         else:
             _trig_range(X, a, kprev, Xs, trig, 0, total)
             _stage_range(0, total, Xs, kout, rec, t, jx, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max,
                          w_max, sat, v_min, noise, use_noise, j_noise, use_delay, dmask, taus, dbuf, dcount, dsize,
-                         dinit, nbuf, dt, trig, d_row)
+                         dinit, nbuf, dt, trig, d_row, full)
 
     @njit(cache=True)
     def threads_for(points, n_threads):
@@ -285,16 +285,17 @@ if AVAILABLE:
                 dcount_arr[0] = dcount + 1
             dc = dcount_arr[0]
             _stage(X, 0.0, k1, Xs, k1, r1, t, 2 * j, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max,
-                   w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize, dinit, nbuf, dt, par)
+                   w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize, dinit, nbuf, dt, par,
+                   True)
             _stage(X, 0.5 * dt, k1, Xs, k2, rs, t + 0.5 * dt, 2 * j + 1, pred, ref, d_all, K, BtP, rho, layer, robust,
                    u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize,
-                   dinit, nbuf, dt, par)
+                   dinit, nbuf, dt, par, False)
             _stage(X, 0.5 * dt, k2, Xs, k3, rs, t + 0.5 * dt, 2 * j + 1, pred, ref, d_all, K, BtP, rho, layer, robust,
                    u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize,
-                   dinit, nbuf, dt, par)
+                   dinit, nbuf, dt, par, False)
             _stage(X, dt, k3, Xs, k4, rs, t + dt, 2 * j + 2, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
                    a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize, dinit, nbuf,
-                   dt, par)
+                   dt, par, False)
             # stage-1 bookkeeping: delay reads out of range, counts, variation, recording
             for b in range(B):
                 for i in range(n):
@@ -351,7 +352,7 @@ if AVAILABLE:
         kout = np.empty_like(X)
         _stage(X, 0.0, kout, np.empty_like(X), kout, rec, k * dt, 0, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat,
                v_min, noise, use_noise, 0, use_delay, dmask, taus, dbuf, dcount_arr[0], dsize, dinit, nbuf, dt,
-               threads_for(X.shape[0] * X.shape[1], n_threads))
+               threads_for(X.shape[0] * X.shape[1], n_threads), True)
 
 
 def supports(loop) -> bool:
