@@ -91,3 +91,22 @@ def test_kernel_reports_divergence_like_numpy():
     for engine in ("numpy", "numba"):
         with pytest.raises(SimulationDiverged, match="diverged"):
             simulate(loop, x0, dt=0.05, t_final=200.0, divergence_bound=1e3, engine=engine)
+
+
+def test_kernel_parallel_path_agrees_with_numpy_on_a_long_chain():
+    # ≥ PARALLEL_FROM points: the stage is split into chunks over threads
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parents[2] / "bench"))
+    from bench_simulation import platoon
+
+    n = max(kernel.PARALLEL_FROM + 44, 300)
+    loop, x0 = platoon(n)
+    x0 = x0.copy()
+    x0[0, 1:, 1] += 0.01 * np.sin(np.arange(1, n))  # off formation: every robot has work to do
+    runs = [simulate(loop, x0, dt=0.01, t_final=5.0, record_interval=0.5, engine=e) for e in ("numpy", "numba")]
+    assert _rel(runs[1].state, runs[0].state) < 1e-12
+    for name in runs[0].outputs:
+        assert _rel(runs[1].outputs[name], runs[0].outputs[name]) < 1e-12, name
+    for name in runs[0].counts:
+        np.testing.assert_array_equal(runs[1].counts[name], runs[0].counts[name])
