@@ -7,8 +7,12 @@ the errors (2.2)/(3.4)–(3.5), the laws (2.7)/(2.20)/(3.8)/(3.17)/(4.10), the b
 saturation, measurement noise (drawn by the same :class:`~cortege.noise.NoiseStream`),
 the delay line (the same ring buffer and cubic Lagrange read as
 :class:`~.history.DelayLine`), switching offsets (evaluated in numpy per block, like every
-exogenous signal), decimated recording, counts and the total variation of u.  Robots and
-batch members run in parallel (``prange``) on the available cores.
+exogenous signal), decimated recording, counts and the total variation of u.  Above
+``PARALLEL_FROM`` points the (batch, robot) points are split into one contiguous chunk per
+thread, and each thread runs a whole RK4 step for its chunk: a follower needs its
+predecessor at the same stage, so stage s is also evaluated on a halo of 4 − s points below
+the chunk (identical values in per-stage buffers), and the state is double-buffered — one
+parallel region per step.
 
 It performs the numpy path's floating-point operations in the same order, so the two agree
 to round-off (tests/simulate/test_kernel.py asserts 1e-12 relative on every shipped
@@ -219,21 +223,6 @@ if AVAILABLE:
     def threads_for(points, n_threads):
         return n_threads if points >= PARALLEL_FROM and n_threads > 1 else 1
 
-    @njit(cache=True, parallel=True)
-    def _combine(X, dt6, k1, k2, k3, k4, par):
-        B, n = X.shape[0], X.shape[1]
-        if par > 1:
-            for q in prange(B * n):
-                b = q // n
-                i = q - b * n
-                for c in range(4):
-                    X[b, i, c] = X[b, i, c] + dt6 * (k1[b, i, c] + 2.0 * (k2[b, i, c] + k3[b, i, c]) + k4[b, i, c])
-        else:
-            for b in range(B):
-                for i in range(n):
-                    for c in range(4):
-                        X[b, i, c] = X[b, i, c] + dt6 * (k1[b, i, c] + 2.0 * (k2[b, i, c] + k3[b, i, c]) + k4[b, i, c])
-
     @njit(cache=True)
     def _error_into(Xs, pred, ref, d_all, jx, target):
         """The true error (2.2)/(3.4)–(3.5) of every robot, written into target (B, n, 4)."""
@@ -257,6 +246,56 @@ if AVAILABLE:
                     target[b, i, 3] = vy - vp * math.sin(thp)
 
     @njit(cache=True)
+    def _rk4_chunk(lo, hi, X, Xn, k1, k2, k3, k4, S1, S2, S3, S4, T1, T2, T3, T4, r1, rs, t, j, pred, ref, d_all,
+                   K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask,
+                   taus, dbuf, dc, dsize, dinit, nbuf, dt):
+        """A whole RK4 step for points [lo, hi), X → Xn.  A point needs its predecessor (the
+        previous point) at the same stage, so stage s is also evaluated on a halo of 4 − s
+        points below lo: identical values to those the neighbouring chunk computes (each stage
+        has its own buffers), so chunks run a whole step without synchronising."""
+        d1 = 2 * j if d_all.shape[0] > 1 else 0
+        d2 = 2 * j + 1 if d_all.shape[0] > 1 else 0
+        d3 = 2 * j + 2 if d_all.shape[0] > 1 else 0
+        _trig_range(X, 0.0, k1, S1, T1, max(lo - 4, 0), hi)
+        _stage_range(max(lo - 3, 0), hi, S1, k1, r1, t, 2 * j, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
+                     a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize, dinit,
+                     nbuf, dt, T1, d1, True)
+        _trig_range(X, 0.5 * dt, k1, S2, T2, max(lo - 3, 0), hi)
+        _stage_range(max(lo - 2, 0), hi, S2, k2, rs, t + 0.5 * dt, 2 * j + 1, pred, ref, d_all, K, BtP, rho, layer,
+                     robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc,
+                     dsize, dinit, nbuf, dt, T2, d2, False)
+        _trig_range(X, 0.5 * dt, k2, S3, T3, max(lo - 2, 0), hi)
+        _stage_range(max(lo - 1, 0), hi, S3, k3, rs, t + 0.5 * dt, 2 * j + 1, pred, ref, d_all, K, BtP, rho, layer,
+                     robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc,
+                     dsize, dinit, nbuf, dt, T3, d2, False)
+        _trig_range(X, dt, k3, S4, T4, max(lo - 1, 0), hi)
+        _stage_range(lo, hi, S4, k4, rs, t + dt, 2 * j + 2, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
+                     a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize, dinit,
+                     nbuf, dt, T4, d3, False)
+        n = X.shape[1]
+        dt6 = dt / 6.0
+        for q in range(lo, hi):
+            b = q // n
+            i = q - b * n
+            for c in range(4):
+                Xn[b, i, c] = X[b, i, c] + dt6 * (k1[b, i, c] + 2.0 * (k2[b, i, c] + k3[b, i, c]) + k4[b, i, c])
+
+    @njit(cache=True, parallel=True)
+    def _rk4_step(X, Xn, k1, k2, k3, k4, S1, S2, S3, S4, T1, T2, T3, T4, r1, rs, t, j, pred, ref, d_all, K, BtP,
+                  rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf,
+                  dc, dsize, dinit, nbuf, dt, par):
+        total = X.shape[0] * X.shape[1]
+        if par > 1:
+            for c in prange(par):
+                _rk4_chunk(total * c // par, total * (c + 1) // par, X, Xn, k1, k2, k3, k4, S1, S2, S3, S4, T1, T2,
+                           T3, T4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max, w_max,
+                           sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc, dsize, dinit, nbuf, dt)
+        else:
+            _rk4_chunk(0, total, X, Xn, k1, k2, k3, k4, S1, S2, S3, S4, T1, T2, T3, T4, r1, rs, t, j, pred, ref,
+                       d_all, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise,
+                       use_delay, dmask, taus, dbuf, dc, dsize, dinit, nbuf, dt)
+
+    @njit(cache=True)
     def run_block(X, k0, m, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
                   noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf,
                   record_every, rec_state, rec_out, counts, variation, prev_u, has_prev, track_var, bound, status,
@@ -267,7 +306,10 @@ if AVAILABLE:
         k2 = np.empty_like(X)
         k3 = np.empty_like(X)
         k4 = np.empty_like(X)
-        Xs = np.empty_like(X)
+        S1, S2, S3, S4 = np.empty_like(X), np.empty_like(X), np.empty_like(X), np.empty_like(X)
+        T1, T2, T3, T4 = np.empty_like(X), np.empty_like(X), np.empty_like(X), np.empty_like(X)
+        Xa = X.copy()  # double buffer: chunks read the old state while owners write the new one
+        Xb = np.empty_like(X)
         r1 = np.empty((B, n, 17))
         rs = np.empty((B, n, 17))
         par = threads_for(B * n, n_threads)
@@ -276,7 +318,7 @@ if AVAILABLE:
             t = k * dt
             if use_delay:
                 dcount = dcount_arr[0]
-                _error_into(X, pred, ref, d_all, 2 * j, dbuf[dcount % dsize])
+                _error_into(Xa, pred, ref, d_all, 2 * j, dbuf[dcount % dsize])
                 if use_noise:
                     for b in range(B):
                         for i in range(n):
@@ -284,18 +326,9 @@ if AVAILABLE:
                                 nbuf[dcount % dsize, b, i, c] = noise[j, b, i, c]
                 dcount_arr[0] = dcount + 1
             dc = dcount_arr[0]
-            _stage(X, 0.0, k1, Xs, k1, r1, t, 2 * j, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max,
-                   w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize, dinit, nbuf, dt, par,
-                   True)
-            _stage(X, 0.5 * dt, k1, Xs, k2, rs, t + 0.5 * dt, 2 * j + 1, pred, ref, d_all, K, BtP, rho, layer, robust,
-                   u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize,
-                   dinit, nbuf, dt, par, False)
-            _stage(X, 0.5 * dt, k2, Xs, k3, rs, t + 0.5 * dt, 2 * j + 1, pred, ref, d_all, K, BtP, rho, layer, robust,
-                   u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize,
-                   dinit, nbuf, dt, par, False)
-            _stage(X, dt, k3, Xs, k4, rs, t + dt, 2 * j + 2, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
-                   a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize, dinit, nbuf,
-                   dt, par, False)
+            _rk4_step(Xa, Xb, k1, k2, k3, k4, S1, S2, S3, S4, T1, T2, T3, T4, r1, rs, t, j, pred, ref, d_all, K, BtP,
+                      rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus,
+                      dbuf, dc, dsize, dinit, nbuf, dt, par)
             # stage-1 bookkeeping: delay reads out of range, counts, variation, recording
             for b in range(B):
                 for i in range(n):
@@ -303,6 +336,7 @@ if AVAILABLE:
                     if flags & 16:
                         status[0] = DELAY_TOO_FAR
                         status[1] = k
+                        X[:] = Xa
                         return
                     for f in range(4):
                         if flags & (1 << f):
@@ -322,8 +356,8 @@ if AVAILABLE:
                 for b in range(B):
                     for i in range(n):
                         for c in range(4):
-                            rec_state[idx, b, i, c] = X[b, i, c]
-                            if not (abs(X[b, i, c]) <= bound):
+                            rec_state[idx, b, i, c] = Xa[b, i, c]
+                            if not (abs(Xa[b, i, c]) <= bound):
                                 bad = True
                         for c in range(12):
                             rec_out[idx, b, i, c] = r1[b, i, 4 + c]
@@ -332,8 +366,10 @@ if AVAILABLE:
                 if bad:
                     status[0] = DIVERGED
                     status[1] = k
+                    X[:] = Xa
                     return
-            _combine(X, dt / 6.0, k1, k2, k3, k4, par)
+            Xa, Xb = Xb, Xa
+        X[:] = Xa
 
     @njit(cache=True)
     def final_outputs(X, dt, k, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
