@@ -1,14 +1,12 @@
 """Sweeps: grid and random points, resumption, the Dask engine, the heat map."""
 
-import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 import xarray as xr
 
 from cortege.errors import ScenarioError
-from cortege.sweep import collect, load_spec, point_key, points, run_sweep
+from cortege.sweep import load_spec, point_key, points, run_sweep
 
 SPEC = """
 scenario = "example-4.1"

@@ -6,7 +6,6 @@ line on stderr and exit status 2; set ``CORTEGE_DEBUG=1`` to see the traceback.
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..design import certify_gain, design_tracking, spectral_alpha
+from ..design import design_tracking, spectral_alpha
 from ..platoon_run import PlatoonRunResult, run_platoon, write_platoon_figures
 from ..results import write_dataset, write_json
 from .report import Comparison, ExampleReport, fmt, gain_pair_text, load_scenario, scenario_path
