@@ -110,3 +110,24 @@ def test_kernel_parallel_path_agrees_with_numpy_on_a_long_chain():
         assert _rel(runs[1].outputs[name], runs[0].outputs[name]) < 1e-12, name
     for name in runs[0].counts:
         np.testing.assert_array_equal(runs[1].counts[name], runs[0].counts[name])
+
+
+def test_kernel_parallel_path_with_delay_and_noise():
+    import sys
+
+    from cortege.delay import SinusoidalDelay
+    from cortege.noise import NoiseStream, UniformNoise
+
+    sys.path.insert(0, str(Path(__file__).parents[2] / "bench"))
+    from bench_simulation import platoon
+
+    n = max(kernel.PARALLEL_FROM + 44, 300)
+    loop, x0 = platoon(n, delay_mask=np.arange(n) > 0)
+    x0 = x0.copy()
+    x0[0, 1:, 1] += 0.01 * np.cos(np.arange(1, n))
+    nz = UniformNoise([-1e-3] * 4, [1e-3] * 4)
+    runs = [simulate(loop, x0, dt=0.01, t_final=4.0, record_interval=0.5, delay=SinusoidalDelay(0.15, 0.1, 2.0),
+                     noise=NoiseStream(nz, np.random.default_rng(1), (1, n)), engine=e) for e in ("numpy", "numba")]
+    assert _rel(runs[1].state, runs[0].state) < 1e-12
+    for name in runs[0].outputs:
+        assert _rel(runs[1].outputs[name], runs[0].outputs[name]) < 1e-12, name

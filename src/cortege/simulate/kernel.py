@@ -246,6 +246,32 @@ if AVAILABLE:
                     target[b, i, 3] = vy - vp * math.sin(thp)
 
     @njit(cache=True)
+    def _push_range(X, pred, ref, d_all, jx, dbuf, nbuf, slot, noise, use_noise, j, lo, hi):
+        """Store the true error (and the noise held now) of points [lo, hi) as delay-line sample ``slot``."""
+        n = X.shape[1]
+        row = jx if d_all.shape[0] > 1 else 0
+        for q in range(lo, hi):
+            b = q // n
+            i = q - b * n
+            x, y, th, v = X[b, i, 0], X[b, i, 1], X[b, i, 2], X[b, i, 3]
+            vx, vy = v * math.cos(th), v * math.sin(th)
+            p = pred[i]
+            if p < 0:
+                dbuf[slot, b, i, 0] = x - ref[jx, 0]
+                dbuf[slot, b, i, 1] = y - ref[jx, 1]
+                dbuf[slot, b, i, 2] = vx - ref[jx, 2]
+                dbuf[slot, b, i, 3] = vy - ref[jx, 3]
+            else:
+                thp, vp = X[b, p, 2], X[b, p, 3]
+                dbuf[slot, b, i, 0] = (x - X[b, p, 0]) - d_all[row, i, 0]
+                dbuf[slot, b, i, 1] = (y - X[b, p, 1]) - d_all[row, i, 1]
+                dbuf[slot, b, i, 2] = vx - vp * math.cos(thp)
+                dbuf[slot, b, i, 3] = vy - vp * math.sin(thp)
+            if use_noise:
+                for c in range(4):
+                    nbuf[slot, b, i, c] = noise[j, b, i, c]
+
+    @njit(cache=True)
     def _rk4_chunk(lo, hi, X, Xn, k1, k2, k3, k4, S1, S2, S3, S4, T1, T2, T3, T4, r1, rs, t, j, pred, ref, d_all,
                    K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask,
                    taus, dbuf, dc, dsize, dinit, nbuf, dt):
@@ -253,6 +279,9 @@ if AVAILABLE:
         previous point) at the same stage, so stage s is also evaluated on a halo of 4 − s
         points below lo: identical values to those the neighbouring chunk computes (each stage
         has its own buffers), so chunks run a whole step without synchronising."""
+        if use_delay:  # this step's delay-line sample, for the chunk and its halo (identical writes)
+            _push_range(X, pred, ref, d_all, 2 * j, dbuf, nbuf, (dc - 1) % dsize, noise, use_noise, j,
+                        max(lo - 3, 0), hi)
         d1 = 2 * j if d_all.shape[0] > 1 else 0
         d2 = 2 * j + 1 if d_all.shape[0] > 1 else 0
         d3 = 2 * j + 2 if d_all.shape[0] > 1 else 0
@@ -317,14 +346,7 @@ if AVAILABLE:
             k = k0 + j
             t = k * dt
             if use_delay:
-                dcount = dcount_arr[0]
-                _error_into(Xa, pred, ref, d_all, 2 * j, dbuf[dcount % dsize])
-                if use_noise:
-                    for b in range(B):
-                        for i in range(n):
-                            for c in range(4):
-                                nbuf[dcount % dsize, b, i, c] = noise[j, b, i, c]
-                dcount_arr[0] = dcount + 1
+                dcount_arr[0] += 1  # sample k is written by the chunks themselves (_push_range)
             dc = dcount_arr[0]
             _rk4_step(Xa, Xb, k1, k2, k3, k4, S1, S2, S3, S4, T1, T2, T3, T4, r1, rs, t, j, pred, ref, d_all, K, BtP,
                       rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus,
