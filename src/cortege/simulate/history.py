@@ -25,6 +25,10 @@ import math
 import numpy as np
 
 
+#: the error raised when a read reaches past the buffer (shared with the compiled kernel)
+TOO_FAR = "delay line read further back than its bound h; raise the model's h."
+
+
 class DelayLine:
     def __init__(self, first: np.ndarray, dt: float, h: float) -> None:
         if not (math.isfinite(h) and h >= 0):
@@ -55,7 +59,7 @@ class DelayLine:
     def _check(self, x: np.ndarray) -> None:
         oldest = self.count - self.size
         if np.any(np.floor(x) - 2 < oldest):
-            raise ValueError("delay line read further back than its bound h; raise the model's h.")
+            raise ValueError(TOO_FAR)
 
     def read(self, s) -> np.ndarray:
         """The signal at time(s) ``s`` (scalar, or one per batch member), shape (batch, robot, m)."""

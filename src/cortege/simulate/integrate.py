@@ -23,10 +23,11 @@ import numpy as np
 
 from ..errors import SimulationDiverged
 
+from .history import TOO_FAR, DelayLine
+
 #: default of ``simulate(progress=None)``; a context variable so callers (the CLI) can set it
 #: for everything a command runs without threading a flag through every function
 SHOW_PROGRESS: contextvars.ContextVar[bool] = contextvars.ContextVar("cortege_show_progress", default=False)
-from .history import DelayLine
 
 
 @dataclass(frozen=True)
@@ -180,10 +181,7 @@ def _simulate_numpy(loop, x0, dt, n_steps, record_every, divergence_bound, block
         worst = max(float(np.max(np.abs(X))), max(float(np.max(np.abs(out[k]))) for k in out_rec))
         if not math.isfinite(worst) or worst > divergence_bound:
             what = "non-finite values" if not math.isfinite(worst) else f"a magnitude {worst:.3g} > {divergence_bound:g}"
-            raise SimulationDiverged(
-                f"simulation diverged at t = {t:g} s ({what}); check the gain's certificate, "
-                "reduce dt, or raise `divergence_bound` if the motion is meant to be this large."
-            )
+            raise _diverged(t, what)
 
     start = _time.perf_counter()
     X = x0.copy()
@@ -348,7 +346,7 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         if status[0] == kernel.DIVERGED:
             raise _diverged(status[1] * dt, f"non-finite values or a magnitude > {divergence_bound:g}")
         if status[0] == kernel.DELAY_TOO_FAR:
-            raise ValueError("delay line read further back than its bound h; raise the model's h.")
+            raise ValueError(TOO_FAR)
         bar.update(m)
     t_end = np.array([n_steps * dt])
     ref, d = exo_arrays(t_end)
@@ -356,9 +354,9 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     rec = np.empty((batch, n, 17))
     kernel.final_outputs(X, dt, n_steps, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2],
                          sat.active, float(loop.v_min), last, noise is not None, tau_arrays(t_end), use_delay, dmask,
-                         dbuf, dcount, dsize, dinit, nbuf, rec, kernel.threads())
+                         dbuf, dcount, dsize, dinit, nbuf, rec)
     if int(rec[..., 16].astype(np.int64).max()) & 16:
-        raise ValueError("delay line read further back than its bound h; raise the model's h.")
+        raise ValueError(TOO_FAR)
     state_rec[-1] = X
     rec_out[-1] = rec[..., 4:16]
     worst = max(float(np.max(np.abs(X))), float(np.max(np.abs(rec_out[-1]))))

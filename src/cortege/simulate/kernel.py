@@ -191,59 +191,9 @@ if AVAILABLE:
             c, s_ = math.cos(th), math.sin(th)
             trig[b, i, 0], trig[b, i, 1], trig[b, i, 2], trig[b, i, 3] = c, s_, v * c, v * s_
 
-    @njit(cache=True, parallel=True)
-    def _stage(X, a, kprev, Xs, kout, rec, t, jx, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max, w_max,
-               sat, v_min, noise, use_noise, j_noise, use_delay, dmask, taus, dbuf, dcount, dsize, dinit, nbuf, dt,
-               par, full):
-        """One RK4 stage for every (batch, robot); ``par`` > 1 spreads that many contiguous chunks
-        of points over the threads (one call per chunk, so arrays are passed once per chunk)."""
-        B, n = Xs.shape[0], Xs.shape[1]
-        total = B * n
-        trig = np.empty((B, n, 4))  # cos θ, sin θ, v cos θ, v sin θ: each robot's once per stage
-        d_row = jx if d_all.shape[0] > 1 else 0  # constant offsets are passed as one row
-        if par > 1:
-            chunks = par
-            for c in prange(chunks):
-                lo = total * c // chunks
-                hi = total * (c + 1) // chunks
-                # a point needs its predecessor (the previous point): each chunk also prepares the
-                # point just before it — written by two chunks with identical values, so one
-                # parallel region per stage suffices
-                _trig_range(X, a, kprev, Xs, trig, max(lo - 1, 0), hi)
-                _stage_range(lo, hi, Xs, kout, rec, t, jx, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
-                             a_max, w_max, sat, v_min, noise, use_noise, j_noise, use_delay, dmask, taus, dbuf,
-                             dcount, dsize, dinit, nbuf, dt, trig, d_row, full)
-        else:
-            _trig_range(X, a, kprev, Xs, trig, 0, total)
-            _stage_range(0, total, Xs, kout, rec, t, jx, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max,
-                         w_max, sat, v_min, noise, use_noise, j_noise, use_delay, dmask, taus, dbuf, dcount, dsize,
-                         dinit, nbuf, dt, trig, d_row, full)
-
     @njit(cache=True)
     def threads_for(points, n_threads):
         return n_threads if points >= PARALLEL_FROM and n_threads > 1 else 1
-
-    @njit(cache=True)
-    def _error_into(Xs, pred, ref, d_all, jx, target):
-        """The true error (2.2)/(3.4)–(3.5) of every robot, written into target (B, n, 4)."""
-        B, n = Xs.shape[0], Xs.shape[1]
-        for b in range(B):
-            for i in range(n):
-                x, y, th, v = Xs[b, i, 0], Xs[b, i, 1], Xs[b, i, 2], Xs[b, i, 3]
-                vx, vy = v * math.cos(th), v * math.sin(th)
-                p = pred[i]
-                if p < 0:
-                    target[b, i, 0] = x - ref[jx, 0]
-                    target[b, i, 1] = y - ref[jx, 1]
-                    target[b, i, 2] = vx - ref[jx, 2]
-                    target[b, i, 3] = vy - ref[jx, 3]
-                else:
-                    thp, vp = Xs[b, p, 2], Xs[b, p, 3]
-                    row = jx if d_all.shape[0] > 1 else 0
-                    target[b, i, 0] = (x - Xs[b, p, 0]) - d_all[row, i, 0]
-                    target[b, i, 1] = (y - Xs[b, p, 1]) - d_all[row, i, 1]
-                    target[b, i, 2] = vx - vp * math.cos(thp)
-                    target[b, i, 3] = vy - vp * math.sin(thp)
 
     @njit(cache=True)
     def _push_range(X, pred, ref, d_all, jx, dbuf, nbuf, slot, noise, use_noise, j, lo, hi):
@@ -395,22 +345,19 @@ if AVAILABLE:
 
     @njit(cache=True)
     def final_outputs(X, dt, k, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
-                      noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf, rec, n_threads):
-        """Outputs at the final instant (the last record), with the delay line pushed first."""
+                      noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf, rec):
+        """Outputs at the final instant (the last record), with the delay line pushed first:
+        stage 1 of the step that would follow, for every point."""
+        total = X.shape[0] * X.shape[1]
         if use_delay:
-            dcount = dcount_arr[0]
-            _error_into(X, pred, ref, d_all, 0, dbuf[dcount % dsize])
-            if use_noise:
-                B, n = X.shape[0], X.shape[1]
-                for b in range(B):
-                    for i in range(n):
-                        for c in range(4):
-                            nbuf[dcount % dsize, b, i, c] = noise[0, b, i, c]
-            dcount_arr[0] = dcount + 1
-        kout = np.empty_like(X)
-        _stage(X, 0.0, kout, np.empty_like(X), kout, rec, k * dt, 0, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat,
-               v_min, noise, use_noise, 0, use_delay, dmask, taus, dbuf, dcount_arr[0], dsize, dinit, nbuf, dt,
-               threads_for(X.shape[0] * X.shape[1], n_threads), True)
+            dcount_arr[0] += 1
+            _push_range(X, pred, ref, d_all, 0, dbuf, nbuf, (dcount_arr[0] - 1) % dsize, noise, use_noise, 0, 0, total)
+        Xs = np.empty_like(X)
+        trig = np.empty_like(X)
+        _trig_range(X, 0.0, X, Xs, trig, 0, total)
+        _stage_range(0, total, Xs, np.empty_like(X), rec, k * dt, 0, pred, ref, d_all, K, BtP, rho, layer, robust,
+                     u_max, a_max, w_max, sat, v_min, noise, use_noise, 0, use_delay, dmask, taus, dbuf,
+                     dcount_arr[0], dsize, dinit, nbuf, dt, trig, 0, True)
 
 
 def supports(loop) -> bool:
