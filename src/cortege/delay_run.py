@@ -66,9 +66,7 @@ class DelayRunResult:
 
     def radii(self) -> list[float]:
         """Theorem 4.1's radius (4.14) of every follower with its ρ."""
-        c = self.certificate
-        lam = float(np.linalg.eigvalsh(c.P)[0])
-        return [math.sqrt(r**2 / (c.spec.xi * c.varsigma * lam)) for r in self.rho[1:]]
+        return [self.certificate.radius_for(r) for r in self.rho[1:]]
 
     def summary(self) -> dict:
         s = self.scenario
@@ -91,7 +89,12 @@ class DelayRunResult:
         }
 
 
-def _leader_rho(scenario: Scenario, leader: TrackingCertificate, e0: np.ndarray) -> float:
+def leader_rho(scenario: Scenario, leader: TrackingCertificate, e0: np.ndarray | None = None) -> float:
+    """ρ of follower 2: a bound on the undelayed leader's acceleration, ``max‖a_r‖`` plus its
+    certified feedback ``‖KP^{−1/2}‖√(e₀ᵀPe₀)`` (e0: the leader's initial error, by default
+    from the scenario's nominal initial state)."""
+    if e0 is None:
+        e0 = initial_errors(scenario, scenario.initial_states()[0])[0]
     acc = scenario.build_reference().acceleration_bound()
     if acc is None:
         raise ValueError("the leader's reference has no known acceleration bound; ρ cannot be computed")
@@ -128,7 +131,7 @@ def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
     n = scenario.n_robots
     x0 = scenario.initial_states()
     e0 = initial_errors(scenario, x0[0])
-    rho1 = _leader_rho(scenario, leader, e0[0])
+    rho1 = leader_rho(scenario, leader, e0[0])
     d = scenario.delay
     cert = design_delay(K, DelaySpec(d.alpha, d.xi, delay.h, delay.b, rho1), tightest=d.tightest)
     t1 = time.perf_counter()
@@ -143,8 +146,7 @@ def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
     K_norm = float(np.linalg.norm(K, 2))
     rho = np.zeros(n)
     env = np.zeros((t_grid.size, n))
-    lead_level = float(leader.lyapunov_level(e0[0]))
-    env[:, 0] = np.sqrt(lead_level / float(np.linalg.eigvalsh(leader.P)[0])) * np.exp(-0.5 * leader.spec.alpha * t_grid)
+    env[:, 0] = leader.error_envelope(e0[0], t_grid)  # Theorem 2.1: the leader measures on time
     consts = []
     r = rho1
     for i in range(1, n):
@@ -172,7 +174,7 @@ def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
     checks = _checks(ds, env, rho, traj, sim.steady_state_fraction, cert)
     result_switching = None
     if isinstance(offsets, SwitchedOffsets):
-        result_switching = _switching(scenario, offsets, consts, ds, sim.steady_state_fraction)
+        result_switching = _switching(scenario, offsets, consts, ds)
     margin = {}
     t3 = time.perf_counter()
     if margins:
@@ -193,7 +195,6 @@ def _checks(ds, env, rho, traj, fraction, cert) -> dict:
     envb = env[:, None, :]
     ratio = np.max(np.where(envb > floor, e / np.maximum(envb, floor), 0.0), axis=(0, 1))
     inside = np.all(e <= envb * (1 + 1e-9) + floor, axis=(0, 1))
-    lam = float(np.linalg.eigvalsh(cert.P)[0])
     robots = []
     for i in range(e.shape[2]):
         row = {"robot": i + 1, "max_error_to_envelope_ratio": float(ratio[i]),
@@ -201,14 +202,14 @@ def _checks(ds, env, rho, traj, fraction, cert) -> dict:
                "steady_state_error": float(e[window, :, i].max())}
         if i > 0:
             row["rho"] = float(rho[i])
-            row["radius_4_14"] = math.sqrt(rho[i] ** 2 / (cert.spec.xi * cert.varsigma * lam))
+            row["radius_4_14"] = cert.radius_for(rho[i])
         robots.append(row)
     return {"robots": robots, "all_envelopes_respected": all(r["envelope_respected"] for r in robots),
             "saturation_active": any(int(c.sum()) > 0 for c in traj.counts.values()),
             "min_speed": float(ds["v"].min())}
 
 
-def _switching(scenario, offsets: SwitchedOffsets, consts, ds, fraction) -> dict:
+def _switching(scenario, offsets: SwitchedOffsets, consts, ds) -> dict:
     f = scenario.formation
     sched = check_schedule(offsets.times, dwell=f.dwell, average_dwell=f.average_dwell, chatter=f.chatter)
     gaps = np.diff(np.concatenate(([0.0], offsets.times)))

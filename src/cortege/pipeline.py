@@ -39,16 +39,26 @@ def noise_certificate_for(design: DesignSpec, noise) -> tuple[NoiseCertificate, 
     return search.best, search
 
 
+def certificates_for(design: DesignSpec, noise=None) -> tuple[TrackingCertificate, NoiseCertificate | None,
+                                                               BSearch | None]:
+    """Every certificate a design section asks for: the tracking certificate the laws use and,
+    for Theorem 2.3, the noise certificate (whose P is the tracking one's) and its b search."""
+    if design.theorem == "2.3":
+        if noise is None:
+            raise ValueError("theorem 2.3 needs the noise model; add a [noise] section")
+        ncert, search = noise_certificate_for(design, noise)
+        return ncert.tracking(), ncert, search
+    return certificate_for(design), None, None
+
+
 def certificate_for(design: DesignSpec, noise=None) -> TrackingCertificate:
     """Synthesise K (no ``gain`` in the design section) or certify the given one.
 
     For Theorem 2.3 (needs ``noise``) this is the Theorem 2.1 certificate the noise
-    design implies; use :func:`noise_certificate_for` for the noise bound itself.
+    design implies; use :func:`certificates_for` for the noise bound itself.
     """
     if design.theorem == "2.3":
-        if noise is None:
-            raise ValueError("theorem 2.3 needs the noise model; add a [noise] section")
-        return noise_certificate_for(design, noise)[0].tracking()
+        return certificates_for(design, noise)[0]
     spec = TrackingSpec(design.alpha, design.eta, design.mu1, design.mu2)
     K = design.gain_matrix()
     if K is None:
@@ -117,7 +127,7 @@ class RunResult:
         return {
             "model": model.to_dict(),
             "hold_steps": self.scenario.noise_hold_steps,
-            "seed": self.scenario.noise.seed if self.scenario.noise.seed is not None else self.scenario.simulation.seed + 1,
+            "seed": self.scenario.noise_seed,
             "certificate": None if self.noise_certificate is None else self.noise_certificate.to_dict(),
             "b_search": None if self.b_search is None else self.b_search.to_dict(),
             "monte_carlo": self.monte_carlo,
@@ -155,14 +165,10 @@ def run_scenario(scenario: Scenario, certificate: TrackingCertificate | None = N
         raise ValueError(f"{scenario.name} is a platoon scenario; use cortege.platoon_run.run_platoon")
     t0 = time.perf_counter()
     noise = scenario.noise.build() if scenario.noise is not None else None
-    ncert = search = None
     if certificate is not None:
-        cert = certificate
-    elif scenario.design.theorem == "2.3":
-        ncert, search = noise_certificate_for(scenario.design, noise)
-        cert = ncert.tracking()
+        cert, ncert, search = certificate, None, None
     else:
-        cert = certificate_for(scenario.design)
+        cert, ncert, search = certificates_for(scenario.design, noise)
     t1 = time.perf_counter()
     traj = simulate_scenario(scenario, cert.K)
     t2 = time.perf_counter()

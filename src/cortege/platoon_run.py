@@ -328,21 +328,13 @@ class PlatoonRunResult:
         }
 
 
-def _certificates(scenario: Scenario, design_section, noise):
-    """(TrackingCertificate, NoiseCertificate or None) for one design section."""
-    from .pipeline import certificate_for, noise_certificate_for
-
-    if design_section.theorem == "2.3":
-        ncert, _ = noise_certificate_for(design_section, noise)
-        return ncert.tracking(), ncert
-    return certificate_for(design_section), None
-
-
 def run_platoon(scenario: Scenario) -> PlatoonRunResult:
     t0 = time.perf_counter()
     noise = scenario.noise.build() if scenario.noise is not None else None
-    leader, n_lead = _certificates(scenario, scenario.design, noise)
-    follower, n_foll = _certificates(scenario, scenario.followers.as_design(), noise)
+    from .pipeline import certificates_for
+
+    leader, n_lead, _ = certificates_for(scenario.design, noise)
+    follower, n_foll, _ = certificates_for(scenario.followers.as_design(), noise)
     terms = None
     if noise is not None:
         def term(cert, ncert):

@@ -648,9 +648,15 @@ class Scenario(_Model):
             return None
         from .noise import NoiseStream
 
-        seed = self.noise.seed if self.noise.seed is not None else self.simulation.seed + 1
-        return NoiseStream(self.noise.build(), np.random.default_rng(seed), (self.simulation.batch, self.n_robots),
-                           self.noise_hold_steps)
+        return NoiseStream(self.noise.build(), np.random.default_rng(self.noise_seed),
+                           (self.simulation.batch, self.n_robots), self.noise_hold_steps)
+
+    @property
+    def noise_seed(self) -> int | None:
+        """``noise.seed``, or ``simulation.seed + 1`` when the noise section gives none."""
+        if self.noise is None:
+            return None
+        return self.noise.seed if self.noise.seed is not None else self.simulation.seed + 1
 
     @model_validator(mode="after")
     def _platoon(self):

@@ -212,6 +212,7 @@ def evaluate_point(base: dict, point: dict[str, float], simulate: bool = True) -
 
 
 def _delay_point(sc, simulate: bool) -> dict:
+    from .delay_run import leader_rho
     from .design.delay import DelaySpec, design_delay
     from .errors import InfeasibleDesign, SolverFailure
     from .pipeline import certificate_for
@@ -220,7 +221,9 @@ def _delay_point(sc, simulate: bool) -> dict:
     K = certificate_for(sc.followers.as_design()).K
     res = {}
     try:
-        rho = sc.build_reference().acceleration_bound() or 0.0
+        rho = leader_rho(sc, certificate_for(sc.design))  # as `cortege run` computes it
+        # a feasibility solve per point (the radius of that feasible point, not the tightest one,
+        # which costs a bisection): the sweep maps where Theorem 4.1 certifies
         cert = design_delay(K, DelaySpec(sc.delay.alpha, sc.delay.xi, max(delay.h, 1e-9), delay.b, rho),
                             tightest=False, fallback=False)
         res["certified"] = float(cert.certified)

@@ -25,11 +25,12 @@ def _inputs(sc):
         loop = delayed_loop(sc, certificate_for(sc.design).K, certificate_for(sc.followers.as_design()).K)
         kw["delay"] = sc.delay.build()
     elif sc.followers is not None:
-        from cortege.platoon_run import _certificates, design_for, loop_for
+        from cortege.pipeline import certificates_for
+        from cortege.platoon_run import design_for, loop_for
 
         noise = sc.noise.build() if sc.noise is not None else None
-        leader, _ = _certificates(sc, sc.design, noise)
-        follower, _ = _certificates(sc, sc.followers.as_design(), noise)
+        leader = certificates_for(sc.design, noise)[0]
+        follower = certificates_for(sc.followers.as_design(), noise)[0]
         loop = loop_for(sc, design_for(sc, leader, follower))
     else:
         noise = sc.noise.build() if sc.noise is not None else None

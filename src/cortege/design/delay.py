@@ -106,10 +106,12 @@ def lmi_matrix(K, P, Q, Z1, Z2, N, delta1, delta2, varsigma1, spec: DelaySpec, x
     ])
 
 
-def radius(spec: DelaySpec, P: np.ndarray, varsigma1: float, delta1: float) -> float:
-    """(4.14): ``√(ρ²(ς₁ + hδ₁)/(ξ λ_min(P)))``."""
+def radius(spec: DelaySpec, P: np.ndarray, varsigma1: float, delta1: float, rho: float | None = None) -> float:
+    """(4.14): ``√(ρ²(ς₁ + hδ₁)/(ξ λ_min(P)))``, with ``spec.rho`` unless ``rho`` is given
+    (the LMI does not involve ρ, so one certificate serves every follower's ρ)."""
     lam = float(np.linalg.eigvalsh(P)[0])
-    return math.sqrt(spec.rho**2 * (varsigma1 + spec.h * delta1) / (spec.xi * lam))
+    rho = spec.rho if rho is None else rho
+    return math.sqrt(rho**2 * (varsigma1 + spec.h * delta1) / (spec.xi * lam))
 
 
 def verify_delay(K, P, Q, Z1, Z2, N, delta1, delta2, varsigma1, spec: DelaySpec,
@@ -161,6 +163,10 @@ class DelayCertificate:
     @property
     def radius(self) -> float:
         return radius(self.spec, self.P, self.varsigma1, self.delta1)
+
+    def radius_for(self, rho: float) -> float:
+        """(4.14) for another bound ρ on the predecessor's acceleration."""
+        return radius(self.spec, self.P, self.varsigma1, self.delta1, rho)
 
     @property
     def rate(self) -> float:
