@@ -73,3 +73,14 @@ def test_inverse_dwell_questions_are_consistent():
     limit = math.sqrt(c.level / c.lam_min)
     assert c.dwell_for_radius(0.99 * limit) is None
     assert c.average_dwell_for_radius(math.sqrt(c.level * 3.0 / c.lam_min) * 0.99, 2.0) is None
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda c: c.dwell_radius(-1.0), "`dwell` must be finite and > 0"),
+    (lambda c: c.dwell_for_radius(float("nan")), "`radius` must be finite"),
+    (lambda c: c.average_dwell_radius(20.0, -2.0), "`chatter` must be finite and ≥ 0"),
+])
+def test_bad_dwell_arguments_are_named(call, match):
+    c = constants(P_THESIS, 1.7269e3, 3.4201e3, 9.0, **ARGS)
+    with pytest.raises(ValueError, match=match):
+        call(c)
