@@ -91,9 +91,9 @@ if AVAILABLE:
         n = Xs.shape[1]
         rp0, rp1, rv0, rv1, ra0, ra1 = ref[jx, 0], ref[jx, 1], ref[jx, 2], ref[jx, 3], ref[jx, 4], ref[jx, 5]
         d = d_all[d_row]
-        for q in range(lo, hi):
-            b = q // n
-            i = q - b * n
+        b = lo // n  # (b, i) of point q = b·n + i, stepped without a division per point
+        i = lo - b * n
+        for _ in range(lo, hi):
             tau_b = taus[jx, b]
             x, y, v = Xs[b, i, 0], Xs[b, i, 1], Xs[b, i, 3]
             c, s_ = trig[b, i, 0], trig[b, i, 1]
@@ -173,14 +173,18 @@ if AVAILABLE:
                 rec[b, i, 12], rec[b, i, 13], rec[b, i, 14], rec[b, i, 15] = r0, r1, a, w
                 rec[b, i, 16] = (1.0 if cu else 0.0) + (2.0 if ca else 0.0) + (4.0 if cw else 0.0) \
                     + (8.0 if outside else 0.0) + (16.0 if bad else 0.0)
+            i += 1
+            if i == n:
+                i = 0
+                b += 1
 
     @njit(cache=True)
     def _trig_range(X, a, kprev, Xs, trig, lo, hi):
         """Stage state ``Xs = X + a·kprev`` (``a = 0``: X itself) and its trig, for points in [lo, hi)."""
         n = Xs.shape[1]
-        for q in range(lo, hi):
-            b = q // n
-            i = q - b * n
+        b = lo // n  # (b, i) of point q = b·n + i, stepped without a division per point
+        i = lo - b * n
+        for _ in range(lo, hi):
             if a == 0.0:
                 for c in range(4):
                     Xs[b, i, c] = X[b, i, c]
@@ -190,6 +194,10 @@ if AVAILABLE:
             th, v = Xs[b, i, 2], Xs[b, i, 3]
             c, s_ = math.cos(th), math.sin(th)
             trig[b, i, 0], trig[b, i, 1], trig[b, i, 2], trig[b, i, 3] = c, s_, v * c, v * s_
+            i += 1
+            if i == n:
+                i = 0
+                b += 1
 
     @njit(cache=True)
     def threads_for(points, n_threads):
@@ -200,9 +208,9 @@ if AVAILABLE:
         """Store the true error (and the noise held now) of points [lo, hi) as delay-line sample ``slot``."""
         n = X.shape[1]
         row = jx if d_all.shape[0] > 1 else 0
-        for q in range(lo, hi):
-            b = q // n
-            i = q - b * n
+        b = lo // n  # (b, i) of point q = b·n + i, stepped without a division per point
+        i = lo - b * n
+        for _ in range(lo, hi):
             x, y, th, v = X[b, i, 0], X[b, i, 1], X[b, i, 2], X[b, i, 3]
             vx, vy = v * math.cos(th), v * math.sin(th)
             p = pred[i]
@@ -220,6 +228,10 @@ if AVAILABLE:
             if use_noise:
                 for c in range(4):
                     nbuf[slot, b, i, c] = noise[j, b, i, c]
+            i += 1
+            if i == n:
+                i = 0
+                b += 1
 
     @njit(cache=True)
     def _rk4_chunk(lo, hi, X, Xn, k1, k2, k3, k4, S1, S2, S3, S4, T1, T2, T3, T4, r1, rs, t, j, pred, ref, d_all,
@@ -253,11 +265,15 @@ if AVAILABLE:
                      nbuf, dt, T4, d3, False)
         n = X.shape[1]
         dt6 = dt / 6.0
-        for q in range(lo, hi):
-            b = q // n
-            i = q - b * n
+        b = lo // n  # (b, i) of point q = b·n + i, stepped without a division per point
+        i = lo - b * n
+        for _ in range(lo, hi):
             for c in range(4):
                 Xn[b, i, c] = X[b, i, c] + dt6 * (k1[b, i, c] + 2.0 * (k2[b, i, c] + k3[b, i, c]) + k4[b, i, c])
+            i += 1
+            if i == n:
+                i = 0
+                b += 1
 
     @njit(cache=True, parallel=True)
     def _rk4_step(X, Xn, k1, k2, k3, k4, S1, S2, S3, S4, T1, T2, T3, T4, r1, rs, t, j, pred, ref, d_all, K, BtP,
