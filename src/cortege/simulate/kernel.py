@@ -42,86 +42,118 @@ PARALLEL_FROM = 256
 
 if AVAILABLE:
 
-    @njit(cache=True, inline="always")
-    def _read(buf, count, size, initial, dt, s, b, i, c):
-        """DelayLine.read for one (batch, robot, component)."""
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _taps(count, size, dt, s):
+        """DelayLine.read's interpolation at time s, shared by the four components of a point:
+        (mode, ring slots of the four taps, their weights); mode 0 = before t = 0 (the initial
+        value), 1 = read, 2 = further back than the line holds.  A read is then
+        ((0 + w0·y0) + w1·y1) + w2·y2 + w3·y3 — the numpy path's operations (zero weights for the
+        linear and one-sample reads of the first steps)."""
         x = s / dt
         if x <= 0.0:
-            return initial[b, i, c], False
+            return 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0
         if count < 4:
-            j = math.floor(x)
-            hi = max(count - 2, 0)
-            j = min(max(j, 0), hi)
             if count == 1:
-                return buf[0 % size, b, i, c], False
+                return 1, 0, 0, 0, 0, 1.0, 0.0, 0.0, 0.0
+            j = min(max(math.floor(x), 0), max(count - 2, 0))
             w = x - j
-            return (1 - w) * buf[int(j) % size, b, i, c] + w * buf[int(j + 1) % size, b, i, c], False
+            jj = int(j)
+            return 1, jj % size, (jj + 1) % size, 0, 0, 1 - w, w, 0.0, 0.0
         fl = math.floor(x)
         if fl - 2 < count - size:
-            return 0.0, True
+            return 2, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0
         start = min(max(int(fl) - 1, 0), count - 4)
         u = x - start
-        w0 = -(u - 1) * (u - 2) * (u - 3) / 6.0
-        w1 = u * (u - 2) * (u - 3) / 2.0
-        w2 = -u * (u - 1) * (u - 3) / 2.0
-        w3 = u * (u - 1) * (u - 2) / 6.0
-        out = 0.0
-        out = out + w0 * buf[start % size, b, i, c]
-        out = out + w1 * buf[(start + 1) % size, b, i, c]
-        out = out + w2 * buf[(start + 2) % size, b, i, c]
-        out = out + w3 * buf[(start + 3) % size, b, i, c]
-        return out, False
+        return (1, start % size, (start + 1) % size, (start + 2) % size, (start + 3) % size,
+                -(u - 1) * (u - 2) * (u - 3) / 6.0, u * (u - 2) * (u - 3) / 2.0, -u * (u - 1) * (u - 3) / 2.0,
+                u * (u - 1) * (u - 2) / 6.0)
 
-    @njit(cache=True, inline="always")
-    def _read_held(buf, count, size, dt, s, b, i, c):
-        x = s / dt
-        j = math.floor(x + 1e-9)
-        j = min(max(j, 0), count - 1)
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _held_slot(count, size, dt, s):
+        """The ring slot of the noise sample held at time s (sample-and-hold), or −1 if gone."""
+        j = min(max(math.floor(s / dt + 1e-9), 0), count - 1)
         if j < count - size:
-            return 0.0, True
-        return buf[int(j) % size, b, i, c], False
+            return -1
+        return int(j) % size
 
-    @njit(cache=True)
-    def _stage_range(lo, hi, Xs, kout, rec, t, jx, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max,
-                     w_max, sat, v_min, noise, use_noise, j_noise, use_delay, dmask, taus, dbuf, dcount, dsize,
-                     dinit, nbuf, dt, trig, d_row, full):
-        """The right-hand side for points q = b·n + i in [lo, hi): dX into kout, and into rec
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _stage_point(X, a, kprev, P, b, i):
+        """Stage state X + a·kprev of point (b, i) (a = 0: X itself); stores (x, y, v cos θ,
+        v sin θ) in P for its successor and returns (x, y, v, cos θ, sin θ, v cos θ, v sin θ)."""
+        if a == 0.0:
+            x, y, th, v = X[b, i, 0], X[b, i, 1], X[b, i, 2], X[b, i, 3]
+        else:
+            x = X[b, i, 0] + a * kprev[b, i, 0]
+            y = X[b, i, 1] + a * kprev[b, i, 1]
+            th = X[b, i, 2] + a * kprev[b, i, 2]
+            v = X[b, i, 3] + a * kprev[b, i, 3]
+        c, s_ = math.cos(th), math.sin(th)
+        vx, vy = v * c, v * s_
+        P[b, i, 0], P[b, i, 1], P[b, i, 2], P[b, i, 3] = x, y, vx, vy
+        return x, y, v, c, s_, vx, vy
+
+    @njit(cache=True, error_model="numpy")
+    def _stage_range(lo, hi, X, ak, kprev, P, kout, rec, t, jx, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
+                     a_max, w_max, sat, v_min, noise, use_noise, j_noise, use_delay, dmask, taus, dbuf, dcount, dsize,
+                     dinit, nbuf, dt, d_row, full, push, combine, Xn, k1, k2, k3):
+        """One RK4 stage for points q = b·n + i in [lo, hi), in order (a predecessor is the
+        previous point, so its stage state in P is ready): the stage state X + ak·kprev, the
+        errors (2.2)/(3.4)–(3.5), the law, dX into kout (``ak`` is the stage's
+        coefficient: 0, dt/2, dt/2, dt).  ``full`` (stage 1) also fills rec
         (17 slots per point: dX, e, u, u_fb, u_rob, a, ω, then packed flags: u_max, a_max,
-        omega_max clipped, outside the layer, delay read out of range)."""
-        n = Xs.shape[1]
+        omega_max clipped, outside the layer, delay read out of range); ``push`` (stage 1 with a
+        delay) first stores the true error and the noise held now as the line's newest sample;
+        ``combine`` (stage 4) writes the RK4 update Xn = X + dt/6 (k1 + 2(k2 + k3) + k4)."""
+        n = X.shape[1]
         rp0, rp1, rv0, rv1, ra0, ra1 = ref[jx, 0], ref[jx, 1], ref[jx, 2], ref[jx, 3], ref[jx, 4], ref[jx, 5]
         d = d_all[d_row]
+        slot = (dcount - 1) % dsize
+        dt6 = dt / 6.0
         b = lo // n  # (b, i) of point q = b·n + i, stepped without a division per point
         i = lo - b * n
+        if i > 0 and pred[i] >= 0:  # the first point's predecessor (the neighbouring range has the same values)
+            _stage_point(X, ak, kprev, P, b, i - 1)
         for _ in range(lo, hi):
-            tau_b = taus[jx, b]
-            x, y, v = Xs[b, i, 0], Xs[b, i, 1], Xs[b, i, 3]
-            c, s_ = trig[b, i, 0], trig[b, i, 1]
-            vx, vy = trig[b, i, 2], trig[b, i, 3]
+            x, y, v, c, s_, vx, vy = _stage_point(X, ak, kprev, P, b, i)
             p = pred[i]
             if p < 0:
                 e0, e1, e2, e3 = x - rp0, y - rp1, vx - rv0, vy - rv1
             else:
-                e0 = (x - Xs[b, p, 0]) - d[i, 0]
-                e1 = (y - Xs[b, p, 1]) - d[i, 1]
-                e2 = vx - trig[b, p, 2]
-                e3 = vy - trig[b, p, 3]
+                e0 = (x - P[b, p, 0]) - d[i, 0]
+                e1 = (y - P[b, p, 1]) - d[i, 1]
+                e2 = vx - P[b, p, 2]
+                e3 = vy - P[b, p, 3]
             m0, m1, m2, m3 = e0, e1, e2, e3
             bad = False
-            if use_delay and dmask[i]:
-                sd = t - tau_b
-                m0, f0 = _read(dbuf, dcount, dsize, dinit, dt, sd, b, i, 0)
-                m1, f1 = _read(dbuf, dcount, dsize, dinit, dt, sd, b, i, 1)
-                m2, f2 = _read(dbuf, dcount, dsize, dinit, dt, sd, b, i, 2)
-                m3, f3 = _read(dbuf, dcount, dsize, dinit, dt, sd, b, i, 3)
-                bad = f0 or f1 or f2 or f3
+            if push:
+                dbuf[slot, b, i, 0], dbuf[slot, b, i, 1], dbuf[slot, b, i, 2], dbuf[slot, b, i, 3] = e0, e1, e2, e3
                 if use_noise:
-                    n0, g0 = _read_held(nbuf, dcount, dsize, dt, sd, b, i, 0)
-                    n1, g1 = _read_held(nbuf, dcount, dsize, dt, sd, b, i, 1)
-                    n2, g2 = _read_held(nbuf, dcount, dsize, dt, sd, b, i, 2)
-                    n3, g3 = _read_held(nbuf, dcount, dsize, dt, sd, b, i, 3)
-                    m0, m1, m2, m3 = m0 + n0, m1 + n1, m2 + n2, m3 + n3
-                    bad = bad or g0 or g1 or g2 or g3
+                    for cc in range(4):
+                        nbuf[slot, b, i, cc] = noise[j_noise, b, i, cc]
+            if use_delay and dmask[i]:
+                sd = t - taus[jx, b]
+                mode, s0, s1, s2, s3, w0, w1, w2, w3 = _taps(dcount, dsize, dt, sd)
+                if mode == 0:
+                    m0, m1, m2, m3 = dinit[b, i, 0], dinit[b, i, 1], dinit[b, i, 2], dinit[b, i, 3]
+                elif mode == 1:
+                    m0 = (((0.0 + w0 * dbuf[s0, b, i, 0]) + w1 * dbuf[s1, b, i, 0]) + w2 * dbuf[s2, b, i, 0]) \
+                        + w3 * dbuf[s3, b, i, 0]
+                    m1 = (((0.0 + w0 * dbuf[s0, b, i, 1]) + w1 * dbuf[s1, b, i, 1]) + w2 * dbuf[s2, b, i, 1]) \
+                        + w3 * dbuf[s3, b, i, 1]
+                    m2 = (((0.0 + w0 * dbuf[s0, b, i, 2]) + w1 * dbuf[s1, b, i, 2]) + w2 * dbuf[s2, b, i, 2]) \
+                        + w3 * dbuf[s3, b, i, 2]
+                    m3 = (((0.0 + w0 * dbuf[s0, b, i, 3]) + w1 * dbuf[s1, b, i, 3]) + w2 * dbuf[s2, b, i, 3]) \
+                        + w3 * dbuf[s3, b, i, 3]
+                else:
+                    m0, m1, m2, m3 = 0.0, 0.0, 0.0, 0.0
+                    bad = True
+                if use_noise:
+                    hs = _held_slot(dcount, dsize, dt, sd)
+                    if hs < 0:
+                        bad = True
+                    else:
+                        m0, m1, m2, m3 = m0 + nbuf[hs, b, i, 0], m1 + nbuf[hs, b, i, 1], m2 + nbuf[hs, b, i, 2], \
+                            m3 + nbuf[hs, b, i, 3]
             elif use_noise:
                 m0 = e0 + noise[j_noise, b, i, 0]
                 m1 = e1 + noise[j_noise, b, i, 1]
@@ -166,6 +198,11 @@ if AVAILABLE:
                 u0 = c * a - v * s_ * w
                 u1 = s_ * a + v * c * w
             kout[b, i, 0], kout[b, i, 1], kout[b, i, 2], kout[b, i, 3] = vx, vy, w, a
+            if combine:
+                Xn[b, i, 0] = X[b, i, 0] + dt6 * (k1[b, i, 0] + 2.0 * (k2[b, i, 0] + k3[b, i, 0]) + vx)
+                Xn[b, i, 1] = X[b, i, 1] + dt6 * (k1[b, i, 1] + 2.0 * (k2[b, i, 1] + k3[b, i, 1]) + vy)
+                Xn[b, i, 2] = X[b, i, 2] + dt6 * (k1[b, i, 2] + 2.0 * (k2[b, i, 2] + k3[b, i, 2]) + w)
+                Xn[b, i, 3] = X[b, i, 3] + dt6 * (k1[b, i, 3] + 2.0 * (k2[b, i, 3] + k3[b, i, 3]) + a)
             if full:  # outputs and flags are only needed at stage 1 (recording, counts)
                 rec[b, i, 0], rec[b, i, 1], rec[b, i, 2], rec[b, i, 3] = vx, vy, w, a
                 rec[b, i, 4], rec[b, i, 5], rec[b, i, 6], rec[b, i, 7] = e0, e1, e2, e3
@@ -178,119 +215,95 @@ if AVAILABLE:
                 i = 0
                 b += 1
 
-    @njit(cache=True)
-    def _trig_range(X, a, kprev, Xs, trig, lo, hi):
-        """Stage state ``Xs = X + a·kprev`` (``a = 0``: X itself) and its trig, for points in [lo, hi)."""
-        n = Xs.shape[1]
-        b = lo // n  # (b, i) of point q = b·n + i, stepped without a division per point
-        i = lo - b * n
-        for _ in range(lo, hi):
-            if a == 0.0:
-                for c in range(4):
-                    Xs[b, i, c] = X[b, i, c]
-            else:
-                for c in range(4):
-                    Xs[b, i, c] = X[b, i, c] + a * kprev[b, i, c]
-            th, v = Xs[b, i, 2], Xs[b, i, 3]
-            c, s_ = math.cos(th), math.sin(th)
-            trig[b, i, 0], trig[b, i, 1], trig[b, i, 2], trig[b, i, 3] = c, s_, v * c, v * s_
-            i += 1
-            if i == n:
-                i = 0
-                b += 1
-
-    @njit(cache=True)
+    @njit(cache=True, error_model="numpy")
     def threads_for(points, n_threads):
         return n_threads if points >= PARALLEL_FROM and n_threads > 1 else 1
 
-    @njit(cache=True)
-    def _push_range(X, pred, ref, d_all, jx, dbuf, nbuf, slot, noise, use_noise, j, lo, hi):
-        """Store the true error (and the noise held now) of points [lo, hi) as delay-line sample ``slot``."""
-        n = X.shape[1]
-        row = jx if d_all.shape[0] > 1 else 0
-        b = lo // n  # (b, i) of point q = b·n + i, stepped without a division per point
-        i = lo - b * n
-        for _ in range(lo, hi):
-            x, y, th, v = X[b, i, 0], X[b, i, 1], X[b, i, 2], X[b, i, 3]
-            vx, vy = v * math.cos(th), v * math.sin(th)
-            p = pred[i]
-            if p < 0:
-                dbuf[slot, b, i, 0] = x - ref[jx, 0]
-                dbuf[slot, b, i, 1] = y - ref[jx, 1]
-                dbuf[slot, b, i, 2] = vx - ref[jx, 2]
-                dbuf[slot, b, i, 3] = vy - ref[jx, 3]
-            else:
-                thp, vp = X[b, p, 2], X[b, p, 3]
-                dbuf[slot, b, i, 0] = (x - X[b, p, 0]) - d_all[row, i, 0]
-                dbuf[slot, b, i, 1] = (y - X[b, p, 1]) - d_all[row, i, 1]
-                dbuf[slot, b, i, 2] = vx - vp * math.cos(thp)
-                dbuf[slot, b, i, 3] = vy - vp * math.sin(thp)
-            if use_noise:
-                for c in range(4):
-                    nbuf[slot, b, i, c] = noise[j, b, i, c]
-            i += 1
-            if i == n:
-                i = 0
-                b += 1
-
-    @njit(cache=True)
-    def _rk4_chunk(lo, hi, X, Xn, k1, k2, k3, k4, S1, S2, S3, S4, T1, T2, T3, T4, r1, rs, t, j, pred, ref, d_all,
-                   K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask,
-                   taus, dbuf, dc, dsize, dinit, nbuf, dt):
-        """A whole RK4 step for points [lo, hi), X → Xn.  A point needs its predecessor (the
-        previous point) at the same stage, so stage s is also evaluated on a halo of 4 − s
-        points below lo: identical values to those the neighbouring chunk computes (each stage
-        has its own buffers), so chunks run a whole step without synchronising."""
-        if use_delay:  # this step's delay-line sample, for the chunk and its halo (identical writes)
-            _push_range(X, pred, ref, d_all, 2 * j, dbuf, nbuf, (dc - 1) % dsize, noise, use_noise, j,
-                        max(lo - 3, 0), hi)
+    @njit(cache=True, error_model="numpy")
+    def _rk4_chunk(lo, hi, X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer,
+                   robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc, dsize,
+                   dinit, nbuf, dt, book, chunk, track_var, has_prev, idx, bound):
+        """A whole RK4 step for points [lo, hi), X → Xn, then the step's bookkeeping for them
+        (:func:`_book_range`; its status into ``book[5][chunk]``).  A point needs its
+        predecessor (the previous point) at the same stage, so stage s is also evaluated on a
+        halo of 4 − s points below lo: identical values to those the neighbouring chunk computes
+        (each stage has its own buffers), so chunks run a whole step without synchronising."""
         d1 = 2 * j if d_all.shape[0] > 1 else 0
         d2 = 2 * j + 1 if d_all.shape[0] > 1 else 0
         d3 = 2 * j + 2 if d_all.shape[0] > 1 else 0
-        _trig_range(X, 0.0, k1, S1, T1, max(lo - 4, 0), hi)
-        _stage_range(max(lo - 3, 0), hi, S1, k1, r1, t, 2 * j, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
-                     a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize, dinit,
-                     nbuf, dt, T1, d1, True)
-        _trig_range(X, 0.5 * dt, k1, S2, T2, max(lo - 3, 0), hi)
-        _stage_range(max(lo - 2, 0), hi, S2, k2, rs, t + 0.5 * dt, 2 * j + 1, pred, ref, d_all, K, BtP, rho, layer,
+        h = 0.5 * dt
+        _stage_range(max(lo - 3, 0), hi, X, 0.0, k1, P1, k1, r1, t, 2 * j, pred, ref, d_all, K, BtP, rho, layer,
                      robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc,
-                     dsize, dinit, nbuf, dt, T2, d2, False)
-        _trig_range(X, 0.5 * dt, k2, S3, T3, max(lo - 2, 0), hi)
-        _stage_range(max(lo - 1, 0), hi, S3, k3, rs, t + 0.5 * dt, 2 * j + 1, pred, ref, d_all, K, BtP, rho, layer,
-                     robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc,
-                     dsize, dinit, nbuf, dt, T3, d2, False)
-        _trig_range(X, dt, k3, S4, T4, max(lo - 1, 0), hi)
-        _stage_range(lo, hi, S4, k4, rs, t + dt, 2 * j + 2, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
-                     a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize, dinit,
-                     nbuf, dt, T4, d3, False)
+                     dsize, dinit, nbuf, dt, d1, True, use_delay, False, Xn, k1, k2, k3)
+        _stage_range(max(lo - 2, 0), hi, X, h, k1, P2, k2, rs, t + h, 2 * j + 1, pred, ref, d_all, K, BtP, rho,
+                     layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus,
+                     dbuf, dc, dsize, dinit, nbuf, dt, d2, False, False, False, Xn, k1, k2, k3)
+        _stage_range(max(lo - 1, 0), hi, X, h, k2, P3, k3, rs, t + h, 2 * j + 1, pred, ref, d_all, K, BtP, rho,
+                     layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus,
+                     dbuf, dc, dsize, dinit, nbuf, dt, d2, False, False, False, Xn, k1, k2, k3)
+        _stage_range(lo, hi, X, dt, k3, P4, k4, rs, t + dt, 2 * j + 2, pred, ref, d_all, K, BtP, rho, layer, robust,
+                     u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize,
+                     dinit, nbuf, dt, d3, False, False, True, Xn, k1, k2, k3)
+        book[5][chunk] = _book_range(lo, hi, X, r1, book, track_var, has_prev, idx, bound)
+
+    @njit(cache=True, error_model="numpy")
+    def _book_range(lo, hi, X, r1, book, track_var, has_prev, idx, bound):
+        """Stage-1 bookkeeping of points [lo, hi) at a step from state X: clip and layer counts,
+        the total variation of u, and (``idx`` ≥ 0) record ``idx`` of X and the outputs.  Returns
+        DELAY_TOO_FAR if a delayed read fell outside the line, DIVERGED if a recorded value is
+        non-finite or beyond ``bound``, else OK.  ``book`` = (counts, variation, prev_u, rec_state,
+        rec_out, chunk status)."""
+        counts, variation, prev_u, rec_state, rec_out = book[0], book[1], book[2], book[3], book[4]
         n = X.shape[1]
-        dt6 = dt / 6.0
-        b = lo // n  # (b, i) of point q = b·n + i, stepped without a division per point
+        status = OK
+        b = lo // n
         i = lo - b * n
         for _ in range(lo, hi):
-            for c in range(4):
-                Xn[b, i, c] = X[b, i, c] + dt6 * (k1[b, i, c] + 2.0 * (k2[b, i, c] + k3[b, i, c]) + k4[b, i, c])
+            flags = int(r1[b, i, 16])
+            if flags & 16:
+                return DELAY_TOO_FAR
+            for f in range(4):
+                if flags & (1 << f):
+                    counts[f, b, i] += 1
+            if track_var:
+                if has_prev:
+                    du0 = r1[b, i, 8] - prev_u[b, i, 0]
+                    du1 = r1[b, i, 9] - prev_u[b, i, 1]
+                    variation[b, i] += math.sqrt(du0 * du0 + du1 * du1)
+                prev_u[b, i, 0] = r1[b, i, 8]
+                prev_u[b, i, 1] = r1[b, i, 9]
+            if idx >= 0:
+                for c in range(4):
+                    rec_state[idx, b, i, c] = X[b, i, c]
+                    if not (abs(X[b, i, c]) <= bound):
+                        status = DIVERGED
+                for c in range(12):
+                    rec_out[idx, b, i, c] = r1[b, i, 4 + c]
+                    if not (abs(r1[b, i, 4 + c]) <= bound):
+                        status = DIVERGED
             i += 1
             if i == n:
                 i = 0
                 b += 1
+        return status
 
-    @njit(cache=True, parallel=True)
-    def _rk4_step(X, Xn, k1, k2, k3, k4, S1, S2, S3, S4, T1, T2, T3, T4, r1, rs, t, j, pred, ref, d_all, K, BtP,
-                  rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf,
-                  dc, dsize, dinit, nbuf, dt, par):
+    @njit(cache=True, parallel=True, error_model="numpy")
+    def _rk4_step(X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer, robust,
+                  u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc, dsize, dinit,
+                  nbuf, dt, par, book, track_var, has_prev, idx, bound):
         total = X.shape[0] * X.shape[1]
         if par > 1:
             for c in prange(par):
-                _rk4_chunk(total * c // par, total * (c + 1) // par, X, Xn, k1, k2, k3, k4, S1, S2, S3, S4, T1, T2,
-                           T3, T4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max, w_max,
-                           sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc, dsize, dinit, nbuf, dt)
+                _rk4_chunk(total * c // par, total * (c + 1) // par, X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs,
+                           t, j, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise,
+                           use_noise, use_delay, dmask, taus, dbuf, dc, dsize, dinit, nbuf, dt, book, c, track_var,
+                           has_prev, idx, bound)
         else:
-            _rk4_chunk(0, total, X, Xn, k1, k2, k3, k4, S1, S2, S3, S4, T1, T2, T3, T4, r1, rs, t, j, pred, ref,
-                       d_all, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise,
-                       use_delay, dmask, taus, dbuf, dc, dsize, dinit, nbuf, dt)
+            _rk4_chunk(0, total, X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho,
+                       layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf,
+                       dc, dsize, dinit, nbuf, dt, book, 0, track_var, has_prev, idx, bound)
 
-    @njit(cache=True)
+    @njit(cache=True, error_model="numpy")
     def run_block(X, k0, m, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
                   noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf,
                   record_every, rec_state, rec_out, counts, variation, prev_u, has_prev, track_var, bound, status,
@@ -301,65 +314,38 @@ if AVAILABLE:
         k2 = np.empty_like(X)
         k3 = np.empty_like(X)
         k4 = np.empty_like(X)
-        S1, S2, S3, S4 = np.empty_like(X), np.empty_like(X), np.empty_like(X), np.empty_like(X)
-        T1, T2, T3, T4 = np.empty_like(X), np.empty_like(X), np.empty_like(X), np.empty_like(X)
+        P1, P2, P3, P4 = np.empty_like(X), np.empty_like(X), np.empty_like(X), np.empty_like(X)
         Xa = X.copy()  # double buffer: chunks read the old state while owners write the new one
         Xb = np.empty_like(X)
         r1 = np.empty((B, n, 17))
         rs = np.empty((B, n, 17))
         par = threads_for(B * n, n_threads)
+        book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(par, dtype=np.int64))
         for j in range(m):
             k = k0 + j
             t = k * dt
             if use_delay:
-                dcount_arr[0] += 1  # sample k is written by the chunks themselves (_push_range)
+                dcount_arr[0] += 1  # sample k is written by the chunks' stage 1
             dc = dcount_arr[0]
-            _rk4_step(Xa, Xb, k1, k2, k3, k4, S1, S2, S3, S4, T1, T2, T3, T4, r1, rs, t, j, pred, ref, d_all, K, BtP,
-                      rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus,
-                      dbuf, dc, dsize, dinit, nbuf, dt, par)
-            # stage-1 bookkeeping: delay reads out of range, counts, variation, recording
-            for b in range(B):
-                for i in range(n):
-                    flags = int(r1[b, i, 16])
-                    if flags & 16:
-                        status[0] = DELAY_TOO_FAR
-                        status[1] = k
-                        X[:] = Xa
-                        return
-                    for f in range(4):
-                        if flags & (1 << f):
-                            counts[f, b, i] += 1
-                    if track_var:
-                        if has_prev[0]:
-                            du0 = r1[b, i, 8] - prev_u[b, i, 0]
-                            du1 = r1[b, i, 9] - prev_u[b, i, 1]
-                            variation[b, i] += math.sqrt(du0 * du0 + du1 * du1)
-                        prev_u[b, i, 0] = r1[b, i, 8]
-                        prev_u[b, i, 1] = r1[b, i, 9]
+            idx = k // record_every if k % record_every == 0 else -1
+            _rk4_step(Xa, Xb, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer,
+                      robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc,
+                      dsize, dinit, nbuf, dt, par, book, track_var, has_prev[0], idx, bound)
             if track_var:
                 has_prev[0] = True
-            if k % record_every == 0:
-                idx = k // record_every
-                bad = False
-                for b in range(B):
-                    for i in range(n):
-                        for c in range(4):
-                            rec_state[idx, b, i, c] = Xa[b, i, c]
-                            if not (abs(Xa[b, i, c]) <= bound):
-                                bad = True
-                        for c in range(12):
-                            rec_out[idx, b, i, c] = r1[b, i, 4 + c]
-                            if not (abs(r1[b, i, 4 + c]) <= bound):
-                                bad = True
-                if bad:
-                    status[0] = DIVERGED
-                    status[1] = k
-                    X[:] = Xa
-                    return
+            worst = OK  # a delayed read out of range outranks divergence, whichever chunk saw it
+            for c in range(par):
+                if book[5][c] == DELAY_TOO_FAR or (book[5][c] == DIVERGED and worst == OK):
+                    worst = book[5][c]
+            if worst != OK:
+                status[0] = worst
+                status[1] = k
+                X[:] = Xa
+                return
             Xa, Xb = Xb, Xa
         X[:] = Xa
 
-    @njit(cache=True)
+    @njit(cache=True, error_model="numpy")
     def final_outputs(X, dt, k, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
                       noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf, rec):
         """Outputs at the final instant (the last record), with the delay line pushed first:
@@ -367,13 +353,10 @@ if AVAILABLE:
         total = X.shape[0] * X.shape[1]
         if use_delay:
             dcount_arr[0] += 1
-            _push_range(X, pred, ref, d_all, 0, dbuf, nbuf, (dcount_arr[0] - 1) % dsize, noise, use_noise, 0, 0, total)
-        Xs = np.empty_like(X)
-        trig = np.empty_like(X)
-        _trig_range(X, 0.0, X, Xs, trig, 0, total)
-        _stage_range(0, total, Xs, np.empty_like(X), rec, k * dt, 0, pred, ref, d_all, K, BtP, rho, layer, robust,
-                     u_max, a_max, w_max, sat, v_min, noise, use_noise, 0, use_delay, dmask, taus, dbuf,
-                     dcount_arr[0], dsize, dinit, nbuf, dt, trig, 0, True)
+        k1 = np.empty_like(X)
+        _stage_range(0, total, X, 0.0, k1, np.empty_like(X), k1, rec, k * dt, 0, pred, ref, d_all, K, BtP, rho, layer,
+                     robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, 0, use_delay, dmask, taus, dbuf,
+                     dcount_arr[0], dsize, dinit, nbuf, dt, 0, True, use_delay, False, X, k1, k1, k1)
 
 
 def supports(loop) -> bool:
