@@ -90,9 +90,10 @@ def naive(loop: PlatoonLoop, x0: np.ndarray, steps: int) -> np.ndarray:
     return np.array(X)[None]
 
 
-def measure(fn, steps_for, budget: float, max_steps: int = 4096):
-    """Steps/s of fn(steps) over about ``budget`` seconds (calls of at most ``max_steps``
-    steps, repeated); also the peak traced memory [MB] of one call."""
+def measure(fn, budget: float, max_steps: int = 4096):
+    """Steps/s of fn(steps): the median over calls of at most ``max_steps`` steps repeated for
+    about ``budget`` seconds (at least three; the median, because a shared machine's neighbours
+    slow single calls down); also the peak traced memory [MB] of one call."""
     steps = 8
     while True:
         t0 = time.perf_counter()
@@ -102,18 +103,17 @@ def measure(fn, steps_for, budget: float, max_steps: int = 4096):
             break
         steps = min(4 * steps, max_steps)
     tracemalloc.start()
-    t0 = time.perf_counter()
     fn(steps)
-    el = time.perf_counter() - t0
     peak = tracemalloc.get_traced_memory()[1] / 2**20
     tracemalloc.stop()
-    done, total = steps, el
-    while total < budget:
+    rates, total = [], 0.0
+    while total < budget or len(rates) < 3:
         t0 = time.perf_counter()
         fn(steps)
-        total += time.perf_counter() - t0
-        done += steps
-    return done / total, peak, done
+        el = time.perf_counter() - t0
+        total += el
+        rates.append(steps / el)
+    return float(np.median(rates)), peak
 
 
 def run(loop, x0, steps, engine, **kw):
@@ -136,19 +136,19 @@ def main() -> None:
           f"{'kernel/naive':>13} {'numpy/naive':>12}  peak MB (kernel, numpy)")
     for n in args.sizes:
         loop, x0 = platoon(n)
-        rk = measure(lambda s: run(loop, x0, s, "numba"), None, args.budget) if kernel.AVAILABLE else (math.nan, 0, 0)
-        rn = measure(lambda s: run(loop, x0, s, "numpy"), None, args.budget)
-        rv = measure(lambda s: naive(loop, x0, s), None, args.budget) if n <= 1000 else (math.nan, 0, 0)
+        rk = measure(lambda s: run(loop, x0, s, "numba"), args.budget) if kernel.AVAILABLE else (math.nan, 0)
+        rn = measure(lambda s: run(loop, x0, s, "numpy"), args.budget)
+        rv = measure(lambda s: naive(loop, x0, s), args.budget) if n <= 1000 else (math.nan, 0)
         print(f"{n:>6} {rk[0] * n:>12.3e} {rn[0] * n:>12.3e} {rv[0] * n:>12.3e} {rk[0] / rn[0]:>13.1f} "
               f"{rk[0] / rv[0]:>13.1f} {rn[0] / rv[0]:>12.1f}  ({rk[1]:.1f}, {rn[1]:.1f})")
     if not kernel.AVAILABLE:
         return
     n = 1000
     loop, x0 = platoon(n, delay_mask=np.arange(n) > 0)
-    off = measure(lambda s: run(loop, x0, s, "numba"), None, args.budget)[0] * n
+    off = measure(lambda s: run(loop, x0, s, "numba"), args.budget)[0] * n
     nz = UniformNoise([0, 0, 0, 0], [2e-5, 2e-5, 1e-3, 1e-3])
     on = measure(lambda s: run(loop, x0, s, "numba", delay=SinusoidalDelay(0.15, 0.1, 2.0),
-                               noise=NoiseStream(nz, np.random.default_rng(0), (1, n))), None, args.budget)[0] * n
+                               noise=NoiseStream(nz, np.random.default_rng(0), (1, n))), args.budget)[0] * n
     print(f"\nN = 1000: kernel {off:.3e} robot-steps/s without delay and noise, {on:.3e} with both "
           f"(ratio {off / on:.2f})")
     lp, x = platoon(3)

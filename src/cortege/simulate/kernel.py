@@ -44,9 +44,9 @@ if AVAILABLE:
 
     @njit(cache=True, inline="always", error_model="numpy")
     def _taps(count, size, dt, s):
-        """DelayLine.read's interpolation at time s, shared by the four components of a point:
-        (mode, ring slots of the four taps, their weights); mode 0 = before t = 0 (the initial
-        value), 1 = read, 2 = further back than the line holds.  A read is then
+        """DelayLine.read's interpolation at time s, shared by every component and robot of a
+        batch member (one delay each): (mode, ring slots of the four taps, their weights);
+        mode 0 = before t = 0 (the initial value), 1 = read, 2 = further back than the line holds.  A read is then
         ((0 + w0·y0) + w1·y1) + w2·y2 + w3·y3 — the numpy path's operations (zero weights for the
         linear and one-sample reads of the first steps)."""
         x = s / dt
@@ -113,6 +113,8 @@ if AVAILABLE:
         i = lo - b * n
         if i > 0 and pred[i] >= 0:  # the first point's predecessor (the neighbouring range has the same values)
             _stage_point(X, ak, kprev, P, b, i - 1)
+        tb = -1  # the batch member whose taps (one delay per member) are held below; weights g (w is ω)
+        mode, s0, s1, s2, s3, g0, g1, g2, g3, hs = 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0
         for _ in range(lo, hi):
             x, y, v, c, s_, vx, vy = _stage_point(X, ak, kprev, P, b, i)
             p = pred[i]
@@ -131,24 +133,26 @@ if AVAILABLE:
                     for cc in range(4):
                         nbuf[slot, b, i, cc] = noise[j_noise, b, i, cc]
             if use_delay and dmask[i]:
-                sd = t - taus[jx, b]
-                mode, s0, s1, s2, s3, w0, w1, w2, w3 = _taps(dcount, dsize, dt, sd)
+                if b != tb:
+                    sd = t - taus[jx, b]
+                    mode, s0, s1, s2, s3, g0, g1, g2, g3 = _taps(dcount, dsize, dt, sd)
+                    hs = _held_slot(dcount, dsize, dt, sd) if use_noise else 0
+                    tb = b
                 if mode == 0:
                     m0, m1, m2, m3 = dinit[b, i, 0], dinit[b, i, 1], dinit[b, i, 2], dinit[b, i, 3]
                 elif mode == 1:
-                    m0 = (((0.0 + w0 * dbuf[s0, b, i, 0]) + w1 * dbuf[s1, b, i, 0]) + w2 * dbuf[s2, b, i, 0]) \
-                        + w3 * dbuf[s3, b, i, 0]
-                    m1 = (((0.0 + w0 * dbuf[s0, b, i, 1]) + w1 * dbuf[s1, b, i, 1]) + w2 * dbuf[s2, b, i, 1]) \
-                        + w3 * dbuf[s3, b, i, 1]
-                    m2 = (((0.0 + w0 * dbuf[s0, b, i, 2]) + w1 * dbuf[s1, b, i, 2]) + w2 * dbuf[s2, b, i, 2]) \
-                        + w3 * dbuf[s3, b, i, 2]
-                    m3 = (((0.0 + w0 * dbuf[s0, b, i, 3]) + w1 * dbuf[s1, b, i, 3]) + w2 * dbuf[s2, b, i, 3]) \
-                        + w3 * dbuf[s3, b, i, 3]
+                    m0 = (((0.0 + g0 * dbuf[s0, b, i, 0]) + g1 * dbuf[s1, b, i, 0]) + g2 * dbuf[s2, b, i, 0]) \
+                        + g3 * dbuf[s3, b, i, 0]
+                    m1 = (((0.0 + g0 * dbuf[s0, b, i, 1]) + g1 * dbuf[s1, b, i, 1]) + g2 * dbuf[s2, b, i, 1]) \
+                        + g3 * dbuf[s3, b, i, 1]
+                    m2 = (((0.0 + g0 * dbuf[s0, b, i, 2]) + g1 * dbuf[s1, b, i, 2]) + g2 * dbuf[s2, b, i, 2]) \
+                        + g3 * dbuf[s3, b, i, 2]
+                    m3 = (((0.0 + g0 * dbuf[s0, b, i, 3]) + g1 * dbuf[s1, b, i, 3]) + g2 * dbuf[s2, b, i, 3]) \
+                        + g3 * dbuf[s3, b, i, 3]
                 else:
                     m0, m1, m2, m3 = 0.0, 0.0, 0.0, 0.0
                     bad = True
                 if use_noise:
-                    hs = _held_slot(dcount, dsize, dt, sd)
                     if hs < 0:
                         bad = True
                     else:
