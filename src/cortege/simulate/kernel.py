@@ -7,18 +7,23 @@ the errors (2.2)/(3.4)–(3.5), the laws (2.7)/(2.20)/(3.8)/(3.17)/(4.10), the b
 saturation, measurement noise (drawn by the same :class:`~cortege.noise.NoiseStream`),
 the delay line (the same ring buffer and cubic Lagrange read as
 :class:`~.history.DelayLine`), switching offsets (evaluated in numpy per block, like every
-exogenous signal), decimated recording, counts and the total variation of u.  Above
-``PARALLEL_FROM`` points the (batch, robot) points are split into one contiguous chunk per
-thread, and each thread runs a whole RK4 step for its chunk: a follower needs its
-predecessor at the same stage, so stage s is also evaluated on a halo of 4 − s points below
-the chunk (identical values in per-stage buffers), and the state is double-buffered — one
-parallel region per step.
+exogenous signal), decimated recording, counts and the total variation of u.
+
+Each RK4 stage is one pass over the points q = b·n + i (robot i of batch member b): the
+stage state and its trig, the error, the delay-line push (stage 1) and read, the law, and
+(stage 4) the RK4 update; the delay taps are computed once per batch member, since each
+member has one delay.  Above ``PARALLEL_FROM`` points the points are split into one
+contiguous chunk per thread, and each thread runs a whole RK4 step and its bookkeeping
+(counts, variation, recording) for its chunk: a follower needs its predecessor at the
+same stage, so stage s is also evaluated on a halo of 4 − s points below the chunk
+(identical values in per-stage buffers), and the state is double-buffered — one parallel
+region per step.
 
 It performs the numpy path's floating-point operations in the same order, so the two agree
 to round-off (tests/simulate/test_kernel.py asserts 1e-12 relative on every shipped
 scenario); the numpy path stays the reference.  numba is an optional extra
 (``pip install cortege[fast]``); compiled code is cached on disk (``cache=True``), so only
-the first run on a machine pays for compilation.
+the first run on a machine pays for compilation.  docs/performance.md has the measurements.
 """
 
 from __future__ import annotations
