@@ -172,17 +172,13 @@ def main() -> None:
 
         sc = load_example_scenario("2.2")
         for engine in ("numba", "numpy"):
-            import cortege.pipeline as pl
-
-            original = pl.simulate
-            pl.simulate = lambda *a, **k: original(*a, **{**k, "engine": engine})
+            scenario = sc.model_copy(update={"simulation": sc.simulation.model_copy(update={"engine": engine})})
             tracemalloc.start()
             t0 = time.perf_counter()
-            r = run_scenario(sc)
+            r = run_scenario(scenario)
             el = time.perf_counter() - t0
             peak = tracemalloc.get_traced_memory()[1] / 2**20
             tracemalloc.stop()
-            pl.simulate = original
             print(f"Example 2.2, 1000 noise realisations ({engine}): run {el:.2f} s, simulation "
                   f"{r.timings['simulate']:.2f} s, peak traced {peak:.0f} MB")
     print("\nLMI solves (Clarabel), each the median of 5:")

@@ -85,3 +85,20 @@ def test_reproduce_chapter_4_writes_figs_4_1_to_4_6(tmp_path):
     assert rows["printed (P, ς1, δ1, δ2 = 9) satisfy (4.12) for some Q, Z, N"].verdict == "differs"
     assert rows["'unstable for ‖τ(t)‖ > 0.3'"].verdict == "differs"
     assert rows["simulated ‖e‖ of the follower in steady state vs the radius"].verdict == "matched"
+
+
+def test_scenario_engine_key_selects_the_engine_and_both_agree():
+    """``[simulation] engine`` reaches the simulator (the summary says which ran) and the
+    compiled kernel reproduces the numpy reference on a thesis example."""
+    from cortege.simulate import kernel
+
+    if not kernel.AVAILABLE:
+        pytest.skip("numba not installed")
+    sc = load_example_scenario("2.1a")
+    runs = {}
+    for engine in ("numpy", "numba"):
+        scenario = sc.model_copy(update={"simulation": sc.simulation.model_copy(update={"engine": engine})})
+        runs[engine] = run_scenario(scenario)
+        assert runs[engine].summary()["simulation"]["engine"] == engine
+    a, b = runs["numpy"].trajectory, runs["numba"].trajectory
+    assert np.max(np.abs(a.state - b.state)) <= 1e-12 * np.max(np.abs(a.state))

@@ -64,6 +64,7 @@ CASES = [
     (_with(design__gain=[1.0, 2.0, 3.0]), r"design: gain must be \[k1, k2\]"),
     (_with(design__theorem="3.1"), r"design\.theorem: Input should be '2\.1', '2\.2' or '2\.3'"),
     (_with(simulation__t_final=1e9), r"steps exceeds the limit"),
+    (_with(simulation__engine="fast"), r"simulation\.engine: Input should be 'auto', 'numpy' or 'numba'"),
     (_with(simulation__t_final=1e5, simulation__dt=0.001), r"recorded samples would need .* GiB; raise simulation\.record_interval"),
     (_with(robots=[]), r"robots: List should have at least 1 item"),
     (_with(robots__0__x="abc"), r"robots\[0\]\.x: Input should be a valid number"),

@@ -84,7 +84,8 @@ class DelayRunResult:
             "bound_check": self.checks,
             "measured": self.metrics,
             "simulation": {"dt": s.simulation.dt, "t_final": s.simulation.t_final, "steps": self.trajectory.n_steps,
-                           "batch": self.trajectory.batch, "robots": self.trajectory.n_robots},
+                           "engine": self.trajectory.engine, "batch": self.trajectory.batch,
+                           "robots": self.trajectory.n_robots},
             "timings_s": self.timings,
         }
 
@@ -161,7 +162,8 @@ def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
 
     loop = delayed_loop(scenario, leader.K, K, offsets)
     traj = simulate(loop, x0, dt=sim.dt, t_final=sim.t_final, record_interval=sim.record_interval,
-                    divergence_bound=sim.divergence_bound, noise=scenario.noise_stream(), delay=delay)
+                    divergence_bound=sim.divergence_bound, noise=scenario.noise_stream(), delay=delay,
+                    engine=sim.engine)
     t2 = time.perf_counter()
     ref_pos, _, _ = scenario.build_reference().evaluate(traj.time)
     ds = to_dataset(traj, ref_pos, attrs={"scenario": scenario.name, "thesis": scenario.thesis})

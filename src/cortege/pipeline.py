@@ -77,6 +77,7 @@ def simulate_scenario(scenario: Scenario, K: np.ndarray) -> Trajectory:
         record_interval=sim.record_interval,
         divergence_bound=sim.divergence_bound,
         noise=scenario.noise_stream(),
+        engine=sim.engine,
     )
 
 
@@ -113,6 +114,7 @@ class RunResult:
                 "dt": s.simulation.dt,
                 "t_final": s.simulation.t_final,
                 "steps": self.trajectory.n_steps,
+                "engine": self.trajectory.engine,
                 "batch": self.trajectory.batch,
                 "robots": self.trajectory.n_robots,
                 "initial_state_nominal": self.trajectory.state[0, 0].tolist(),

@@ -204,7 +204,7 @@ def simulated_amplification(scenario: Scenario, leader: TrackingCertificate, fol
     start = time.perf_counter()
     try:
         traj = simulate(loop, x0, dt=dt, t_final=t_final, record_interval=record,
-                        divergence_bound=scenario.simulation.divergence_bound)
+                        divergence_bound=scenario.simulation.divergence_bound, engine=scenario.simulation.engine)
     except SimulationDiverged as exc:
         return {"robots": n, "frequency_rad_s": omega, "diverged": True, "message": str(exc)}
     u = np.linalg.norm(traj.outputs["u"][:, 0], axis=-1)  # (T, n)
@@ -308,6 +308,7 @@ class PlatoonRunResult:
                 "dt": s.simulation.dt,
                 "t_final": s.simulation.t_final,
                 "steps": self.trajectory.n_steps,
+                "engine": self.trajectory.engine,
                 "batch": self.trajectory.batch,
                 "robots": self.trajectory.n_robots,
                 "v_min": s.simulation.v_min,
@@ -348,7 +349,7 @@ def run_platoon(scenario: Scenario) -> PlatoonRunResult:
     sim = scenario.simulation
     traj = simulate(loop_for(scenario, design), scenario.initial_states(), dt=sim.dt, t_final=sim.t_final,
                     record_interval=sim.record_interval, divergence_bound=sim.divergence_bound,
-                    noise=scenario.noise_stream())
+                    noise=scenario.noise_stream(), engine=sim.engine)
     t2 = time.perf_counter()
     ref_pos, _, _ = scenario.build_reference().evaluate(traj.time)
     ds = to_dataset(traj, ref_pos, attrs={"scenario": scenario.name, "thesis": scenario.thesis})

@@ -551,6 +551,8 @@ class SimulationSpec(_Model):
     v_min: Positive = 1e-3
     divergence_bound: Positive = 1e6
     steady_state_fraction: Annotated[float, Field(gt=0, le=1)] = 0.1
+    #: "auto": the compiled kernel when numba is installed, else numpy; "numpy": the reference path
+    engine: Literal["auto", "numpy", "numba"] = "auto"
 
     @model_validator(mode="after")
     def _grid(self):

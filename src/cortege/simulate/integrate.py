@@ -41,6 +41,7 @@ class Trajectory:
               (saturation limits ``u_max``/``a_max``/``omega_max``, ``outside_layer``).
     variation : name → shape (batch, robot), total variation ``Σ‖y_k − y_{k−1}‖`` of each
               output in ``loop.varying`` at step resolution (measures chattering).
+    engine  : the engine that ran ("numpy" or "numba").
     """
 
     time: np.ndarray
@@ -52,6 +53,8 @@ class Trajectory:
     record_every: int
     variation: dict[str, np.ndarray] = field(default_factory=dict)
     wall_time: float = field(default=0.0, compare=False)
+    #: which engine ran: "numpy" (the reference) or "numba" (the compiled kernel)
+    engine: str = field(default="numpy", compare=False)
 
     @property
     def batch(self) -> int:
@@ -371,4 +374,5 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         time=np.arange(n_rec) * (record_every * dt), state=state_rec, outputs=outputs, counts=count_dict,
         variation={"u": variation} if platoon else {}, dt=dt, n_steps=n_steps, record_every=record_every,
         wall_time=wall,
+        engine="numba",
     )
