@@ -167,6 +167,30 @@ def test_column_50_summary_reports_rho_bounds_and_string_stability(tmp_path):
     mag = control.frequency_response(control.ss(A_eff, -B[:, :1], K_eff[:1], 0), w).magnitude.ravel()
     assert st["analysis"]["peak_gain"] == pytest.approx(mag.max(), rel=1e-5)
     assert sc.n_robots == 50 and {p.name for p in out.glob("*.png")} >= {"formation.png", "amplification.png"}
+    # per-follower peaks (computed once per distinct ρ/ϑ) equal a direct computation for each link
+    from cortege.string_stability import effective_gain, peak_gain
+
+    peaks = st["analysis"]["per_follower_peak"]
+    assert len(peaks) == 49
+    for i in (1, 25, 49):
+        link = s["platoon"]["robots"][i]
+        direct = peak_gain(effective_gain(K, B.T @ P, link["rho"], link["boundary_layer"])).peak
+        assert peaks[i - 1] == pytest.approx(direct, rel=1e-9)
+
+
+def test_a_certified_rho_that_overflows_along_the_chain_is_a_named_error():
+    import tomllib
+    import warnings
+
+    from cortege.scenario import parse_scenario
+
+    data = tomllib.loads((ROOT / "scenarios" / "column-50.toml").read_text())
+    data["followers"]["count"] = 2999
+    del data["string_stability"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the overflow on the way is not shown to the user
+        with pytest.raises(ValueError, match=r"unbounded after robot \d+: .*the certified ρ grows link by link"):
+            run_platoon(parse_scenario(data))
 
 
 def test_noisy_level_bound_dominates_every_realisation(ex32_noisy):

@@ -141,14 +141,21 @@ def string_stability(scenario: Scenario, leader: TrackingCertificate, follower: 
     BtP = B.T @ follower.P
     own = peak_gain(effective_gain(follower.K, BtP, lk.rho, lk.layer or 1.0))
     bare = peak_gain(follower.K)
+    # The followers share (K, P); a peak depends only on the ratio ρ/ϑ, so it is computed once
+    # per distinct ratio (to 12 digits) — once in all for a layer_gain chain of any length.
+    peaks: dict[float, float] = {}
+    per_follower = []
+    for k in design.links[1:]:
+        ratio = float(f"{k.rho / (k.layer or 1.0):.12g}")
+        if ratio not in peaks:
+            peaks[ratio] = peak_gain(effective_gain(follower.K, BtP, k.rho, k.layer or 1.0)).peak
+        per_follower.append(peaks[ratio])
     result = {
         "analysis": {
             **own.to_dict(),
             "model": "follower 2 inside its boundary layer: u = (K − (ρ/ϑ)BᵀP)e",
             "without_robust_term": bare.to_dict(),
-            "per_follower_peak": [
-                peak_gain(effective_gain(follower.K, BtP, k.rho, k.layer or 1.0)).peak for k in design.links[1:]
-            ],
+            "per_follower_peak": per_follower,
         }
     }
     verdict = "string stable" if own.string_stable else f"STRING UNSTABLE: disturbances can grow by up to {own.peak:.4g}× per follower"

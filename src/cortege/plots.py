@@ -12,6 +12,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
 import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
 
@@ -194,9 +195,13 @@ def formation_motion(ds: xr.Dataset, title: str, instants: int = 5):
     x, y, th = _nominal(ds, "x"), _nominal(ds, "y"), _nominal(ds, "theta")
     n = x.shape[1]
     ax.plot(ds["x_ref"].values, ds["y_ref"].values, "k--", lw=1.0, label="leader reference")
-    for r in range(n):
-        ax.plot(x[:, r], y[:, r], lw=0.9 if n > 10 else 1.3, color="C3" if r == 0 else f"C{r % 9 + (r % 9 >= 3)}",
-                label=("leader" if r == 0 else f"robot {r + 1}") if n <= 6 else None)
+    colours = ["C3"] + [f"C{r % 9 + (r % 9 >= 3)}" for r in range(1, n)]
+    if n <= 6:
+        for r in range(n):
+            ax.plot(x[:, r], y[:, r], lw=1.3, color=colours[r], label="leader" if r == 0 else f"robot {r + 1}")
+    else:  # one artist for the whole column: a line per robot costs ≈ 1 ms each to build and draw
+        ax.add_collection(LineCollection(np.stack((x.T, y.T), axis=-1), colors=colours, linewidths=0.9 if n > 10 else 1.3))
+        ax.autoscale_view()
     idx = np.linspace(0, x.shape[0] - 1, instants).astype(int)
     span = max(np.ptp(x), np.ptp(y), 1e-6)
     for k in idx:
@@ -267,7 +272,7 @@ def platoon_noise(ds: xr.Dataset, envelope_p: np.ndarray, claimed: float | None,
     ep = np.hypot(ds["ex"].values, ds["ey"].values).max(axis=1)  # (T, n)
     n = ep.shape[1]
     floor = 1e-9
-    for i in range(n):
+    for i in (range(n) if n <= 6 else [0, 1, n // 2, n - 1]):
         who = "leader" if i == 0 else f"follower {i}"
         ax.semilogy(t, np.maximum(ep[:, i], floor), color=f"C{i}", lw=1.2,
                     label=f"{who}: max over {ds.sizes['batch']} runs")

@@ -178,10 +178,12 @@ def design_platoon(
         V0 = float(cert.lyapunov_level(e0[i])) if cert.certified else math.inf
         width = 0.0 if i == 0 else (layer if layer is not None else rho / layer_gain)
         if cert.certified:
-            W = lyapunov_comparison(
-                time, V0, cert.spec.alpha, cert.P, rho, width, None if (i == 0 or constant) else ddot_of(i - 1),
-                noise=nz,
-            )
+            # a ρ that grows along an unstable chain overflows here; the check below names the robot
+            with np.errstate(over="ignore", invalid="ignore"):
+                W = lyapunov_comparison(
+                    time, V0, cert.spec.alpha, cert.P, rho, width, None if (i == 0 or constant) else ddot_of(i - 1),
+                    noise=nz,
+                )
             sup = float(W.max())
             certified_fb = feedback_gain_bound(cert.K, cert.P) * math.sqrt(sup) + extra_noise
         else:
@@ -212,8 +214,13 @@ def design_platoon(
         levels.append(W)
         rho = fb + extra  # the next follower's predecessor is this robot
         if i + 1 < len(certs) and not math.isfinite(rho):
+            if not cert.certified:
+                hint = "certify every robot, or shorten the chain"
+            else:  # certified, but ρ grew through every link until the bound overflowed
+                hint = (f"the certified ρ grows link by link (ρ = {links[-1].rho:.3g} at robot {i + 1}; see "
+                        "[string_stability]); shorten the chain, or use rho_rule = \"thesis\" with η")
             raise ValueError(
                 f"ρ along the chain is unbounded after robot {i + 1}: its certificate gives no finite input bound "
-                f"(certified: {cert.certified}, sup W = {sup:.3g}); certify every robot, or shorten the chain."
+                f"(certified: {cert.certified}, sup W = {sup:.3g}); {hint}."
             )
     return PlatoonDesign(tuple(links), rule, reference_acceleration, time, np.array(levels))
