@@ -82,7 +82,10 @@ class UniformNoise(_Box):
         object.__setattr__(self, "high", hi)
 
     def sample(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
-        return self.low + (self.high - self.low) * rng.random(tuple(shape) + (4,))
+        r = rng.random(tuple(shape) + (4,))
+        r *= self.high - self.low  # in place: low + (high − low)·r, the same values, no temporaries
+        r += self.low
+        return r
 
     @property
     def mean(self) -> np.ndarray:
@@ -203,6 +206,10 @@ class NoiseStream:
         if idx[0] < first:
             raise ValueError("noise blocks must be requested in time order.")
         new = self.model.sample(self.rng, (int(idx[-1]) + 1 - self._drawn,) + self.shape)
+        if self.hold == 1 and idx[0] == self._drawn:  # one fresh draw per step: the block is the draws
+            self._drawn = int(idx[-1]) + 1
+            self._last = new[-1]
+            return new
         pool = new if self._last is None else np.concatenate((self._last[None], new))
         start = self._drawn - (0 if self._last is None else 1)
         self._drawn = int(idx[-1]) + 1
