@@ -88,6 +88,8 @@ simulate = false
     (SPEC.replace("{ values = [0.1, 0.45] }", "{ start = 0.1 }"), "a grid needs all of"),
     (SPEC.replace('mode = "grid"', 'mode = "gird"'), "mode"),
     (SPEC.replace('scenario = "example-4.1"', 'scenario = "nope"'), "neither a file nor a shipped scenario"),
+    # a misspelt leaf key would fail every point alike: named before the sweep starts
+    (SPEC.replace('"delay.mean"', '"delay.meen"'), "parameter 'delay.meen': .*unknown key 'meen'; did you mean 'mean'"),
 ])
 def test_bad_sweep_specs_are_named(tmp_path, text, message):
     with pytest.raises(ScenarioError, match=message):
@@ -113,3 +115,14 @@ def test_ctrl_c_keeps_the_finished_points(tmp_path, monkeypatch):
     monkeypatch.setattr(sw, "evaluate_point", real)
     again = run_sweep(spec, tmp_path / "out", workers=1, progress=False)
     assert (again.computed, again.reused) == (2, 2)
+
+
+def test_cli_rejects_a_worker_count_below_one(tmp_path):
+    from click.testing import CliRunner
+
+    from cortege.cli import main
+
+    path = tmp_path / "s.toml"
+    path.write_text(SPEC)
+    res = CliRunner().invoke(main, ["sweep", str(path), "--out", str(tmp_path / "o"), "--workers", "0"])
+    assert res.exit_code == 2 and "--workers" in res.output and not (tmp_path / "o").exists()

@@ -497,7 +497,8 @@ def bounds_dwell_cmd(h, rho, epsilon, lam, dwell, average_dwell, chatter, target
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder (default: sweeps/<spec name>). Re-running resumes from it.")
 @click.option("--scheduler", default=None, help="Address of a Dask distributed scheduler (tcp://host:port).")
-@click.option("--workers", type=int, default=None, help="Local worker processes (default: one per core).")
+@click.option("--workers", type=click.IntRange(1, 1024), default=None,
+              help="Local worker processes (default: one per core).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def sweep(spec: Path, out: Path | None, scheduler: str | None, workers: int | None, no_progress: bool) -> None:
     """Run a parameter sweep (grid or random) over a scenario; results in OUT/sweep.nc."""

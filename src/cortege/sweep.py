@@ -131,8 +131,16 @@ def load_spec(path: str | Path) -> SweepSpec:
             raise ScenarioError(f"{path}: {loc}: {e['msg'].removeprefix('Value error, ')}") from None
         raise
     base = _base_dict(spec.scenario, path.parent)
-    for name in spec.parameters:
-        _set(copy.deepcopy(base), name, 0.0, check=True)
+    from .scenario import parse_scenario
+
+    for name, param in spec.parameters.items():
+        first = param.values[0] if param.values is not None else (param.start if param.start is not None else param.low)
+        data = _set(copy.deepcopy(base), name, float(first), check=True)
+        try:  # a misspelt key fails every point the same way: say so now, not after the sweep
+            parse_scenario(data)
+        except ScenarioError as exc:
+            if "unknown key" in str(exc):
+                raise ScenarioError(f"{path}: parameter {name!r}: {exc}") from None
     return spec
 
 
@@ -303,7 +311,11 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, spec_dir: Path | None = None,
         elif scheduler or spec.engine == "dask":
             from dask.distributed import Client, as_completed as dask_completed
 
-            client = Client(scheduler) if scheduler else Client(processes=True, n_workers=workers or spec.workers)
+            try:
+                client = Client(scheduler) if scheduler else Client(processes=True, n_workers=workers or spec.workers)
+            except OSError as exc:
+                raise CortegeError(f"sweep: cannot reach the Dask scheduler {scheduler!r} ({exc}); start one "
+                                   "(`dask scheduler`) or leave out --scheduler to run on local processes") from None
             try:
                 futures = {client.submit(evaluate_point, base, p, spec.simulate, pure=False): p for _, p in todo}
                 for fut in dask_completed(futures):
