@@ -208,7 +208,7 @@ class NoiseStream:
         new = self.model.sample(self.rng, (int(idx[-1]) + 1 - self._drawn,) + self.shape)
         if self.hold == 1 and idx[0] == self._drawn:  # one fresh draw per step: the block is the draws
             self._drawn = int(idx[-1]) + 1
-            self._last = new[-1]
+            self._last = new[-1].copy()  # not a view: the caller owns the block
             return new
         pool = new if self._last is None else np.concatenate((self._last[None], new))
         start = self._drawn - (0 if self._last is None else 1)
