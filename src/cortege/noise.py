@@ -205,13 +205,13 @@ class NoiseStream:
         first = self._drawn - 1 if self._last is not None else 0
         if idx[0] < first:
             raise ValueError("noise blocks must be requested in time order.")
-        new = self.model.sample(self.rng, (int(idx[-1]) + 1 - self._drawn,) + self.shape)
-        if self.hold == 1 and idx[0] == self._drawn:  # one fresh draw per step: the block is the draws
-            self._drawn = int(idx[-1]) + 1
+        drawn = self._drawn
+        new = self.model.sample(self.rng, (int(idx[-1]) + 1 - drawn,) + self.shape)
+        self._drawn = int(idx[-1]) + 1
+        if self.hold == 1 and idx[0] == drawn:  # one fresh draw per step: the block is the draws
             self._last = new[-1].copy()  # not a view: the caller owns the block
             return new
+        start = drawn if self._last is None else drawn - 1  # pool index 0 is sample `start`
         pool = new if self._last is None else np.concatenate((self._last[None], new))
-        start = self._drawn - (0 if self._last is None else 1)
-        self._drawn = int(idx[-1]) + 1
         self._last = pool[-1]
         return pool[idx - start]
