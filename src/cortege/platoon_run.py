@@ -142,11 +142,14 @@ def string_stability(scenario: Scenario, leader: TrackingCertificate, follower: 
     own = peak_gain(effective_gain(follower.K, BtP, lk.rho, lk.layer or 1.0))
     bare = peak_gain(follower.K)
     # The followers share (K, P); a peak depends only on the ratio ρ/ϑ, so it is computed once
-    # per distinct ratio (to 12 digits) — once in all for a layer_gain chain of any length.
-    peaks: dict[float, float] = {}
+    # per distinct ratio (to 12 digits) — once in all (follower 2's) for a layer_gain chain.
+    def ratio_of(link):
+        return float(f"{link.rho / (link.layer or 1.0):.12g}")
+
+    peaks = {ratio_of(lk): own.peak}
     per_follower = []
     for k in design.links[1:]:
-        ratio = float(f"{k.rho / (k.layer or 1.0):.12g}")
+        ratio = ratio_of(k)
         if ratio not in peaks:
             peaks[ratio] = peak_gain(effective_gain(follower.K, BtP, k.rho, k.layer or 1.0)).peak
         per_follower.append(peaks[ratio])
