@@ -50,6 +50,11 @@ def test_bad_delay_models_are_named():
         SinusoidalDelay(0.1, 0.2, 1.0)
     with pytest.raises(ValueError, match="rise"):
         SawtoothDelay(0.0, 0.1, 1.0, 1.0)
+    # fields with no lower bound (amplitude, phase) still need a finite number
+    with pytest.raises(ValueError, match="delay `amplitude` must be finite; got nan"):
+        SinusoidalDelay(0.1, float("nan"), 1.0)
+    with pytest.raises(ValueError, match="delay `phase` must be a number"):
+        SinusoidalDelay(0.1, 0.05, 1.0, "later")
 
 
 def _line(fn, dt, n, h=1.0):

@@ -19,15 +19,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .checks import finite_number
+
 
 def _num(x, name: str, minimum: float | None = 0.0, strict: bool = False) -> float:
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise ValueError(f"delay `{name}` must be a number; got {x!r}.") from None
-    if not math.isfinite(v) or (minimum is not None and (v < minimum or (strict and v == minimum))):
-        raise ValueError(f"delay `{name}` must be finite and {'>' if strict else '≥'} {minimum:g}; got {x!r}.")
-    return v
+    return finite_number(x, name, minimum, strict, prefix="delay ")
 
 
 @dataclass(frozen=True)

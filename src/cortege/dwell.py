@@ -26,14 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import finite_number
+
 SIGMA1_FRACTION = 1.0 - 1e-9
-
-
-def _check(value: float, name: str, minimum: float = 0.0, strict: bool = True) -> float:
-    v = float(value)
-    if not math.isfinite(v) or v < minimum or (strict and v == minimum):
-        raise ValueError(f"`{name}` must be finite and {'>' if strict else '≥'} {minimum:g}; got {value!r}.")
-    return v
 
 
 def sigma_thesis(sigma1: float, lam_min: float, h: float, delta2: float) -> float:
@@ -80,19 +75,19 @@ class DwellConstants:
         return self.zeta_f + self.rho**2 / (self.varsigma * self.xi)
 
     def dwell_radius(self, dwell: float) -> float:
-        dwell = _check(dwell, "dwell")
+        dwell = finite_number(dwell, "dwell")
         return math.sqrt(self.level / (self.lam_min * (1.0 - math.exp(-self.xi * dwell))))
 
     def average_dwell_radius(self, average_dwell: float, chatter: float) -> float:
-        average_dwell, chatter = _check(average_dwell, "average_dwell"), _check(chatter, "chatter", strict=False)
+        average_dwell, chatter = finite_number(average_dwell, "average_dwell"), finite_number(chatter, "chatter", strict=False)
         return math.sqrt(self.level * (1.0 / (1.0 - math.exp(-self.xi * average_dwell)) + chatter) / self.lam_min)
 
     def dwell_for_radius(self, r: float) -> float | None:
-        x = self.level / (self.lam_min * _check(r, "radius") ** 2)
+        x = self.level / (self.lam_min * finite_number(r, "radius") ** 2)
         return None if x >= 1.0 else -math.log(1.0 - x) / self.xi
 
     def average_dwell_for_radius(self, r: float, chatter: float) -> float | None:
-        r, chatter = _check(r, "radius"), _check(chatter, "chatter", strict=False)
+        r, chatter = finite_number(r, "radius"), finite_number(chatter, "chatter", strict=False)
         y = self.lam_min * r**2 / self.level - chatter  # = 1/(1 − e^{−ξT_a})
         return None if y <= 1.0 else -math.log(1.0 - 1.0 / y) / self.xi
 

@@ -56,6 +56,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from ..checks import finite_number
 from ..errors import InfeasibleDesign, SolverFailure
 from ..model import A, B
 from ._lmi import DEFAULT_SOLVER, LMIProblem
@@ -70,17 +71,6 @@ THESIS_WEIGHTS = (-1.0, -2.0, 1.0)
 DEFAULT_B_RANGE = (0.05, 50.0)
 
 _E = {"position": np.hstack((np.eye(2), np.zeros((2, 2)))), "velocity": np.hstack((np.zeros((2, 2)), np.eye(2)))}
-
-
-def _number(value, name: str, minimum: float = 0.0, strict: bool = True) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"`{name}` must be a number; got {value!r}.") from None
-    if not math.isfinite(x) or x < minimum or (strict and x == minimum):
-        rel = ">" if strict else "≥"
-        raise ValueError(f"`{name}` must be finite and {rel} {minimum:g}; got {value!r}.")
-    return x
 
 
 @dataclass(frozen=True)
@@ -98,10 +88,10 @@ class NoiseSpec:
     target: str = "position"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "alpha", _number(self.alpha, "alpha"))
-        object.__setattr__(self, "b", _number(self.b, "b"))
-        object.__setattr__(self, "delta_p", _number(self.delta_p, "delta_p", strict=False))
-        object.__setattr__(self, "delta_v", _number(self.delta_v, "delta_v", strict=False))
+        object.__setattr__(self, "alpha", finite_number(self.alpha, "alpha"))
+        object.__setattr__(self, "b", finite_number(self.b, "b"))
+        object.__setattr__(self, "delta_p", finite_number(self.delta_p, "delta_p", strict=False))
+        object.__setattr__(self, "delta_v", finite_number(self.delta_v, "delta_v", strict=False))
         if self.delta_p + self.delta_v == 0:
             raise ValueError("Theorem 2.3 needs a noise bound: `delta_p` and `delta_v` cannot both be 0.")
         if self.target not in TARGETS:
@@ -364,7 +354,7 @@ def _solve(spec, formulation, *, K=None, solver, margin, rtol, eps0, weights, fa
     if formulation not in FORMULATIONS:
         raise ValueError(f"`formulation` must be one of {FORMULATIONS}; got {formulation!r}.")
     if formulation == "thesis":
-        eps0 = _number(eps0, "eps0")
+        eps0 = finite_number(eps0, "eps0")
         w = tuple(float(x) for x in weights)
         if len(w) != 3 or not (w[0] < 0 and w[1] < 0 and w[2] > 0):
             raise ValueError(f"Theorem 2.3 needs weights Ω_β1 < 0, Ω_β2 < 0, Ω_γ1 > 0; got {weights!r}.")
@@ -439,7 +429,7 @@ def search_b(
     between the best grid point's neighbours (``refine`` evaluations).  Only certified
     solutions count.  ``K`` given: certify that K (``formulation`` is then ignored).
     """
-    lo, hi = (_number(x, "b range") for x in b_range)
+    lo, hi = (finite_number(x, "b range") for x in b_range)
     if not lo < hi:
         raise ValueError(f"the b range must have lo < hi; got {b_range!r}.")
 
