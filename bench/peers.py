@@ -110,7 +110,10 @@ def world(n: int, folder: Path) -> Path:
 
 def peer_rate(python: str, code: str, argv: list[str], n: int, steps: int) -> float | str:
     """Robot-steps/s of a peer script, or the reason it did not run."""
-    proc = subprocess.run([python, "-c", code, *argv], capture_output=True, text=True)
+    try:
+        proc = subprocess.run([python, "-c", code, *argv], capture_output=True, text=True)
+    except OSError as exc:  # no such interpreter
+        return str(exc)
     if proc.returncode != 0:
         return (proc.stderr.strip().splitlines() or ["no output"])[-1]
     return n * steps / json.loads(proc.stdout.strip().splitlines()[-1])["seconds"]
