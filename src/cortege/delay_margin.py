@@ -7,13 +7,19 @@ Two answers to "how much delay is safe":
   root crosses the imaginary axis at ``s = jω`` when ``1/e^{−jωτ}`` is an eigenvalue μ of
   ``M(ω) = (jωI − A)⁻¹BK`` with ``|μ| = 1``.  The crossing frequencies are the roots of
   ``|μ_k(ω)| − 1`` (found on a log grid and refined with Brent's method); at each,
-  ``τ = arg(μ)/ω`` modulo ``2π/ω``, and the margin is the smallest such τ (A + BK must be
-  Hurwitz: the loop is stable at τ = 0).  Returns the margin and its crossing frequency.
+  ``τ = arg(μ)/ω`` modulo ``2π/ω`` (the smallest positive one), and the margin is the
+  smallest such τ (A + BK must be Hurwitz: the loop is stable at τ = 0).  Returns the
+  margin, its crossing frequency and every distinct crossing (ω, τ).
 - :func:`cortege.design.delay.max_delay_bound` — the largest h for which Theorem 4.1's
   LMI (4.12) is feasible for a given rate bound b: a sufficient condition, smaller.
 
-For K = [k₁I, k₂I] the margin has a closed form per axis (used as a cross-check in the
-tests): ``ω² = (k₂² + √(k₂⁴ + 4k₁²))/2`` and ``τ = (π − atan2(−k₂ω, −k₁))/ω``.
+For K = [k₁I, k₂I] both axes share one characteristic equation,
+``s² − k₂s e^{−sτ} − k₁e^{−sτ} = 0``, and the margin has a closed form (used as a
+cross-check in the tests).  At ``s = jω``: ``−ω² = (k₁ + jk₂ω)e^{−jωτ}``.  Moduli give
+``ω⁴ = k₁² + k₂²ω²``, so ``ω² = (k₂² + √(k₂⁴ + 4k₁²))/2``; phases give
+``e^{−jωτ} = −ω²/(k₁ + jk₂ω)``, so ``ωτ = −arg(−ω²/(k₁ + jk₂ω)) mod 2π``, which for the
+Hurwitz gains (k₁, k₂ < 0) is ``τ = atan2(−k₂ω, −k₁)/ω``, in ``(0, π/(2ω))``.  The axes'
+crossings coincide and are listed once.
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ from .model import A, B
 class DelayMargin:
     tau: float | None  # None: stable for every constant delay
     frequency: float | None  # crossing frequency ω [rad/s]
-    crossings: tuple[tuple[float, float], ...]  # every (ω, smallest τ at ω) found
+    crossings: tuple[tuple[float, float], ...]  # every distinct (ω, smallest τ at ω) found, ascending ω
 
     def to_dict(self) -> dict:
         return {"exact_constant_delay": self.tau, "crossover_frequency": self.frequency,
@@ -67,7 +73,8 @@ def exact_constant_delay_margin(K: np.ndarray, omega_range: tuple[float, float] 
             tau = math.fmod(math.atan2(mu.imag, mu.real), 2 * math.pi) / w
             if tau <= 0:
                 tau += 2 * math.pi / w
-            crossings.append((float(w), float(tau)))
+            if not any(math.isclose(w, w0, rel_tol=1e-8) and math.isclose(tau, t0, rel_tol=1e-8) for w0, t0 in crossings):
+                crossings.append((float(w), float(tau)))  # the same crossing is found once per equal eigenvalue
     if not crossings:
         return DelayMargin(None, None, ())
     w, tau = min(crossings, key=lambda c: c[1])

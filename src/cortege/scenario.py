@@ -48,12 +48,14 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import PydanticCustomError
 
 from . import references as refs
 from .control import Saturation
@@ -64,8 +66,39 @@ MAX_RECORDED_VALUES = 2**28
 #: Largest number of integration steps a scenario may ask for.
 MAX_STEPS = 10**9
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+#: Error types of a number written as text or a boolean (reported without a "(got …)" suffix).
+_NOT_A_NUMBER = ("number_is_string", "number_is_bool")
+
+
+def _no_text(value: Any) -> Any:
+    """Refuse strings, booleans and nan/inf where a number is due; pass everything else to pydantic.
+
+    Ints stay valid for float fields and integral floats (3.0, as a sweep writes them) for
+    int fields; pydantic's own checks then apply unchanged.  (Non-finite values are refused
+    here because a field's bounds, applied after this validator, would otherwise report nan
+    as "not greater than 0".)
+    """
+    if isinstance(value, float) and not math.isfinite(value):
+        raise PydanticCustomError("finite_number", "Input should be a finite number")
+    if isinstance(value, bool):
+        raise PydanticCustomError("number_is_bool", "must be a number, not a boolean ({value})",
+                                  {"value": str(value).lower()})
+    if isinstance(value, str):
+        try:
+            float(value)
+            fix = "; remove the quotes"
+        except ValueError:
+            fix = ""
+        raise PydanticCustomError("number_is_string", "must be a number, not a string ({value})" + fix,
+                                  {"value": repr(value)})
+    return value
+
+
+#: Every numeric field of a scenario is built on these two: a number, never its text.
+Number = Annotated[float, BeforeValidator(_no_text)]
+Integer = Annotated[int, BeforeValidator(_no_text)]
+Finite = Annotated[Number, Field(allow_inf_nan=False)]
+Positive = Annotated[Number, Field(gt=0, allow_inf_nan=False)]
 Pair = tuple[Finite, Finite]
 
 
@@ -175,7 +208,7 @@ class DesignSpec(_Model):
     mu2: Positive | None = None
     gain: list[Finite] | list[list[Finite]] | None = None
     solver: Literal["CLARABEL", "SCS"] = "CLARABEL"
-    margin: Annotated[float, Field(gt=0, lt=0.1)] = 1e-6
+    margin: Annotated[Number, Field(gt=0, lt=0.1)] = 1e-6
     # Theorem 2.3 (noisy measurements)
     b: Positive | None = None
     b_range: tuple[Positive, Positive] | None = None
@@ -234,7 +267,7 @@ class ShapeSpec(_Model):
     shape: Literal["column", "line_abreast", "wedge"]
     spacing: Positive
     heading: Finite = 0.0
-    half_angle: Annotated[float, Field(gt=0, lt=math.pi / 2)] = math.pi / 6
+    half_angle: Annotated[Number, Field(gt=0, lt=math.pi / 2)] = math.pi / 6
 
     def relative(self, n_robots: int) -> np.ndarray:
         from . import formation
@@ -260,10 +293,10 @@ class FormationSpec(_Model):
     targets: list[list[Pair] | ShapeSpec] | None = None
     dwell: Positive | None = None
     times: list[Positive] | None = None
-    order: list[Annotated[int, Field(ge=0)]] | None = None
+    order: list[Annotated[Integer, Field(ge=0)]] | None = None
     average_dwell: Positive | None = None
-    chatter: Annotated[int, Field(ge=1)] | None = None
-    seed: Annotated[int, Field(ge=0)] = 0
+    chatter: Annotated[Integer, Field(ge=1)] | None = None
+    seed: Annotated[Integer, Field(ge=0)] = 0
 
     @model_validator(mode="after")
     def _rate(self):
@@ -350,13 +383,13 @@ class FollowersSpec(_Model):
     mu2: Positive | None = None
     gain: list[Finite] | list[list[Finite]] | None = None
     solver: Literal["CLARABEL", "SCS"] = "CLARABEL"
-    margin: Annotated[float, Field(gt=0, lt=0.1)] = 1e-6
+    margin: Annotated[Number, Field(gt=0, lt=0.1)] = 1e-6
     b: Positive | None = None
     b_range: tuple[Positive, Positive] | None = None
     formulation: Literal["well-posed", "thesis"] = "well-posed"
     eps0: Positive = 2e-9
     weights: tuple[Finite, Finite, Finite] = (-1.0, -2.0, 1.0)
-    count: Annotated[int, Field(ge=1, le=10**6)] | None = None
+    count: Annotated[Integer, Field(ge=1, le=10**6)] | None = None
     robust_term: bool = True  # false: uⁱ = Kⁱeⁱ only, as in Chapter 4's (4.10)
     boundary_layer: Positive | None = None
     layer_gain: Positive | None = None
@@ -393,10 +426,10 @@ class FollowersSpec(_Model):
 class StringStabilitySpec(_Model):
     """Simulated amplification of a sinusoidal leader disturbance along a long chain."""
 
-    robots: list[Annotated[int, Field(ge=3, le=5000)]] = [10, 50, 200]
+    robots: list[Annotated[Integer, Field(ge=3, le=5000)]] = [10, 50, 200]
     amplitude: Positive = 0.01
     frequency: Positive | Literal["peak"] = "peak"
-    periods: Annotated[float, Field(ge=2, le=200)] = 6.0
+    periods: Annotated[Number, Field(ge=2, le=200)] = 6.0
     dt: Positive | None = None
 
 
@@ -406,7 +439,7 @@ class UniformNoiseSpec(_Model):
     kind: Literal["uniform"]
     position: tuple[Finite, Finite]
     velocity: tuple[Finite, Finite]
-    seed: Annotated[int, Field(ge=0)] | None = None
+    seed: Annotated[Integer, Field(ge=0)] | None = None
     hold: Positive | None = None
 
     @model_validator(mode="after")
@@ -429,9 +462,9 @@ class GaussianNoiseSpec(_Model):
 
     kind: Literal["gaussian"]
     mean: tuple[Finite, Finite] = (0.0, 0.0)  # (position, velocity)
-    std: tuple[Annotated[float, Field(ge=0, allow_inf_nan=False)], Annotated[float, Field(ge=0, allow_inf_nan=False)]]
-    clip: Annotated[float, Field(gt=0, le=10)] = 3.0
-    seed: Annotated[int, Field(ge=0)] | None = None
+    std: tuple[Annotated[Number, Field(ge=0, allow_inf_nan=False)], Annotated[Number, Field(ge=0, allow_inf_nan=False)]]
+    clip: Annotated[Number, Field(gt=0, le=10)] = 3.0
+    seed: Annotated[Integer, Field(ge=0)] | None = None
     hold: Positive | None = None
 
     def build(self):
@@ -444,9 +477,9 @@ class DiscNoiseSpec(_Model):
     """A user-given bound: δ_p, δ_v uniform in discs of radii ``position_radius``, ``velocity_radius``."""
 
     kind: Literal["disc"]
-    position_radius: Annotated[float, Field(ge=0, allow_inf_nan=False)]
-    velocity_radius: Annotated[float, Field(ge=0, allow_inf_nan=False)]
-    seed: Annotated[int, Field(ge=0)] | None = None
+    position_radius: Annotated[Number, Field(ge=0, allow_inf_nan=False)]
+    velocity_radius: Annotated[Number, Field(ge=0, allow_inf_nan=False)]
+    seed: Annotated[Integer, Field(ge=0)] | None = None
     hold: Positive | None = None
 
     def build(self):
@@ -475,7 +508,7 @@ class _DelayCommon(_Model):
 
 class ConstantDelaySpec(_DelayCommon):
     kind: Literal["constant"]
-    tau: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    tau: Annotated[Number, Field(gt=0, allow_inf_nan=False)]
 
     def build(self):
         from .delay import ConstantDelay
@@ -508,10 +541,10 @@ class SinusoidalDelaySpec(_DelayCommon):
 
 class SawtoothDelaySpec(_DelayCommon):
     kind: Literal["sawtooth"]
-    low: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    low: Annotated[Number, Field(ge=0, allow_inf_nan=False)]
     high: Positive
     period: Positive
-    rise: Annotated[float, Field(gt=0, lt=1)] = 0.9
+    rise: Annotated[Number, Field(gt=0, lt=1)] = 0.9
 
     def build(self):
         from .delay import SawtoothDelay
@@ -521,10 +554,10 @@ class SawtoothDelaySpec(_DelayCommon):
 
 class RandomDelaySpec(_DelayCommon):
     kind: Literal["random"]
-    low: Annotated[float, Field(ge=0, allow_inf_nan=False)]
+    low: Annotated[Number, Field(ge=0, allow_inf_nan=False)]
     high: Positive
-    rate: Annotated[float, Field(gt=0, lt=1)]
-    seed: Annotated[int, Field(ge=0)] = 0
+    rate: Annotated[Number, Field(gt=0, lt=1)]
+    seed: Annotated[Integer, Field(ge=0)] = 0
 
     def build(self):
         from .delay import RandomDelay
@@ -545,12 +578,12 @@ class SimulationSpec(_Model):
     dt: Positive = 0.01
     t_final: Positive
     record_interval: Positive | None = None
-    batch: Annotated[int, Field(ge=1, le=10**6)] = 1
-    seed: Annotated[int, Field(ge=0)] = 0
-    initial_spread: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+    batch: Annotated[Integer, Field(ge=1, le=10**6)] = 1
+    seed: Annotated[Integer, Field(ge=0)] = 0
+    initial_spread: Annotated[Number, Field(ge=0, allow_inf_nan=False)] = 0.0
     v_min: Positive = 1e-3
     divergence_bound: Positive = 1e6
-    steady_state_fraction: Annotated[float, Field(gt=0, le=1)] = 0.1
+    steady_state_fraction: Annotated[Number, Field(gt=0, le=1)] = 0.1
     #: "auto": the compiled kernel when numba is installed, else numpy; "numpy": the reference path
     engine: Literal["auto", "numpy", "numba"] = "auto"
 
@@ -707,6 +740,55 @@ class Scenario(_Model):
             )
         return self
 
+    # -- advisories ------------------------------------------------------------------
+    def advisories(self) -> tuple[str, ...]:
+        """Warnings about a valid scenario that is likely not what its author meant; empty when none apply.
+
+        Each is one self-contained line naming the field and what to change; nothing is
+        printed (the caller renders them).  Given for: an angle (robot ``theta``, shape
+        ``heading``/``half_angle``, reference or delay ``phase``) with ``|value| > 2π``, which
+        looks like degrees; ``design.mu2`` or ``followers.mu2`` below the reference's largest
+        speed on [0, t_final] (sampled); ``saturation.u_max`` below the reference's
+        acceleration bound (skipped when the reference has none).
+        """
+        notes = [f"{name} = {value:g} rad looks like degrees (angles are in radians: {value:g}° = "
+                 f"{math.radians(value):.4g})" for name, value in self._angles() if abs(value) > 2 * math.pi]
+        ref, sim = self.build_reference(), self.simulation
+        start = max(0.0, self.reference.times[0]) if isinstance(self.reference, WaypointsRef) else 0.0
+        t = np.linspace(start, sim.t_final, min(sim.n_steps, 10_000) + 1)
+        speed = float(np.max(np.linalg.norm(ref.evaluate(t)[1], axis=-1)))
+        for section, spec in (("design", self.design), ("followers", self.followers)):
+            if spec is not None and spec.mu2 is not None and speed > spec.mu2 * (1 + 1e-9):  # not on round-off
+                notes.append(
+                    f"{section}.mu2 = {spec.mu2:g} m/s is below the reference's top speed {speed:.4g} m/s on "
+                    f"[0, {sim.t_final:g}] s: a robot at rest or given a different initial speed then starts outside "
+                    f"Theorem {spec.theorem}'s velocity envelope (|e_v| ≤ μ₂); raise {section}.mu2 above {speed:.4g} "
+                    "or slow the reference")
+        bound, u_max = ref.acceleration_bound(), self.saturation.u_max
+        if u_max is not None and bound is not None and u_max < bound * (1 - 1e-9):
+            notes.append(
+                f"saturation.u_max = {u_max:g} m/s² is below the reference's own acceleration (up to {bound:.4g} m/s²): "
+                f"the limit will be active and the certified bounds will not apply; raise u_max above {bound:.4g} "
+                "or remove it")
+        return tuple(notes)
+
+    def _angles(self) -> list[tuple[str, float]]:
+        """(field, value) of every angle the file sets, in radians as the schema says."""
+        out = [(f"robots[{i}].theta", r.theta) for i, r in enumerate(self.robots) if r.theta is not None]
+        if isinstance(self.reference, CircleRef):
+            out.append(("reference.phase", self.reference.phase))
+        if isinstance(self.reference, HarmonicRef):
+            out += [(f"reference.phase[{i}]", p) for i, p in enumerate(self.reference.phase)]
+        if isinstance(self.delay, SinusoidalDelaySpec):
+            out.append(("delay.phase", self.delay.phase))
+        if self.formation is not None:
+            f = self.formation
+            shapes = [("start", f.start), ("end", f.end), *((f"targets[{i}]", t) for i, t in enumerate(f.targets or []))]
+            for where, shape in shapes:
+                if isinstance(shape, ShapeSpec):
+                    out += [(f"formation.{where}.{name}", getattr(shape, name)) for name in ("heading", "half_angle")]
+        return out
+
     # -- built objects ---------------------------------------------------------------
     def build_reference(self) -> refs.Reference:
         return self.reference.build()
@@ -773,12 +855,32 @@ def _fields_at(loc: tuple, data: Any) -> list[str]:
     return list(model.model_fields) if model is not None else []
 
 
+def _is_branch(part: Any) -> bool:
+    """True for the tag pydantic puts in a location for one branch of a union (``list[...]``, ``ShapeSpec``)."""
+    return isinstance(part, str) and re.fullmatch(r"[a-z][a-z0-9_]*", part) is None
+
+
+def _drop_other_branches(errors: list[dict]) -> list[dict]:
+    """``errors`` minus those from the other branches of a union where a number was written as text.
+
+    ``gain = [1, "2"]`` fails ``list[float]`` at gain[1] (the quotes) and ``list[list[float]]`` at
+    every item (not a list); only the first says what to fix.
+    """
+    text = [(tuple(e["loc"][:i]), part) for e in errors if e["type"] in _NOT_A_NUMBER
+            for i, part in enumerate(e["loc"]) if _is_branch(part)]
+    return [e for e in errors
+            if not any(tuple(e["loc"][:len(pre)]) == pre and len(e["loc"]) > len(pre) and e["loc"][len(pre)] != tag
+                       for pre, tag in text)]
+
+
 def _format_error(err: dict, data: dict) -> str:
     loc = tuple(err["loc"])
     shown = ""
     for i, part in enumerate(loc):
         if isinstance(part, int):
             shown += f"[{part}]"
+        elif _is_branch(part):
+            continue
         elif not (i == 1 and ((loc[0] == "reference" and part in _REFERENCE_KINDS)
                               or (loc[0] == "noise" and part in _NOISE_KINDS)
                               or (loc[0] == "delay" and part in _DELAY_KINDS))):
@@ -794,6 +896,8 @@ def _format_error(err: dict, data: dict) -> str:
     if err["type"] == "union_tag_invalid":
         kinds = {"noise": _NOISE_KINDS, "delay": _DELAY_KINDS}.get(loc[0] if loc else "", _REFERENCE_KINDS)
         return f"{shown}: unknown kind {err.get('input', {}).get('kind')!r}; use one of {', '.join(kinds)}"
+    if err["type"] in _NOT_A_NUMBER:
+        return f"{shown}: {err['msg']}"  # the message already quotes the value
     msg = err["msg"].removeprefix("Value error, ")
     got = err.get("input")
     suffix = f" (got {got!r})" if got is not None and not isinstance(got, (dict, list)) else ""
@@ -805,8 +909,9 @@ def parse_scenario(data: dict, source: str = "scenario") -> Scenario:
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")  # typos first
-        messages = [_format_error(e, data) for e in errors]
+        errors = sorted(_drop_other_branches(exc.errors()),  # typos first, then numbers written as text
+                        key=lambda e: (e["type"] != "extra_forbidden", e["type"] not in _NOT_A_NUMBER))
+        messages = list(dict.fromkeys(_format_error(e, data) for e in errors))  # one union can repeat one message
         more = f" (and {len(messages) - 1} more: {'; '.join(messages[1:])})" if len(messages) > 1 else ""
         raise ScenarioError(f"{source}: {messages[0]}{more}") from None
 
