@@ -304,36 +304,111 @@ def error_against_envelope(ds: xr.Dataset, envelope: np.ndarray, radii: np.ndarr
     return fig
 
 
+def _cell_edges(values) -> tuple[np.ndarray, bool]:
+    """Cell edges for grid values ``values`` (ascending), and whether the axis is logarithmic.
+
+    Each cell is centred on its value with edges at the midpoints between neighbours —
+    geometric midpoints (and a log axis) when the grid has a constant ratio — and the end
+    cells extend by half their neighbouring gap.  A single value gets a cell of half its size
+    either side (or ±½ at zero)."""
+    v = np.asarray(values, dtype=float)
+    if v.size == 1:
+        half = 0.5 * abs(v[0]) if v[0] != 0 else 0.5
+        return np.array([v[0] - half, v[0] + half]), False
+    ratio = v[1:] / v[:-1] if np.all(v > 0) else None
+    geometric = v.size >= 3 and ratio is not None and np.allclose(ratio, ratio[0], rtol=1e-6) and ratio[0] > 1
+    w = np.log(v) if geometric else v
+    mid = 0.5 * (w[1:] + w[:-1])
+    edges = np.concatenate([[w[0] - (mid[0] - w[0])], mid, [w[-1] + (w[-1] - mid[-1])]])
+    return (np.exp(edges) if geometric else edges), geometric
+
+
+def _ok_status(status) -> np.ndarray:
+    """True where a sweep point's status is ``ok`` (bytes from NetCDF or str)."""
+    flat = [(s.decode(errors="replace") if isinstance(s, bytes) else str(s)).strip() == "ok"
+            for s in np.asarray(status).ravel()]
+    return np.array(flat, dtype=bool).reshape(np.shape(status))
+
+
+def _certified_outline(cert: np.ndarray, xe: np.ndarray, ye: np.ndarray) -> list:
+    """Segments along cell edges between certified and uncertified cells (grid border excluded)."""
+    ny, nx = cert.shape
+    segments = []
+    for i in range(ny):
+        for j in range(nx):
+            if not cert[i, j]:
+                continue
+            if j + 1 < nx and not cert[i, j + 1]:
+                segments.append([(xe[j + 1], ye[i]), (xe[j + 1], ye[i + 1])])
+            if j > 0 and not cert[i, j - 1]:
+                segments.append([(xe[j], ye[i]), (xe[j], ye[i + 1])])
+            if i + 1 < ny and not cert[i + 1, j]:
+                segments.append([(xe[j], ye[i + 1]), (xe[j + 1], ye[i + 1])])
+            if i > 0 and not cert[i - 1, j]:
+                segments.append([(xe[j], ye[i]), (xe[j + 1], ye[i])])
+    return segments
+
+
 def sweep_map(ds: xr.Dataset, quantity: str | None = None):
-    """A two-parameter sweep: the simulated quantity as a heat map, the certified region
-    outlined (contour of ``certified`` at ½) and hatched."""
+    """A two-parameter sweep: the simulated quantity as a heat map of cells centred on the grid
+    values, the certified cells hatched (their region outlined along cell edges), invalid cells
+    (status not ``ok``, or no value) grey."""
+    from matplotlib.colors import LogNorm
+    from matplotlib.patches import Rectangle
+
     dims = list(ds["certified"].dims)
     if len(dims) != 2:
         raise ValueError("a sweep map needs a two-parameter grid")
     if quantity is None:
         quantity = next((q for q in ("simulated_growth", "simulated_error", "bound")
-                         if np.any(np.isfinite(ds[q].values))), "certified")
+                         if q in ds and np.any(np.isfinite(ds[q].values))), "certified")
     y, x = dims
+    ds = ds.sortby([d for d in (x, y) if d in ds.coords])  # cells need ascending grid values
     fig, ax = _figure(f"{ds.attrs.get('scenario', '')}: {quantity} over {ds.attrs.get('parameter_' + x, x)} × "
                       f"{ds.attrs.get('parameter_' + y, y)}")
-    X, Y = np.meshgrid(ds[x].values, ds[y].values)
-    Z = ds[quantity].values
-    from matplotlib.colors import LogNorm
-
-    positive = Z[np.isfinite(Z) & (Z > 0)]
+    xv, yv = ds[x].values.astype(float), ds[y].values.astype(float)
+    (xe, xlog), (ye, ylog) = _cell_edges(xv), _cell_edges(yv)
+    Z = ds[quantity].transpose(y, x).values.astype(float)
+    ok = _ok_status(ds["status"].transpose(y, x).values) if "status" in ds else np.ones(Z.shape, bool)
+    valid = ok & np.isfinite(Z)
+    positive = Z[valid & (Z > 0)]
     norm = LogNorm(vmin=max(positive.min(), 1e-6), vmax=positive.max()) if (
         quantity == "simulated_growth" and positive.size and positive.max() > 10 * positive.min()) else None
-    mesh = ax.pcolormesh(X, Y, np.where(np.isfinite(Z) & (Z > 0), Z, np.nan) if norm else Z, shading="auto",
-                         cmap="viridis", norm=norm)
+    if norm is not None:
+        valid &= Z > 0
+    cmap = plt.get_cmap("viridis").with_extremes(bad="0.6")  # invalid cells: grey
+    if xlog:
+        ax.set_xscale("log")
+    if ylog:
+        ax.set_yscale("log")
+    mesh = ax.pcolormesh(xe, ye, np.ma.masked_array(Z, mask=~valid), shading="flat", cmap=cmap, norm=norm)
     fig.colorbar(mesh, ax=ax, label=quantity)
-    cert = np.nan_to_num(ds["certified"].values, nan=0.0)
-    if np.any(cert > 0.5) and np.any(cert < 0.5) and min(cert.shape) > 1:
-        ax.contour(X, Y, cert, levels=[0.5], colors="w", linewidths=1.6)
-        ax.contourf(X, Y, cert, levels=[0.5, 1.5], colors="none", hatches=["//"])
-    if quantity == "simulated_growth" and min(Z.shape) > 1 and np.nanmin(Z) < 1 < np.nanmax(Z):
-        ax.contour(X, Y, Z, levels=[1.0], colors="r", linewidths=1.2, linestyles="--")
+    cert = ds["certified"].transpose(y, x).values == 1  # NaN and 0 are not certified
+    for i, j in zip(*np.nonzero(cert)):
+        ax.add_patch(Rectangle((xe[j], ye[i]), xe[j + 1] - xe[j], ye[i + 1] - ye[i], fill=False, hatch="//",
+                               edgecolor="w", linewidth=0, gid="certified"))
+    segments = _certified_outline(cert, xe, ye)
+    if segments:
+        ax.add_collection(LineCollection(segments, colors="w", linewidths=1.6, gid="certified-outline"))
+    caption = [f"hatched: {ds.attrs.get('certified_meaning') or 'certified'}"]
+    X, Y = np.meshgrid(xv, yv)
+    Zc = np.where(valid, Z, np.nan)
+    if (quantity == "simulated_growth" and min(Z.shape) > 1 and np.isfinite(Zc).any()
+            and np.nanmin(Zc) < 1 < np.nanmax(Zc)):
+        ax.contour(X, Y, np.ma.masked_invalid(Zc), levels=[1.0], colors="r", linewidths=1.2, linestyles="--")
+        caption.append("red dashed: simulated growth = 1")
+    if not valid.all():
+        caption.append("grey: invalid (failed point or no value)")
+    ax.set_xlim(xe[0], xe[-1])
+    ax.set_ylim(ye[0], ye[-1])
     ax.set_xlabel(ds.attrs.get("parameter_" + x, x))
     ax.set_ylabel(ds.attrs.get("parameter_" + y, y))
-    ax.set_title(ax.get_title() + "\nhatched: certified (Theorem 4.1); red dashed: simulated growth = 1; white: invalid",
-                 fontsize=8)
+    ax.grid(False)
+    lines = [caption[0]]
+    for item in caption[1:]:  # wrap between items, never inside one
+        if len(lines[-1]) + 2 + len(item) > 80:
+            lines.append(item)
+        else:
+            lines[-1] += "; " + item
+    ax.set_title(ax.get_title() + "\n" + ";\n".join(lines), fontsize=8)
     return fig
