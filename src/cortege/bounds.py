@@ -20,7 +20,9 @@ takes their pointwise minimum.
    Usually far tighter than route 1 during formation changes.
 3. As route 2, but bounding the layer's residual by ``2ρ‖w‖ ≤ 2ρ‖BᵀP^{1/2}‖√V`` instead of
    ``c``: ``y(t) ≤ e^{−αt/2}√V(0) + ∫₀ᵗ e^{−α(t−s)/2} (g(s) + ρ‖BᵀP^{1/2}‖) ds``.  Tighter
-   than route 2 when the layer is wide (ρϑ large).
+   than route 2 when the layer is wide (ρϑ large).  It is also the only route left for a
+   follower *without* the robust term (``robust_term = false``): then
+   ``V̇ ≤ −αV + 2eᵀPφ − 2eᵀPBs ≤ −αV + 2eᵀPφ + 2ρ‖BᵀP^{1/2}‖√V``, with no layer residual.
 
 Consequences, each used by the platoon design:
 
@@ -105,7 +107,7 @@ def position_factor(P: np.ndarray) -> float:
 
 def lyapunov_comparison(
     t: np.ndarray,
-    V0: float,
+    V0,
     alpha: float,
     P: np.ndarray,
     rho: float = 0.0,
@@ -113,10 +115,16 @@ def lyapunov_comparison(
     ddot_fn=None,
     refine: int = 8,
     noise: NoiseTerms | None = None,
+    robust: bool = True,
 ) -> np.ndarray:
     """W(t) ≥ V(t) on the grid ``t`` (increasing, starting at 0): the minimum of the routes.
 
+    V0 : the initial level, a scalar (returns shape (T,)) or one per batch member, shape (m,)
+         (returns shape (T, m)); every route is increasing in V0, and the routes' linear parts
+         are affine in V0 (route 1) or in √V0 (routes 2–4), so the members share one pass.
     noise : the robot's :class:`NoiseTerms` under measurement noise, or None.
+    robust : False for a follower without the robust term (uⁱ = Kⁱẽⁱ, ``robust_term = false``):
+         then only route 3 holds, with no layer residual (−2eᵀPBs ≤ 2ρ‖BᵀP^{1/2}‖√V).
 
     ddot_fn : callable ``t -> ḋ(t)`` of shape ``t.shape + (2,)`` for this follower, or None
               for constant offsets (φ = 0).
@@ -128,25 +136,31 @@ def lyapunov_comparison(
     t = np.asarray(t, dtype=float)
     if t.ndim != 1 or t[0] != 0.0 or np.any(np.diff(t) <= 0):
         raise ValueError("`t` must be an increasing grid starting at 0.")
+    V0 = np.asarray(V0, dtype=float)
+    scalar = V0.ndim == 0
+    V0 = np.atleast_1d(V0)[None, :]  # (1, m)
+    sq0 = np.sqrt(V0)
     c = 0.5 * rho * layer
     b = rho * float(np.linalg.norm(np.linalg.cholesky(P)[2:, :], 2))  # ρ‖BᵀP^{1/2}‖ (P = LLᵀ)
     nz = noise or NoiseTerms(0.0, 0.0, 0.0, 0.0, 0.0)
     c_n = c + 4.0 * rho * nz.robust  # layer residual with the robust term acting on ẽ
-    c3 = 2.0 * rho * nz.robust  # route 3's residual
-    c4 = None if nz.b is None else nz.b * nz.level + c_n  # route 4 (Theorem 2.3's (2.27))
+    c3 = 2.0 * rho * nz.robust if robust else 0.0  # route 3's residual (none without the robust term)
+    c4 = None if nz.b is None or not robust else nz.b * nz.level + c_n  # route 4 (Theorem 2.3's (2.27))
+    half = np.exp(-0.5 * alpha * t)[:, None]  # (T, 1)
     if ddot_fn is None:
-        decay, half = np.exp(-alpha * t), np.exp(-0.5 * alpha * t)
-        if noise is None:
-            route2 = V0 * decay + (c / alpha) * (1.0 - decay)
-        else:
-            route2 = (math.sqrt(V0) * half + (2 * nz.gain / alpha) * (1.0 - half) + math.sqrt(c_n / alpha)) ** 2
-        route3 = (math.sqrt(V0) * half + (2 * (b + nz.gain) / alpha) * (1.0 - half) + math.sqrt(c3 / alpha)) ** 2
-        W = np.minimum(route2, route3)
+        decay = half**2
+        W = (sq0 * half + (2 * (b + nz.gain) / alpha) * (1.0 - half) + math.sqrt(c3 / alpha)) ** 2  # route 3
+        if robust:
+            if noise is None:
+                route2 = V0 * decay + (c / alpha) * (1.0 - decay)
+            else:
+                route2 = (sq0 * half + (2 * nz.gain / alpha) * (1.0 - half) + math.sqrt(c_n / alpha)) ** 2
+            W = np.minimum(route2, W)
         if c4 is not None:
             W = np.minimum(W, V0 * decay + (c4 / alpha) * (1.0 - decay))
-        return W
+        return W[:, 0] if scalar else W
     lam_min = float(np.linalg.eigvalsh(P)[0])
-    fine = np.concatenate([np.linspace(a, b, refine, endpoint=False) for a, b in zip(t[:-1], t[1:])] + [t[-1:]])
+    fine = np.concatenate([np.linspace(a, b_, refine, endpoint=False) for a, b_ in zip(t[:-1], t[1:])] + [t[-1:]])
     phi_p = -np.asarray(ddot_fn(fine))  # position rows of φ = [−ḋ; 0]
     Pphi = phi_p @ P[:2, :]
     f_young = (np.sqrt(np.sum(Pphi * Pphi, axis=-1)) + nz.young) ** 2
@@ -154,48 +168,58 @@ def lyapunov_comparison(
     g_cs = g_phi + nz.gain
     h = np.diff(fine)
 
-    # route 1, vectorised over σ
-    sigma = SIGMA_FRACTIONS * alpha * lam_min
-    xi = alpha - sigma / lam_min
-    decay = np.exp(-np.outer(h, xi))
-    forcing = (c_n + np.outer(np.maximum(f_young[:-1], f_young[1:]), 1.0 / sigma)) * (1.0 - decay) / xi
-    W1 = np.empty((fine.size, sigma.size))
-    W1[0] = V0
-    for k in range(h.size):
-        W1[k + 1] = decay[k] * W1[k] + forcing[k]
-
-    # route 2
+    # routes 2–4 from √V0 = 0; √V(0) enters as e^{−αt/2}√V0 (the recursions are linear)
     d2 = np.exp(-0.5 * alpha * h)
     f2 = np.maximum(g_cs[:-1], g_cs[1:]) * (1.0 - d2) / (0.5 * alpha)
     f3 = f2 + b * (1.0 - d2) / (0.5 * alpha)
     f4 = np.maximum(g_phi[:-1], g_phi[1:]) * (1.0 - d2) / (0.5 * alpha)
-    y = np.empty((fine.size, 3))
-    y[0] = math.sqrt(V0)
+    y = np.zeros((fine.size, 3))
     for k in range(h.size):
         y[k + 1, 0] = d2[k] * y[k, 0] + f2[k]
         y[k + 1, 1] = d2[k] * y[k, 1] + f3[k]
         y[k + 1, 2] = d2[k] * y[k, 2] + f4[k]
-    W2 = (y[:, 0] + math.sqrt(c_n / alpha)) ** 2
-    W3 = (y[:, 1] + math.sqrt(c3 / alpha)) ** 2
-    W = np.minimum(np.minimum(W1.min(axis=1), W2), W3)
+    y = y[::refine]
+    W = (y[:, 1:2] + half * sq0 + math.sqrt(c3 / alpha)) ** 2  # route 3
+    if robust:
+        # route 1, vectorised over σ, from V0 = 0; V(0) enters as e^{−ξt}V0
+        sigma = SIGMA_FRACTIONS * alpha * lam_min
+        xi = alpha - sigma / lam_min
+        decay = np.exp(-np.outer(h, xi))
+        forcing = (c_n + np.outer(np.maximum(f_young[:-1], f_young[1:]), 1.0 / sigma)) * (1.0 - decay) / xi
+        W1 = np.zeros((fine.size, sigma.size))
+        for k in range(h.size):
+            W1[k + 1] = decay[k] * W1[k] + forcing[k]
+        W1 = W1[::refine]
+        growth = np.exp(-np.outer(t, xi))
+        for j in range(sigma.size):  # running minimum: memory T·m, not T·σ·m
+            W = np.minimum(W, W1[:, j:j + 1] + growth[:, j:j + 1] * V0)
+        W = np.minimum(W, (y[:, 0:1] + half * sq0 + math.sqrt(c_n / alpha)) ** 2)  # route 2
     if c4 is not None:  # route 4: y' ≤ −(α/2)y + ‖P^{1/2}φ‖ + c4/(2y)
-        W = np.minimum(W, (y[:, 2] + math.sqrt(c4 / alpha)) ** 2)
-    return W[::refine]
+        W = np.minimum(W, (y[:, 2:3] + half * sq0 + math.sqrt(c4 / alpha)) ** 2)
+    return W[:, 0] if scalar else W
 
 
 def ultimate_level(alpha: float, rho: float, layer: float, P: np.ndarray | None = None,
-                   noise: NoiseTerms | None = None) -> float:
-    """The level V settles below with constant offsets: ``ρϑ/(2α)`` without noise, else the
-    smallest limit of the noisy routes of :func:`lyapunov_comparison`."""
+                   noise: NoiseTerms | None = None, robust: bool = True) -> float:
+    """The level V settles below with constant offsets: the smallest limit of the routes of
+    :func:`lyapunov_comparison` (``ρϑ/(2α)`` without noise when P is not given)."""
     c = 0.5 * rho * layer
-    if noise is None:
+    if P is None:
+        if noise is not None or not robust:
+            raise ValueError("ultimate_level needs P with noise or without the robust term")
         return c / alpha
     b = rho * float(np.linalg.norm(np.linalg.cholesky(P)[2:, :], 2))
-    c_n = c + 4.0 * rho * noise.robust
-    levels = [(2 * noise.gain / alpha + math.sqrt(c_n / alpha)) ** 2,
-              (2 * (b + noise.gain) / alpha + math.sqrt(2.0 * rho * noise.robust / alpha)) ** 2]
-    if noise.b is not None:
-        levels.append((noise.b * noise.level + c_n) / alpha)
+    nz = noise or NoiseTerms(0.0, 0.0, 0.0, 0.0, 0.0)
+    c3 = 2.0 * rho * nz.robust if robust else 0.0
+    def square(x: float) -> float:  # x·x is inf on overflow, where x**2 raises
+        return x * x
+
+    levels = [square(2 * (b + nz.gain) / alpha + math.sqrt(c3 / alpha))]
+    if robust:
+        c_n = c + 4.0 * rho * nz.robust
+        levels.append(c / alpha if noise is None else square(2 * nz.gain / alpha + math.sqrt(c_n / alpha)))
+        if nz.b is not None:
+            levels.append((nz.b * nz.level + c_n) / alpha)
     return min(levels)
 
 

@@ -50,12 +50,31 @@ def main() -> None:
 
 
 # --------------------------------------------------------------------------- run / validate
+def check_output_folder(out: Path) -> None:
+    """Fail before any long work if ``out`` cannot be written: one line naming the folder."""
+    import tempfile
+
+    from .errors import CortegeError
+
+    probe = out.absolute()
+    while not probe.exists():  # the nearest folder that exists: nothing is created before the run ends
+        probe = probe.parent
+    if not probe.is_dir():
+        raise CortegeError(f"--out {out}: {probe} is a file, not a folder; choose another --out")
+    try:
+        with tempfile.NamedTemporaryFile(dir=probe, prefix=".cortege-probe-"):
+            pass
+    except OSError as exc:
+        raise CortegeError(f"--out {out}: cannot write in {probe} ({exc.strerror or exc}); choose another --out") from None
+
+
 @main.command()
 @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder (default: runs/<scenario name>).")
 @click.option("--no-figures", is_flag=True, help="Write summary.json and run.nc only.")
-def run(scenario: Path, out: Path | None, no_figures: bool) -> None:
+@click.option("--json", "as_json", is_flag=True, help="Print summary.json instead of the report lines.")
+def run(scenario: Path, out: Path | None, no_figures: bool, as_json: bool) -> None:
     """Design the scenario's controller, simulate it, write summary.json, run.nc and figures."""
     from .pipeline import run_any, write_any
     from .scenario import load_scenario
@@ -64,70 +83,105 @@ def run(scenario: Path, out: Path | None, no_figures: bool) -> None:
 
     t0 = time.perf_counter()
     sc = load_scenario(scenario)
+    out = out or Path("runs") / sc.name
+    check_output_folder(out)
     long_run = sc.simulation.n_steps * sc.simulation.batch * sc.n_robots > 5_000_000
     SHOW_PROGRESS.set(bool(long_run and sys.stderr.isatty()))
+    if not as_json:
+        for line in sc.advisories():
+            click.echo(f"cortege: warning: {line}", err=True)
     result = run_any(sc)
-    out = out or Path("runs") / sc.name
     write_any(result, out, figures=not no_figures)
-    if sc.delay is not None:
-        click.echo(result.certificate.summary_line())
-        for row in result.checks["robots"][1:]:
-            click.echo(f"  robot {row['robot']}: ρ = {row['rho']:.4g}, radius (4.14) = {row['radius_4_14']:.4g}, "
-                       f"steady-state ‖e‖ = {row['steady_state_error']:.4g}, envelope "
-                       f"{'respected' if row['envelope_respected'] else 'VIOLATED'}")
-        if result.margins:
-            click.echo(f"  delay margins: LMI h_max = {result.margins['lmi_h_max']:.4g} s, exact constant "
-                       f"{result.margins['exact_constant_delay']:.4g} s")
-        click.echo(f"wrote {out}/ in {time.perf_counter() - t0:.2f} s (simulation {result.timings['simulate']:.2f} s)")
+    if as_json:
+        from .results import dumps
+
+        click.echo(dumps(result.summary()))
         return
-    if sc.followers is not None:
-        _echo_platoon(result)
-        click.echo(f"wrote {out}/ in {time.perf_counter() - t0:.2f} s (simulation {result.timings['simulate']:.2f} s)")
-        return
-    cert = result.certificate
-    click.echo(cert.summary_line())
-    m = result.metrics
-    click.echo(
-        f"max ‖u‖ = {max(m['max_u_norm']):.4g}, max ‖Ke‖ = {max(m['max_feedback_norm']):.4g}, "
-        f"final ‖e‖ = {max(m['final_error_norm']):.3g}, steady-state ‖e_p‖ = {max(m['steady_state_position_error']):.3g}"
-    )
-    if result.bound_check.get("applicable"):
-        click.echo(
-            f"certified envelope {'respected' if result.bound_check['envelope_respected'] else 'VIOLATED'} "
-            f"(max ratio {result.bound_check['max_error_to_envelope_ratio']:.3g})"
-        )
-    if result.noise_certificate is not None:
-        click.echo(result.noise_certificate.summary_line())
-        mc = result.monte_carlo
-        d = mc["steady_state_error"]
-        if mc["certified"]:
-            click.echo(
-                f"steady-state ‖e_p‖ over {d['runs']} noise realisations: max {d['max']:.4g}, "
-                f"q99 {d['quantiles']['q99']:.4g}, median {d['quantiles']['q50']:.4g} — bound {mc['bound']:.4g} "
-                f"{'respected' if mc['bound_respected'] else 'EXCEEDED'} (max/bound = {mc['ratio_max_to_bound']:.3g})"
-            )
+    for line in report_lines(result):
+        click.echo(line)
     click.echo(f"wrote {out}/ in {time.perf_counter() - t0:.2f} s (simulation {result.timings['simulate']:.2f} s)")
 
 
-def _echo_platoon(result) -> None:
-    click.echo("leader: " + result.leader.summary_line())
-    click.echo("followers: " + result.follower.summary_line().replace("Theorem 2.", "Theorem 3."))
+def _bound_lines(verdict) -> list[str]:
+    """One line counting the bound checks by status (each row is in summary.json's verdict.bounds;
+    the notes above name every row that does not simply hold)."""
+    if not verdict.bounds:
+        return []
+    counts = {}
+    for b in verdict.bounds:
+        counts[b.status] = counts.get(b.status, 0) + 1
+    order = ("holds", "vacuous", "not applicable", "violated")
+    text = ", ".join(f"{counts[k]} {k if k != 'violated' else 'VIOLATED'}" for k in order if k in counts)
+    return [f"bound checks: {text} (verdict.bounds in summary.json)"]
+
+
+def report_lines(result) -> list[str]:
+    """What ``cortege run`` prints after a run: the verdict first, then the run kind's numbers."""
+    v = result.verdict
+    lines = [v.headline()]
+    shown = v.notes[1:9] if not v.certified else v.notes[:8]
+    lines += [f"  note: {n}" for n in shown]
+    rest = len(v.notes) - len(shown) - (0 if v.certified else 1)
+    if rest > 0:
+        lines.append(f"  … {rest} more notes in summary.json (verdict.notes)")
+    sc = result.scenario
+    if sc.delay is not None:
+        from .delay_run import radius_that_applies
+
+        lines.append(result.certificate.summary_line())
+        for row in result.checks["robots"][1:]:
+            radius = radius_that_applies(row)
+            rtxt = "" if radius is None else (f", radius {radius[0]} = {radius[1]:.4g}"
+                                              + (" (vacuous)" if row.get("radius_vacuous") else ""))
+            lines.append(f"  robot {row['robot']}: ρ = {row['rho']:.4g}{rtxt}, steady-state ‖e‖ = "
+                         f"{row['steady_state_error']:.4g}, envelope: {row['envelope_status']}")
+        if result.margins:
+            lines.append(f"  delay margins: LMI h_max = {result.margins['lmi_h_max']:.4g} s, exact constant "
+                         f"{result.margins['exact_constant_delay']:.4g} s")
+    elif sc.followers is not None:
+        lines += _platoon_lines(result)
+    else:
+        m = result.metrics
+        lines.append(result.certificate.summary_line())
+        lines.append(f"max ‖u‖ = {max(m['max_u_norm']):.4g}, max ‖Ke‖ = {max(m['max_feedback_norm']):.4g}, "
+                     f"final ‖e‖ = {max(m['final_error_norm']):.3g}, steady-state ‖e_p‖ = "
+                     f"{max(m['steady_state_position_error']):.3g}")
+        if result.noise_certificate is not None:
+            lines.append(result.noise_certificate.summary_line())
+            mc = result.monte_carlo
+            d = mc["steady_state_error"]
+            if mc["certified"]:
+                lines.append(f"steady-state ‖e_p‖ over {d['runs']} noise realisations: max {d['max']:.4g}, "
+                             f"q99 {d['quantiles']['q99']:.4g}, median {d['quantiles']['q50']:.4g} — bound "
+                             f"{mc['bound']:.4g}: {mc['bound_status']} (max/bound = {mc['ratio_max_to_bound']:.3g})")
+    lines += _bound_lines(v)
+    return lines
+
+
+def _platoon_lines(result) -> list[str]:
+    fthm = result.follower.summary_line().replace("Theorem 2.", "Theorem 3.")
+    lines = ["leader: " + result.leader.summary_line(), "followers: " + fthm]
     rows = result.checks["robots"]
     n = len(rows)
     show = rows if n <= 8 else rows[:4] + rows[-2:]
-    click.echo(f"ρ rule: {result.design.rule}; robot  ρ  guaranteed‖u‖  measured‖u‖")
+    lines.append(f"ρ rule: {result.design.rule}; robot  ρ  guaranteed‖u‖  measured‖u‖  input bound")
     for r in show:
-        flag = "ok" if r["input_bound_respected"] else "EXCEEDED"
-        click.echo(f"  {r['robot']:>4}  {r['rho']:.4g}  {r['guaranteed_max_u_norm']:.4g}  {r['measured_max_u_norm']:.4g}  {flag}")
+        rho = "—" if r["rho"] is None else f"{r['rho']:.4g}"
+        bound = "—" if r["guaranteed_max_u_norm"] is None else f"{r['guaranteed_max_u_norm']:.4g}"
+        lines.append(f"  {r['robot']:>4}  {rho}  {bound}  {r['measured_max_u_norm']:.4g}  {r['input_bound_status']}")
     if n > len(show):
-        click.echo(f"  … {n - len(show)} more in summary.json")
-    click.echo(f"all certified envelopes respected: {result.checks['all_envelopes_respected']}")
+        lines.append(f"  … {n - len(show)} more in summary.json")
     st = result.stability
-    click.echo(f"string stability: {st['verdict']} (peak {st['analysis']['peak_gain']:.4g} at "
-               f"{st['analysis']['peak_frequency_rad_s']:.4g} rad/s)")
+    lines.append(f"string stability: {st['verdict']} (peak {st['analysis']['peak_gain']:.4g} at "
+                 f"{st['analysis']['peak_frequency_rad_s']:.4g} rad/s; {st['analysis']['model']})")
     for row in st.get("simulation", {}).get("amplification", []):
-        click.echo(f"  simulated amplification follower 2 → {row['n']}: {row['simulated_amplification']:.4g} "
-                   f"(linear prediction {row['linear_prediction']:.4g})")
+        if row.get("reached", True) and row.get("simulated_amplification") is not None:
+            lines.append(f"  simulated amplification follower 2 → {row['n']}: {row['simulated_amplification']:.4g} "
+                         f"(linear prediction {row['linear_prediction']:.4g})")
+        else:
+            lines.append(f"  follower 2 → {row['n']}: {row.get('reason') or 'not reached within the horizon'} "
+                         f"(linear prediction {row['linear_prediction']:.4g})")
+    return lines
 
 
 @main.command()

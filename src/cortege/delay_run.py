@@ -18,15 +18,17 @@ import numpy as np
 import xarray as xr
 
 from . import plots
-from .bounds import feedback_gain_bound
+from . import verdict as V
+from .bounds import error_from_level, feedback_gain_bound, lyapunov_comparison, noise_terms
 from .delay import check_bounds
+from .errors import InfeasibleDesign
 from .delay_margin import exact_constant_delay_margin
 from .design import TrackingCertificate
 from .design.delay import DelayCertificate, DelaySpec, design_delay, max_delay_bound
 from .dwell import DwellConstants, constants, initial_functional, level_envelope
 from .formation import ConstantOffsets, TransitionOffsets
 from .references import Ramp
-from .platoon_run import initial_errors
+from .platoon_run import member_initial_errors
 from .results import summary_header, to_dataset, tracking_metrics, write_run_files
 from .scenario import Scenario
 from .simulate import PlatoonLoop, Trajectory, simulate
@@ -63,18 +65,25 @@ class DelayRunResult:
     margins: dict = field(default_factory=dict)
     switching: dict | None = None
     timings: dict = field(default_factory=dict)
+    verdict: V.Verdict | None = None
+    noise_input: float = 0.0  # sup‖Kδ‖ of the followers (0 without noise)
 
     def radii(self) -> list[float]:
-        """Theorem 4.1's radius (4.14) of every follower with its ρ."""
-        return [self.certificate.radius_for(r) for r in self.rho[1:]]
+        """Theorem 4.1's radius (4.14) of every follower with its ρ (plus the noise's share)."""
+        return [self.certificate.radius_for(r + self.noise_input) for r in self.rho[1:]]
 
     def summary(self) -> dict:
         s = self.scenario
         return {
             **summary_header(s),
+            "verdict": self.verdict.to_dict(),
             "leader_certificate": self.leader.to_dict(),
             "follower_gain_certificate": self.follower.to_dict(),
             "delay": {"model": s.delay.build().to_dict(), "robots": s.delay.robots},
+            **({"noise": {"model": s.noise.build().to_dict(), "hold_steps": s.noise_hold_steps, "seed": s.noise_seed,
+                          "followers_sup_K_delta": self.noise_input,
+                          "accounted": "leader: comparison bound with its noise terms; followers: Theorem 4.1 "
+                                       "with ρ + sup‖Kδ‖"}} if s.noise is not None else {}),
             "theorem_4_1": self.certificate.to_dict(),
             "rho": self.rho.tolist(),
             "radius_4_14": self.radii(),
@@ -92,16 +101,19 @@ class DelayRunResult:
 
 def leader_rho(scenario: Scenario, leader: TrackingCertificate, e0: np.ndarray | None = None) -> float:
     """ρ of follower 2: a bound on the undelayed leader's acceleration, ``max‖a_r‖`` plus its
-    certified feedback ``‖KP^{−1/2}‖√(e₀ᵀPe₀)`` (e0: the leader's initial error, by default
-    from the scenario's nominal initial state)."""
+    certified feedback ``‖KP^{−1/2}‖√(e₀ᵀPe₀)`` (e0: the leader's initial error, shape (4,) or
+    (members, 4) — then the worst of them; by default every distinct initial state of the batch).
+
+    Without noise; :func:`certify_delayed` adds the noise terms when the scenario has noise."""
     if e0 is None:
-        e0 = initial_errors(scenario, scenario.initial_states()[0])[0]
+        e0 = member_initial_errors(scenario, scenario.initial_states())[0][:, 0]
     acc = scenario.build_reference().acceleration_bound()
     if acc is None:
         raise ValueError("the leader's reference has no known acceleration bound; ρ cannot be computed")
     if not leader.certified:
         raise ValueError("the leader's gain is not certified, so no bound on its acceleration (ρ) exists")
-    return acc + feedback_gain_bound(leader.K, leader.P) * math.sqrt(float(leader.lyapunov_level(e0)))
+    level = float(np.max(leader.lyapunov_level(e0)))
+    return acc + feedback_gain_bound(leader.K, leader.P) * math.sqrt(level)
 
 
 def delayed_loop(scenario: Scenario, K_leader: np.ndarray, K: np.ndarray, offsets=None) -> PlatoonLoop:
@@ -114,7 +126,42 @@ def delayed_loop(scenario: Scenario, K_leader: np.ndarray, K: np.ndarray, offset
     )
 
 
-def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
+@dataclass(frozen=True)
+class DelayCertification:
+    """What a delayed-platoon run is certified by, before any simulation.
+
+    ``envelope`` bounds ‖eⁱ(t)‖ for every batch member (the worst initial state);
+    ``member_envelope`` for each distinct initial state, shape (T, m, n), and ``member_index``
+    maps batch members to them.  Under measurement noise the bounds include it: the followers'
+    disturbance B(Kδ − s) has ‖Kδ − s‖ ≤ ρ + sup‖Kδ‖ (so Theorem 4.1 is applied with that ρ), and
+    the leader's level bound is the comparison bound with its noise terms.
+    """
+
+    leader: TrackingCertificate
+    follower: TrackingCertificate
+    certificate: DelayCertificate
+    rho: np.ndarray  # (n,), ρ of each follower (0 for the leader): the bound on its predecessor's ‖u‖
+    noise_input: float  # sup‖Kδ‖ of the followers' gain (0 without noise)
+    constants: tuple[DwellConstants, ...]
+    envelope: np.ndarray  # (T, n)
+    member_envelope: np.ndarray  # (T, m, n)
+    member_index: np.ndarray  # (batch,)
+    time: np.ndarray
+
+    def checks(self) -> list:
+        return [V.certificate_check(f"leader: Theorem {self.leader.theorem}", self.leader),
+                V.certificate_check(f"followers: Theorem 4.1 (h = {self.certificate.spec.h:g}, "
+                                    f"b = {self.certificate.spec.b:g})", self.certificate)]
+
+    def radii(self) -> list[float]:
+        """Theorem 4.1's radius (4.14) of every follower with its ρ (plus the noise's share)."""
+        return [self.certificate.radius_for(r + self.noise_input) for r in self.rho[1:]]
+
+
+def certify_delayed(scenario: Scenario, *, tightest: bool | None = None) -> DelayCertification:
+    """Leader certificate, Theorem 4.1 for the followers' gain, ρ along the chain and the
+    certified envelopes (no simulation).  ``tightest``: minimise the radius (default: the
+    scenario's ``delay.tightest``); False solves for a feasible point only."""
     from .pipeline import certificate_for
 
     if scenario.followers.robust_term:
@@ -123,45 +170,76 @@ def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
     if scenario.delay.robots == "all":
         raise ValueError("delay.robots = \"all\" is not certified by Theorem 4.1 here (its leader has a reference, "
                          "not a predecessor); use \"followers\"")
-    t0 = time.perf_counter()
     delay = scenario.delay.build()
     check_bounds(delay, "delay")
     leader = certificate_for(scenario.design)
+    if not leader.certified:
+        raise InfeasibleDesign(f"the leader's gain is not certified by Theorem {leader.theorem} ({leader.status}), "
+                               "so no bound on its acceleration (ρ) exists for Theorem 4.1")
     follower = certificate_for(scenario.followers.as_design())
     K = follower.K
     n = scenario.n_robots
-    x0 = scenario.initial_states()
-    e0 = initial_errors(scenario, x0[0])
-    rho1 = leader_rho(scenario, leader, e0[0])
-    d = scenario.delay
-    cert = design_delay(K, DelaySpec(d.alpha, d.xi, delay.h, delay.b, rho1), tightest=d.tightest)
-    t1 = time.perf_counter()
-    if not cert.certified:
-        raise ValueError(f"Theorem 4.1 did not certify the followers' gain ({cert.status}); lower h, b or α")
-
+    e0, index = member_initial_errors(scenario, scenario.initial_states())  # (m, n, 4)
+    noise = scenario.noise.build() if scenario.noise is not None else None
     sim = scenario.simulation
     t_grid = np.arange(sim.n_records) * (sim.record_interval or sim.dt)
+    # the leader: Theorem 2.1's envelope, or with noise the comparison bound with its noise terms
+    if noise is None:
+        rho1 = leader_rho(scenario, leader, e0[:, 0])
+        lead_env = leader.error_envelope(e0[:, 0], t_grid) if leader.certified else np.full((t_grid.size, len(e0)), np.inf)
+        kd = 0.0
+    else:
+        if not leader.certified:
+            raise ValueError("the leader's gain is not certified, so no bound on its acceleration (ρ) exists")
+        terms = noise_terms(leader.K, leader.P, noise)
+        W = lyapunov_comparison(t_grid, leader.lyapunov_level(e0[:, 0]), leader.spec.alpha, leader.P, noise=terms)
+        lead_env = error_from_level(W, leader.P)[0]  # (T, m)
+        acc = scenario.build_reference().acceleration_bound()
+        if acc is None:
+            raise ValueError("the leader's reference has no known acceleration bound; ρ cannot be computed")
+        rho1 = acc + feedback_gain_bound(leader.K, leader.P) * math.sqrt(float(W.max())) + terms.input
+        kd = noise.sup_norm(K)
+    d = scenario.delay
+    cert = design_delay(K, DelaySpec(d.alpha, d.xi, delay.h, delay.b, rho1 + kd),
+                        tightest=d.tightest if tightest is None else tightest)
+    if not cert.certified:
+        raise InfeasibleDesign(f"Theorem 4.1 did not certify the followers' gain ({cert.status}); lower h, b or α")
     offsets = scenario.build_offsets()
     switch_times, eps, lam = pieces(offsets, n - 1)
     lam_min = float(np.linalg.eigvalsh(cert.P)[0])
     K_norm = float(np.linalg.norm(K, 2))
     rho = np.zeros(n)
-    env = np.zeros((t_grid.size, n))
-    env[:, 0] = leader.error_envelope(e0[0], t_grid)  # Theorem 2.1: the leader measures on time
+    env = np.zeros((t_grid.size, len(e0), n))
+    env[:, :, 0] = lead_env
+    decay = np.exp(-d.xi * t_grid)[:, None]
+    tau0 = float(delay.evaluate(0.0))
     consts = []
     r = rho1
     for i in range(1, n):
         rho[i] = r
-        c = constants(cert.P, cert.varsigma1, cert.delta1, cert.delta2, h=delay.h, alpha=d.alpha, xi=d.xi, rho=r,
+        c = constants(cert.P, cert.varsigma1, cert.delta1, cert.delta2, h=delay.h, alpha=d.alpha, xi=d.xi, rho=r + kd,
                       epsilon=float(eps[:, i - 1].max()), lam=max(lam, d.xi))
         consts.append(c)
-        V0 = initial_functional(e0[i], cert, float(delay.evaluate(0.0)))
-        W = level_envelope(t_grid, V0, c, switch_times, eps[:, i - 1])
-        env[:, i] = np.sqrt(W / lam_min)
-        r = K_norm * float(env[:, i].max())  # the next follower's ρ: sup‖u_i‖ = sup‖K eⁱ(t − τ)‖
+        # (4.3) piece by piece is affine in V(0): W(t) = W(t; V0 = 0) + e^{−ξt} V0
+        V0 = np.array([initial_functional(e0[m, i], cert, tau0) for m in range(len(e0))])
+        W = level_envelope(t_grid, 0.0, c, switch_times, eps[:, i - 1])[:, None] + decay * V0
+        env[:, :, i] = np.sqrt(W / lam_min)
+        r = K_norm * float(env[:, :, i].max()) + kd  # the next ρ: sup‖u_i‖ = sup‖K(eⁱ(t − τ) + δ)‖
+    return DelayCertification(leader, follower, cert, rho, kd, tuple(consts), env.max(axis=1), env, index, t_grid)
 
+
+def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
+    t0 = time.perf_counter()
+    dc = certify_delayed(scenario)
+    leader, follower, cert = dc.leader, dc.follower, dc.certificate
+    K = follower.K
+    d = scenario.delay
+    delay = d.build()
+    t1 = time.perf_counter()
+    sim = scenario.simulation
+    offsets = scenario.build_offsets()
     loop = delayed_loop(scenario, leader.K, K, offsets)
-    traj = simulate(loop, x0, dt=sim.dt, t_final=sim.t_final, record_interval=sim.record_interval,
+    traj = simulate(loop, scenario.initial_states(), dt=sim.dt, t_final=sim.t_final, record_interval=sim.record_interval,
                     divergence_bound=sim.divergence_bound, noise=scenario.noise_stream(), delay=delay,
                     engine=sim.engine)
     t2 = time.perf_counter()
@@ -173,10 +251,12 @@ def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
         ds[f"d{axis}"] = (("time", "robot"), dd[..., k], {"long_name": f"desired offset d_{axis}", "units": "m"})
     ds["tau"] = (("time",), np.asarray(delay.evaluate(traj.time)), {"long_name": "measurement delay τ(t)", "units": "s"})
     metrics = tracking_metrics(ds, sim.steady_state_fraction)
-    checks = _checks(ds, env, rho, traj, sim.steady_state_fraction, cert)
     result_switching = None
     if isinstance(offsets, SwitchedOffsets):
-        result_switching = _switching(scenario, offsets, consts, ds)
+        result_switching = _switching(scenario, offsets, dc.constants, ds)
+    checks, rows = _checks(ds, dc, traj, scenario, result_switching)
+    verdict = V.Verdict.build(dc.checks(), rows, V.run_reasons(traj, sim.v_min, checks["min_speed"]),
+                              scenario.advisories())
     margin = {}
     t3 = time.perf_counter()
     if margins:
@@ -185,30 +265,69 @@ def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
     t4 = time.perf_counter()
     timings = {"design": t1 - t0, "lmi_solve": cert.solve_time, "simulate": t2 - t1, "analyse": t3 - t2,
                "margins": t4 - t3}
-    return DelayRunResult(scenario, leader, follower, cert, rho, tuple(consts), env, traj, ds, metrics, checks,
-                          margin, result_switching, timings)
+    return DelayRunResult(scenario, leader, follower, cert, dc.rho, dc.constants, dc.envelope, traj, ds, metrics,
+                          checks, margin, result_switching, timings, verdict, dc.noise_input)
 
 
-def _checks(ds, env, rho, traj, fraction, cert) -> dict:
+def radius_that_applies(row: dict) -> tuple[str, float] | None:
+    """(name, value) of the radius a follower's error converges to in this run: (4.29) with a
+    dwell time, (4.34) with an average dwell time (switching), else Theorem 4.1's (4.14)."""
+    for key in ("radius_4_34", "radius_4_29", "radius_4_14"):
+        if row.get(key) is not None:
+            return key.replace("radius_", "(").replace("_", ".") + ")", row[key]
+    return None
+
+
+def _checks(ds, dc: DelayCertification, traj, scenario, switching: dict | None) -> tuple[dict, list]:
+    """Measured against certified, per robot and batch member (see :func:`cortege.platoon_run.bound_checks`)."""
     e = ds["e_norm"].values  # (T, batch, n)
+    u = ds["u_norm"].values
     t = ds["time"].values
-    window = t >= t[-1] * (1 - fraction)
-    floor = 1e-9  # round-off allowance [m]: a robot that starts on its target has a zero envelope
-    envb = env[:, None, :]
-    ratio = np.max(np.where(envb > floor, e / np.maximum(envb, floor), 0.0), axis=(0, 1))
-    inside = np.all(e <= envb * (1 + 1e-9) + floor, axis=(0, 1))
-    robots = []
+    window = t >= t[-1] * (1 - scenario.simulation.steady_state_fraction)
+    env = dc.member_envelope[:, dc.member_index]  # (T, batch, n)
+    min_speed = float(np.abs(ds["v"].values).min())
+    run = V.run_reasons(traj, scenario.simulation.v_min, min_speed)
+    scale_lead = V.formation_scale(scenario.build_offsets(), scenario.design.mu1)
+    scale = V.formation_scale(scenario.build_offsets(), scenario.followers.mu1)
+    rows, table = [], []
+    follow = {r["robot"]: r for r in (switching or {}).get("followers", [])}
     for i in range(e.shape[2]):
-        row = {"robot": i + 1, "max_error_to_envelope_ratio": float(ratio[i]),
-               "envelope_respected": bool(inside[i]),
-               "steady_state_error": float(e[window, :, i].max())}
+        why = list(run)
         if i > 0:
-            row["rho"] = float(rho[i])
-            row["radius_4_14"] = cert.radius_for(rho[i])
-        robots.append(row)
-    return {"robots": robots, "all_envelopes_respected": all(r["envelope_respected"] for r in robots),
+            pred = V.compare(u[..., i - 1], dc.rho[i])
+            if not pred.holds:
+                why.append(f"Assumption 3.2 fails in this run: the predecessor's measured max ‖u‖ = "
+                           f"{pred.measured_max:.4g} exceeds ρ = {dc.rho[i]:.4g}")
+        steady = float(env[window, :, i].max())
+        name = "‖e(t)‖ within Theorem 2.1's envelope" if i == 0 else "‖e(t)‖ within Theorem 4.1's envelope"
+        if i == 0 and scenario.noise is not None:
+            name = "‖e(t)‖ within the noisy comparison envelope"
+        row = V.check(name, i + 1, e[..., i], env[..., i], reasons=why, scale=scale_lead if i == 0 else scale,
+                      vacuity_of=steady, shown=steady, unit=" m")
+        rows.append(row)
+        entry = {"robot": i + 1, "max_error_to_envelope_ratio": row.comparison.ratio,
+                 "envelope_respected": row.comparison.holds, "envelope_status": row.status,
+                 "steady_state_envelope": steady, "steady_state_error": float(e[window, :, i].max())}
+        if i > 0:
+            entry["rho"] = float(dc.rho[i])
+            radius = dc.certificate.radius_for(dc.rho[i] + dc.noise_input)
+            if switching is None:
+                entry["radius_4_14"] = radius
+            else:
+                entry["radius_4_14_without_switching"] = radius
+                sw = follow.get(i + 1, {})
+                if sw.get("radius_4_29") is not None:  # (4.29) at the realised schedule's smallest spacing
+                    entry["radius_4_29"] = sw["radius_4_29"]
+                if sw.get("radius_4_34") is not None:  # (4.34) only if the schedule keeps its average dwell
+                    ok = switching["schedule"].get("satisfies_average_dwell_time", False)
+                    entry["radius_4_34"] = sw["radius_4_34"] if ok else None
+            shown = radius_that_applies(entry)
+            if shown is not None:
+                entry["radius_vacuous"] = bool(shown[1] > scale)
+        table.append(entry)
+    return {"robots": table, "all_envelopes_respected": all(r["envelope_respected"] for r in table),
             "saturation_active": any(int(c.sum()) > 0 for c in traj.counts.values()),
-            "min_speed": float(ds["v"].min())}
+            "min_speed": min_speed, "per_batch_member": bool(np.unique(dc.member_index).size > 1)}, rows
 
 
 def _switching(scenario, offsets: SwitchedOffsets, consts, ds) -> dict:

@@ -14,9 +14,11 @@ import numpy as np
 import xarray as xr
 
 from . import plots
+from . import verdict as V
+from .bounds import error_from_level, feedback_gain_bound, lyapunov_comparison, noise_terms
 from .design import TrackingCertificate, TrackingSpec, certify_gain, design_tracking
 from .design.noise import BSearch, NoiseCertificate, NoiseSpec, certify_noise_gain, design_noise, search_b
-from .results import envelope_check, noise_metrics, summary_header, to_dataset, tracking_metrics, write_run_files
+from .results import noise_metrics, summary_header, to_dataset, tracking_metrics, write_run_files
 from .scenario import DesignSpec, Scenario
 from .simulate import TrackingLoop, Trajectory, simulate
 
@@ -93,6 +95,7 @@ class RunResult:
     noise_certificate: NoiseCertificate | None = None
     b_search: BSearch | None = None
     monte_carlo: dict | None = None
+    verdict: V.Verdict | None = None
 
     def envelope(self) -> np.ndarray | None:
         """Theorem 2.1's bound on ‖e(t)‖ for the nominal robot 1, shape (T,), or None
@@ -106,6 +109,7 @@ class RunResult:
         s = self.scenario
         return {
             **summary_header(s),
+            "verdict": self.verdict.to_dict(),
             "certificate": self.certificate.to_dict(),
             "guaranteed": self.certificate.guarantees(),
             "bound_check": self.bound_check,
@@ -161,6 +165,65 @@ def write_any(result, out: str | Path, figures: bool = True) -> list[Path]:
     return write_platoon_run(result, out, figures)
 
 
+def tracking_checks(ds: xr.Dataset, scenario: Scenario, cert: TrackingCertificate, trajectory: Trajectory,
+                    noise=None, ncert: NoiseCertificate | None = None) -> tuple[dict, list]:
+    """Measured against certified for a tracking run, per robot and batch member.
+
+    Without noise: Theorem 2.1's envelope and, for Theorem 2.2, ‖Ke‖ < η where e₀ᵀPe₀ < 1.
+    With noise: the comparison bound of :mod:`cortege.bounds` with the noise terms of (K, P)
+    (route 4 when Theorem 2.3 certifies K), and the feedback bound ‖KP^{−1/2}‖√(sup W) + sup‖Kδ‖;
+    (Theorem 2.3's Monte Carlo against (2.33) is :func:`cortege.results.noise_metrics`.)
+    Returns ``(bound_check table, rows)``.
+    """
+    t = ds["time"].values
+    e = ds["e_norm"].values  # (T, batch, robot)
+    e0 = np.stack([ds[n].isel(time=0).values for n in ("ex", "ey", "evx", "evy")], axis=-1)  # (batch, robot, 4)
+    min_speed = float(np.abs(ds["v"].values).min())
+    run = V.run_reasons(trajectory, scenario.simulation.v_min, min_speed)
+    scale = V.formation_scale(None, scenario.design.mu1)
+    if not cert.certified:
+        return {"applicable": False, "reason": "the gain is not certified; there is no bound to check"}, []
+    rows = []
+    V0 = cert.lyapunov_level(e0)  # (batch, robot)
+    fb = ds["u_fb_norm"].values
+    if noise is None:
+        env = cert.error_envelope(e0, t)  # (T, batch, robot)
+        name = "‖e(t)‖ within Theorem 2.1's envelope"
+        fb_bound, fb_why = cert.spec.eta, ([] if np.all(V0 < 1.0) else [
+            f"the initial error is outside Theorem 2.2's admitted set (e₀ᵀPe₀ = {float(V0.max()):.3g} ≥ 1)"])
+    else:
+        b = ncert.spec.b if ncert is not None and ncert.certified else None
+        terms = noise_terms(cert.K, cert.P, noise, b)
+        W = lyapunov_comparison(t, V0.ravel(), cert.spec.alpha, cert.P, noise=terms).reshape(t.shape + V0.shape)
+        env = error_from_level(W, cert.P)[0]
+        name = "‖e(t)‖ within the comparison envelope with noise terms"
+        fb_bound = feedback_gain_bound(cert.K, cert.P) * np.sqrt(W) + terms.input  # (T, batch, robot)
+        fb_why = []
+    window = t >= t[-1] * (1.0 - scenario.simulation.steady_state_fraction)
+    table = {"applicable": not run, "robots": []}
+    for r in range(e.shape[2]):
+        steady = float(env[window, :, r].max())
+        row = V.check(name, r + 1, e[..., r], env[..., r], reasons=run, scale=scale, vacuity_of=steady,
+                      shown=steady, unit=" m")
+        rows.append(row)
+        entry = {"robot": r + 1, "max_error_to_envelope_ratio": row.comparison.ratio,
+                 "envelope_respected": row.comparison.holds, "envelope_status": row.status}
+        if cert.theorem == "2.2":
+            fbb = fb_bound if np.ndim(fb_bound) == 0 else fb_bound[..., r]
+            frow = V.check("‖Ke(t)‖ within Theorem 2.2's η" if noise is None else
+                           "‖Kẽ(t)‖ within the certified feedback bound", r + 1, fb[..., r], fbb,
+                           reasons=run + fb_why, unit=" m/s²")
+            rows.append(frow)
+            entry.update({"max_feedback_norm": frow.comparison.measured_max, "feedback_bound": frow.comparison.bound_max,
+                          "feedback_bound_respected": frow.comparison.holds, "feedback_bound_status": frow.status,
+                          "initial_lyapunov_level_max": float(V0[:, r].max()),
+                          "initial_error_admitted": bool(np.all(V0[:, r] < 1.0))})
+        table["robots"].append(entry)
+    # the first robot's row, flat, as before
+    table.update({k: v for k, v in table["robots"][0].items() if k != "robot"})
+    return table, rows
+
+
 def run_scenario(scenario: Scenario, certificate: TrackingCertificate | None = None) -> RunResult:
     """Design (or take ``certificate``), simulate and measure one single-robot scenario."""
     if scenario.followers is not None:
@@ -178,15 +241,24 @@ def run_scenario(scenario: Scenario, certificate: TrackingCertificate | None = N
     ds = to_dataset(traj, ref_pos, attrs={"scenario": scenario.name, "thesis": scenario.thesis})
     fraction = scenario.simulation.steady_state_fraction
     metrics = tracking_metrics(ds, fraction)
-    if noise is None:
-        check = envelope_check(ds, cert)
-    else:
-        check = {"applicable": False, "reason": "measurement noise: Theorem 2.1's envelope does not apply; "
-                 "see noise.monte_carlo for Theorem 2.3's bound"}
-    mc = noise_metrics(ds, ncert, noise, fraction) if ncert is not None else None
+    check, rows = tracking_checks(ds, scenario, cert, traj, noise, ncert)
+    reasons = V.run_reasons(traj, scenario.simulation.v_min, float(np.abs(ds["v"].values).min()))
+    mc = None
+    if ncert is not None:
+        mc, mc_rows = noise_metrics(ds, ncert, noise, fraction, reasons=reasons)
+        rows += mc_rows
+    verdict = V.Verdict.build(certificate_checks(cert, ncert), rows, reasons, scenario.advisories())
     t3 = time.perf_counter()
     timings = {"design": t1 - t0, "lmi_solve": cert.solve_time, "simulate": t2 - t1, "analyse": t3 - t2}
-    return RunResult(scenario, cert, traj, ds, metrics, check, timings, ncert, search, mc)
+    return RunResult(scenario, cert, traj, ds, metrics, check, timings, ncert, search, mc, verdict)
+
+
+def certificate_checks(cert: TrackingCertificate, ncert: NoiseCertificate | None = None) -> list:
+    """The certificates a tracking run relies on: its theorem's, and Theorem 2.3's noise bound."""
+    out = [V.certificate_check(f"Theorem {cert.theorem}", cert)]
+    if ncert is not None:
+        out.append(V.certificate_check("Theorem 2.3 noise bound", ncert))
+    return out
 
 
 FIGURES = {

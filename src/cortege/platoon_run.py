@@ -22,11 +22,12 @@ from .errors import SimulationDiverged
 from .formation import ConstantOffsets, column
 from .model import A, B, planar_velocity
 from .references import Harmonic, Ramp, Sum
-from .bounds import error_from_level, noise_terms
+from .bounds import error_from_level, finite_or_none, noise_terms
 from .results import distribution, summary_header, to_dataset, tracking_metrics, write_run_files
 from .scenario import Scenario
 from .simulate import PlatoonLoop, Trajectory, simulate
 from .string_stability import acceleration_gain, effective_gain, peak_gain
+from . import verdict as V
 
 #: RK4's stability interval on the negative real axis: dt·λ must stay below it.
 RK4_REAL_STABILITY = 2.785
@@ -36,13 +37,28 @@ ROUND_OFF = 1e-9
 
 
 def initial_errors(scenario: Scenario, x0: np.ndarray) -> np.ndarray:
-    """e(0) of every robot for the nominal initial state x0 (robot, 4); shape (robot, 4)."""
+    """e(0) of every robot, (2.2) for the leader and (3.4)–(3.5) for the followers.
+
+    x0 : shape (..., robot, 4), e.g. (robot, 4) or (batch, robot, 4); returns the same shape.
+    """
     ref_pos, ref_vel, _ = scenario.build_reference().evaluate(0.0)
     d0 = scenario.build_offsets().evaluate(0.0)[0]
     vel = planar_velocity(x0)
-    lead = np.concatenate((x0[:1, :2] - ref_pos, vel[:1] - ref_vel), axis=-1)
-    foll = np.concatenate((x0[1:, :2] - x0[:-1, :2] - d0, vel[1:] - vel[:-1]), axis=-1)
-    return np.vstack((lead, foll))
+    lead = np.concatenate((x0[..., :1, :2] - ref_pos, vel[..., :1, :] - ref_vel), axis=-1)
+    foll = np.concatenate((x0[..., 1:, :2] - x0[..., :-1, :2] - d0, vel[..., 1:, :] - vel[..., :-1, :]), axis=-1)
+    return np.concatenate((lead, foll), axis=-2)
+
+
+def member_initial_errors(scenario: Scenario, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct initial errors of a batch and which one each member has.
+
+    x0 : shape (batch, robot, 4).  Returns ``(e0, index)``: e0 of shape (m, robot, 4) for the m
+    distinct initial states (m = 1 when only the noise differs between members) and index of
+    shape (batch,), ``e0[index[b]]`` being member b's.
+    """
+    e0 = initial_errors(scenario, np.asarray(x0, dtype=float))
+    unique, index = np.unique(e0.reshape(e0.shape[0], -1), axis=0, return_inverse=True)
+    return unique.reshape((-1,) + e0.shape[1:]), np.asarray(index).reshape(-1)
 
 
 def design_for(scenario: Scenario, leader: TrackingCertificate, follower: TrackingCertificate,
@@ -51,7 +67,7 @@ def design_for(scenario: Scenario, leader: TrackingCertificate, follower: Tracki
 
     noise : per robot :class:`cortege.bounds.NoiseTerms` under measurement noise, or None.
     """
-    x0 = scenario.initial_states()[0]
+    e0, _ = member_initial_errors(scenario, scenario.initial_states())
     sim = scenario.simulation
     t = np.arange(sim.n_records) * (sim.record_interval or sim.dt)
     layer, gain = scenario.followers.layer
@@ -62,13 +78,14 @@ def design_for(scenario: Scenario, leader: TrackingCertificate, follower: Tracki
         leader,
         [follower] * (scenario.n_robots - 1),
         reference_acceleration=acc,
-        initial_errors=initial_errors(scenario, x0),
+        initial_errors=e0,
         offsets=scenario.build_offsets(),
         time=t,
         layer=layer,
         layer_gain=gain,
         rule=scenario.followers.rule,
         noise=noise,
+        robust=scenario.followers.robust_term,
     )
 
 
@@ -78,7 +95,7 @@ def loop_for(scenario: Scenario, design: PlatoonDesign, reference=None, offsets=
         offsets=offsets or scenario.build_offsets(),
         K=design.K,
         BtP=design.BtP,
-        rho=design.rho,
+        rho=design.rho if design.robust else np.zeros(design.n_robots),  # robust_term = false: uⁱ = Kⁱẽⁱ
         layer=design.layer,
         v_min=scenario.simulation.v_min,
         saturation=scenario.saturation.build(),
@@ -96,67 +113,122 @@ def layer_stiffness(design: PlatoonDesign, dt: float) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------- checks
-def bound_checks(ds: xr.Dataset, design: PlatoonDesign, trajectory: Trajectory) -> dict:
-    """Measured against guaranteed, robot by robot."""
-    env_e, env_p = design.envelopes()  # (T, n)
+def bound_checks(ds: xr.Dataset, design: PlatoonDesign, trajectory: Trajectory, scenario: Scenario,
+                 member_index: np.ndarray | None = None, noise_terms: list | None = None) -> tuple[dict, list]:
+    """Measured against guaranteed, robot by robot and batch member by batch member.
+
+    Returns ``(table, rows)``: ``rows`` are the :class:`cortege.verdict.BoundCheck` of every
+    robot (‖e‖ and ‖e_p‖ against the certified envelope, ‖u‖ against the guaranteed input
+    bound), with the reasons a bound does not apply in this run; ``table`` is the per-robot
+    summary of the same comparisons (``bound_check`` in summary.json).
+
+    member_index : shape (batch,), which of the design's distinct initial states each member has
+        (see :func:`member_initial_errors`); default: all the first.
+    noise_terms : the per-robot noise terms the design accounted for (None without noise).
+    """
+    batch = ds.sizes["batch"]
+    idx = np.zeros(batch, dtype=int) if member_index is None else np.asarray(member_index)
+    env_e, env_p = design.envelopes(per_member=True)  # (T, m, n)
+    env_e, env_p = env_e[:, idx], env_p[:, idx]  # (T, batch, n)
     e = ds["e_norm"].values  # (T, batch, n)
     ep = np.hypot(ds["ex"], ds["ey"]).values
-    floor = 1e-12
-    ratio_e = np.max(np.where(e > floor, e / np.maximum(env_e[:, None, :], floor), 0.0), axis=(0, 1))
-    ratio_p = np.max(np.where(ep > floor, ep / np.maximum(env_p[:, None, :], floor), 0.0), axis=(0, 1))
-    max_u = ds["u_norm"].max(("time", "batch")).values
+    u = ds["u_norm"].values
+    t = ds["time"].values
+    window = t >= t[-1] * (1.0 - scenario.simulation.steady_state_fraction)
+    min_speed = float(np.abs(ds["v"].values).min())
+    run = V.run_reasons(trajectory, scenario.simulation.v_min, min_speed)
+    offsets = scenario.build_offsets()
+    scales = [V.formation_scale(offsets, scenario.design.mu1)] + \
+        [V.formation_scale(offsets, scenario.followers.mu1)] * (design.n_robots - 1)
     steps = trajectory.n_steps * trajectory.batch
     outside = trajectory.counts.get("outside_layer")
-    robots = []
+    rows, table = [], []
+    upstream_ok, prev_input = True, None
     for i, lk in enumerate(design.links):
-        robots.append(
-            {
-                "robot": lk.robot,
-                "rho": lk.rho,
-                "guaranteed_max_u_norm": lk.input_bound,
-                "thesis_bound_eta_plus_rho": lk.thesis_input_bound,
-                "measured_max_u_norm": float(max_u[i]),
-                "input_bound_respected": bool(max_u[i] <= lk.input_bound * (1 + 1e-9) + ROUND_OFF),
-                "max_error_to_envelope_ratio": float(ratio_e[i]),
-                "max_position_error_to_envelope_ratio": float(ratio_p[i]),
-                "envelope_respected": bool(ratio_e[i] <= 1.0 + 1e-9),
-                "fraction_of_steps_outside_layer": None if i == 0 or outside is None else float(outside[:, i].sum() / steps),
-                "u_total_variation_per_s": float(trajectory.variation["u"][:, i].max() / (trajectory.n_steps * trajectory.dt)),
-            }
-        )
-    return {
-        "robots": robots,
-        "all_input_bounds_respected": all(r["input_bound_respected"] for r in robots),
-        "all_envelopes_respected": all(r["envelope_respected"] for r in robots),
-        "min_speed": float(ds["v"].min()),
+        cert = lk.certificate
+        why = list(run)
+        if not cert.certified:
+            why.append(f"Theorem {cert.theorem} does not certify this robot's gain")
+        elif not upstream_ok:
+            why.append("its ρ is the input bound of a predecessor whose bound is not certified (see the ρ chain)")
+        if prev_input is not None and not prev_input.holds:
+            why.append(f"Assumption 3.2 fails in this run: the predecessor's measured max ‖u‖ = "
+                       f"{prev_input.measured_max:.4g} exceeds ρ = {lk.rho:.4g}")
+        accounted = noise_terms is not None and noise_terms[i] is not None
+        why.append(V.noise_reason(scenario, accounted))
+        steady = float(env_e[window, :, i].max())
+        env_row = V.check("‖e(t)‖ within the certified envelope", lk.robot, e[..., i], env_e[..., i], reasons=why,
+                          scale=scales[i], vacuity_of=steady, shown=steady, unit=" m")
+        steady_p = float(env_p[window, :, i].max())
+        pos_row = V.check("‖e_p(t)‖ within the certified envelope", lk.robot, ep[..., i], env_p[..., i], reasons=why,
+                          scale=scales[i], vacuity_of=steady_p, shown=steady_p, unit=" m")
+        own = [] if lk.valid or not cert.certified else [
+            f"the 'thesis' ρ rule needs sup V < 1 for Theorem 3.2 (ii); its comparison bound gives sup W = "
+            f"{lk.level_sup:.3g}"]
+        input_row = V.check("‖u(t)‖ within the guaranteed input bound", lk.robot, u[..., i], lk.input_bound,
+                            reasons=why + own, unit=" m/s²")
+        rows += [env_row, pos_row, input_row]
+        prev_input = input_row.comparison
+        upstream_ok = upstream_ok and lk.valid
+        table.append({
+            "robot": lk.robot,
+            "rho": finite_or_none(lk.rho),
+            "guaranteed_max_u_norm": finite_or_none(lk.input_bound),
+            "thesis_bound_eta_plus_rho": lk.thesis_input_bound,
+            "measured_max_u_norm": input_row.comparison.measured_max,
+            "input_bound_respected": input_row.comparison.holds,
+            "input_bound_status": input_row.status,
+            "max_error_to_envelope_ratio": env_row.comparison.ratio,
+            "max_position_error_to_envelope_ratio": pos_row.comparison.ratio,
+            "envelope_respected": env_row.comparison.holds and pos_row.comparison.holds,
+            "envelope_status": env_row.status,
+            "steady_state_envelope": steady,
+            "fraction_of_steps_outside_layer": None if i == 0 or outside is None else float(outside[:, i].sum() / steps),
+            "u_total_variation_per_s": float(trajectory.variation["u"][:, i].max() / (trajectory.n_steps * trajectory.dt)),
+        })
+    summary = {
+        "robots": table,
+        "all_input_bounds_respected": all(r["input_bound_respected"] for r in table),
+        "all_envelopes_respected": all(r["envelope_respected"] for r in table),
+        "min_speed": min_speed,
         "saturation_active": any(int(c.sum()) > 0 for k, c in trajectory.counts.items() if k != "outside_layer"),
+        "per_batch_member": bool(member_index is not None and np.unique(idx).size > 1),
     }
+    return summary, rows
 
 
 # --------------------------------------------------------------------------- string stability
 def string_stability(scenario: Scenario, leader: TrackingCertificate, follower: TrackingCertificate,
                      design: PlatoonDesign) -> dict:
-    """Frequency-domain peak per follower and, if asked, the simulated amplification."""
+    """Frequency-domain peak per follower of the law that runs and, if asked, the simulated
+    amplification.  With the robust term the model is follower 2 inside its boundary layer,
+    u = (K − (ρ/ϑ)BᵀP)e; without it (``robust_term = false``) it is u = Ke."""
     lk = design.links[1]
     BtP = B.T @ follower.P
-    own = peak_gain(effective_gain(follower.K, BtP, lk.rho, lk.layer or 1.0))
     bare = peak_gain(follower.K)
-    # The followers share (K, P); a peak depends only on the ratio ρ/ϑ, so it is computed once
-    # per distinct ratio (to 12 digits) — once in all (follower 2's) for a layer_gain chain.
-    def ratio_of(link):
-        return float(f"{link.rho / (link.layer or 1.0):.12g}")
+    if not design.robust:
+        own, per_follower = bare, [bare.peak] * (design.n_robots - 1)
+        model = "follower 2 without the robust term (robust_term = false): u = Ke"
+    else:
+        own = peak_gain(effective_gain(follower.K, BtP, lk.rho, lk.layer or 1.0))
+        model = "follower 2 inside its boundary layer: u = (K − (ρ/ϑ)BᵀP)e"
 
-    peaks = {ratio_of(lk): own.peak}
-    per_follower = []
-    for k in design.links[1:]:
-        ratio = ratio_of(k)
-        if ratio not in peaks:
-            peaks[ratio] = peak_gain(effective_gain(follower.K, BtP, k.rho, k.layer or 1.0)).peak
-        per_follower.append(peaks[ratio])
+        # The followers share (K, P); a peak depends only on the ratio ρ/ϑ, so it is computed once
+        # per distinct ratio (to 12 digits) — once in all (follower 2's) for a layer_gain chain.
+        def ratio_of(link):
+            return float(f"{link.rho / (link.layer or 1.0):.12g}")
+
+        peaks = {ratio_of(lk): own.peak}
+        per_follower = []
+        for k in design.links[1:]:
+            ratio = ratio_of(k)
+            if ratio not in peaks:
+                peaks[ratio] = peak_gain(effective_gain(follower.K, BtP, k.rho, k.layer or 1.0)).peak
+            per_follower.append(peaks[ratio])
     result = {
         "analysis": {
             **own.to_dict(),
-            "model": "follower 2 inside its boundary layer: u = (K − (ρ/ϑ)BᵀP)e",
+            "model": model,
             "without_robust_term": bare.to_dict(),
             "per_follower_peak": per_follower,
         }
@@ -164,8 +236,64 @@ def string_stability(scenario: Scenario, leader: TrackingCertificate, follower: 
     verdict = "string stable" if own.string_stable else f"STRING UNSTABLE: disturbances can grow by up to {own.peak:.4g}× per follower"
     result["verdict"] = verdict
     if scenario.string_stability is not None:
-        result["simulation"] = simulated_amplification(scenario, leader, follower, own, lk.rho, lk.layer)
+        result["simulation"] = simulated_amplification(scenario, leader, follower, own,
+                                                       lk.rho if design.robust else 0.0, lk.layer)
     return result
+
+
+#: The [string_stability] run lasts until the disturbance has arrived and settled at the farthest
+#: robot asked for (twice that time: the last half is measured), but at most this many times the
+#: base horizon of ``periods`` periods …
+AMPLIFICATION_HORIZON_FACTOR = 20
+#: … and at most this many RK4 steps (for 200 robots a few minutes of the numba engine; memory grows
+#: with the recorded samples, 40 per period).
+AMPLIFICATION_MAX_STEPS = 2_000_000
+
+
+def _amplification_horizon(settled: float, base: float, dt: float, record: float) -> tuple[float, float]:
+    """``(t_final, cap)``: the shortest whole number of records with ``t_final/2 ≥ settled``, never
+    below ``base`` and never above ``cap = min(20·base, 2·10⁶·dt)`` (whole records; the cap is never
+    below ``base``: a base horizon already longer than the step cap is run as before)."""
+    cap = max(base, math.floor(min(AMPLIFICATION_HORIZON_FACTOR * base, AMPLIFICATION_MAX_STEPS * dt) / record
+                               + 1e-9) * record)
+    need = math.ceil(2.0 * settled / record - 1e-9) * record if math.isfinite(settled) else math.inf
+    return min(max(base, need), cap), cap
+
+
+def _amplification_chain(scenario: Scenario, leader: TrackingCertificate, follower: TrackingCertificate,
+                         rho: float, layer: float, omega: float, n: int, settled: float, dt: float) -> tuple:
+    """Simulate the disturbed homogeneous chain of ``n`` robots for
+    :func:`simulated_amplification`; ``settled`` is when the disturbance has settled at robot n.
+    Returns ``(amplitude of ‖uⁱ‖ over the last half, per robot; t_final; base; cap)``; raises
+    :class:`SimulationDiverged`."""
+    spec = scenario.string_stability
+    _, v0, _ = scenario.build_reference().evaluate(0.0)
+    speed = float(np.hypot(*v0)) or 0.5
+    heading = math.atan2(v0[1], v0[0]) if np.hypot(*v0) > 0 else 0.0
+    direction = np.array([math.cos(heading), math.sin(heading)])
+    wobble = Harmonic(spec.amplitude * direction, (omega, omega), phase=(-math.pi / 2, -math.pi / 2))  # A sin ωt
+    reference = Sum((Ramp(speed * direction), wobble))
+    spacing = float(np.linalg.norm(scenario.build_offsets().final()[0])) or 1.0
+    offsets = ConstantOffsets(np.diff(column(n, spacing, heading), axis=0))
+    period = 2 * math.pi / omega
+    record = dt * max(1, int(round(period / 40 / dt)))
+    base = math.ceil(spec.periods * period / record) * record
+    t_final, cap = _amplification_horizon(settled, base, dt, record)
+    positions = np.vstack((np.zeros(2), np.cumsum(offsets.offsets, axis=0)))
+    # every robot starts with the reference's velocity at t = 0: the leader sits on its reference
+    x0 = np.column_stack((positions, np.full(n, heading), np.full(n, speed + spec.amplitude * omega)))[None]
+    BtP = B.T @ follower.P
+    loop = PlatoonLoop(
+        reference=reference, offsets=offsets,
+        K=np.stack([leader.K] + [follower.K] * (n - 1)),
+        BtP=np.stack([np.zeros((2, 4))] + [BtP] * (n - 1)),
+        rho=np.array([0.0] + [rho] * (n - 1)), layer=np.array([1.0] + [layer] * (n - 1)),
+        v_min=scenario.simulation.v_min, saturation=scenario.saturation.build(),
+    )
+    traj = simulate(loop, x0, dt=dt, t_final=t_final, record_interval=record,
+                    divergence_bound=scenario.simulation.divergence_bound, engine=scenario.simulation.engine)
+    u = np.linalg.norm(traj.outputs["u"][:, 0], axis=-1)  # (T, n)
+    return u[traj.time >= traj.time[-1] / 2].max(axis=0), t_final, base, cap
 
 
 def simulated_amplification(scenario: Scenario, leader: TrackingCertificate, follower: TrackingCertificate,
@@ -179,60 +307,104 @@ def simulated_amplification(scenario: Scenario, leader: TrackingCertificate, fol
     One chain of ``max(robots)`` robots serves every n: with predecessor following a robot
     only sees the robots ahead of it, so follower n of a longer chain behaves as the last
     robot of a chain of n.
+
+    Every robot starts on its place in the column with the reference's velocity at t = 0
+    (speed + Aω), so the leader sits exactly on its reference and the chain's input is the
+    leader's acceleration ``−Aω² sin(ωt)`` from t = 0 on, with no start-up transient of the leader.
+
+    Horizon: the disturbance needs time to travel down the chain — about ``(m−1)·τ_g(ω)`` to
+    robot m (``front_arrival_s``), τ_g the group delay of one link — and its start-up transient
+    needs time to die out behind it; :func:`cortege.string_stability.disturbance_arrival` bounds
+    when it is below 1 % of the steady amplitude at robot m (``arrival_time_s``).  The run lasts
+    the base horizon (``periods`` periods) or, if longer, until the measurement window
+    ``[t_final/2, t_final]`` opens after the arrival time of the farthest robot asked for, capped
+    at ``AMPLIFICATION_HORIZON_FACTOR`` (20) × the base horizon and ``AMPLIFICATION_MAX_STEPS``
+    (2·10⁶) steps.  A robot that arrives after ``t_final/2`` is not measured: its row has
+    ``reached = False``, ``simulated_amplification = None`` and a ``reason``; and
+    ``linear_regime_until_robot`` only looks at the robots reached.
+
+    A string-unstable chain run long enough may diverge.  Then the chain is cut at the next
+    robot asked for and run again (its own, shorter horizon), so the nearer rows are still
+    measured: the top level keeps ``diverged = True`` and the ``message``; the rows cut off have
+    ``diverged = True``, ``reached = False`` and the divergence as their ``reason``;
+    ``robots_simulated`` is the chain that was measured.
     """
+    from .string_stability import disturbance_arrival
+
     spec = scenario.string_stability
     n = max(spec.robots)
     omega = analysis.frequency if spec.frequency == "peak" else float(spec.frequency)
     if omega <= 0:
         return {"skipped": "the peak is at ω = 0 (DC); give string_stability.frequency"}
-    _, v0, _ = scenario.build_reference().evaluate(0.0)
-    speed = float(np.hypot(*v0)) or 0.5
-    heading = math.atan2(v0[1], v0[0]) if np.hypot(*v0) > 0 else 0.0
-    direction = np.array([math.cos(heading), math.sin(heading)])
-    wobble = Harmonic(spec.amplitude * direction, (omega, omega), phase=(-math.pi / 2, -math.pi / 2))  # A sin ωt
-    reference = Sum((Ramp(speed * direction), wobble))
-    spacing = float(np.linalg.norm(scenario.build_offsets().final()[0])) or 1.0
-    offsets = ConstantOffsets(np.diff(column(n, spacing, heading), axis=0))
+    start = time.perf_counter()
     dt = spec.dt or scenario.simulation.dt
-    period = 2 * math.pi / omega
-    record = dt * max(1, int(round(period / 40 / dt)))
-    t_final = math.ceil(spec.periods * period / record) * record
-    positions = np.vstack((np.zeros(2), np.cumsum(offsets.offsets, axis=0)))
-    x0 = np.column_stack((positions, np.full(n, heading), np.full(n, speed)))[None]
-    BtP = B.T @ follower.P
     layer = layer if layer > 0 else 1.0
-    loop = PlatoonLoop(
-        reference=reference, offsets=offsets,
-        K=np.stack([leader.K] + [follower.K] * (n - 1)),
-        BtP=np.stack([np.zeros((2, 4))] + [BtP] * (n - 1)),
-        rho=np.array([0.0] + [rho] * (n - 1)), layer=np.array([1.0] + [layer] * (n - 1)),
-        v_min=scenario.simulation.v_min, saturation=scenario.saturation.build(),
-    )
-    K_eff = effective_gain(follower.K, BtP, rho, layer)
+    K_eff = effective_gain(follower.K, B.T @ follower.P, rho, layer)
     stiffness = dt * float(np.max(np.abs(np.linalg.eigvals(A + B @ K_eff))))
     gain = float(acceleration_gain(K_eff, np.array(omega)))
-    start = time.perf_counter()
-    try:
-        traj = simulate(loop, x0, dt=dt, t_final=t_final, record_interval=record,
-                        divergence_bound=scenario.simulation.divergence_bound, engine=scenario.simulation.engine)
-    except SimulationDiverged as exc:
-        return {"robots": n, "frequency_rad_s": omega, "diverged": True, "message": str(exc)}
-    u = np.linalg.norm(traj.outputs["u"][:, 0], axis=-1)  # (T, n)
-    amp = u[traj.time >= traj.time[-1] / 2].max(axis=0)
-    rows = [{"n": m, "simulated_amplification": float(amp[m - 1] / amp[1]), "linear_prediction": gain ** (m - 2)}
-            for m in sorted(spec.robots)]
-    # The linear model holds while the simulated growth follows it (within 25 %).
-    ratio = amp[1:] / amp[1] / gain ** np.arange(n - 1)
-    off = np.flatnonzero(np.abs(ratio - 1.0) > 0.25)
-    linear_until = int(off[0] + 1) if off.size else n  # robot number of the last follower that still agrees
-    return {
+    # arrival.*[m − 1] is for robot m, m − 1 links behind the leader (K_eff is isotropic for the
+    # thesis's gains; otherwise the group delay is the one along the x axis)
+    arrival = disturbance_arrival(K_eff, omega, np.arange(n))
+    requested = sorted(set(spec.robots))
+    diverged: dict[int, str] = {}  # chain length → message
+    amp = None
+    for end in reversed(requested):
+        try:
+            amp, t_final, base, cap = _amplification_chain(scenario, leader, follower, rho, layer, omega, end,
+                                                           float(arrival.settled[end - 1]), dt)
+            break
+        except SimulationDiverged as exc:
+            diverged[end] = str(exc)
+    simulated = amp.size if amp is not None else 0
+    if amp is None:  # report the horizon of the full chain
+        t_final, base, cap = (None, None, None)
+    window = t_final / 2 if t_final is not None else math.inf
+    reached = (arrival.settled <= window * (1 + 1e-9)) & (np.arange(1, n + 1) <= simulated)
+    reached[0] = simulated > 0  # the leader's acceleration is the disturbance itself
+    reached_until = int(np.argmin(reached)) if not reached.all() else n  # arrival grows along the chain
+    rows = []
+    for m in requested:
+        row = {"n": m, "reached": bool(reached[m - 1]), "simulated_amplification": None,
+               "linear_prediction": gain ** (m - 2), "arrival_time_s": float(arrival.settled[m - 1]),
+               "front_arrival_s": float(arrival.front[m - 1]), "diverged": m > simulated, "reason": None}
+        if row["reached"]:
+            row["simulated_amplification"] = float(amp[m - 1] / amp[1])
+        elif row["diverged"]:
+            chain = min(k for k in diverged if k >= m)
+            row["reason"] = f"diverged: the chain of {chain} robots {diverged[chain].removeprefix('simulation ')}"
+        else:
+            row["reason"] = (f"not reached: the disturbance arrives at robot {m} at t ≈ {row['arrival_time_s']:.4g} s, "
+                             f"after the horizon {t_final:.4g} s can measure it (its window opens at {window:.4g} s; "
+                             f"the horizon is capped at {cap:.4g} s)")
+        rows.append(row)
+    horizon = {
+        "t_final": t_final,
+        "base_horizon_s": base,
+        "horizon_cap_s": cap,
+        "horizon_capped": bool(cap is not None and arrival.settled[simulated - 1] > cap / 2),
+        "measurement_window_s": None if t_final is None else [window, t_final],
+        "group_delay_s": arrival.group_delay,
+        "arrival_tolerance": arrival.tolerance,
+        "robots_simulated": simulated,
+        "reached_until_robot": reached_until,
+    }
+    if amp is None:
+        return {"robots": n, "frequency_rad_s": omega, "diverged": True, "message": diverged[n], **horizon,
+                "amplification": rows}
+    # The linear model holds while the simulated growth follows it (within 25 %); only robots reached count.
+    linear_until = reached_until
+    if reached_until >= 2:
+        ratio = amp[1:reached_until] / amp[1] / gain ** np.arange(reached_until - 1)
+        off = np.flatnonzero(np.abs(ratio - 1.0) > 0.25)
+        linear_until = int(off[0] + 1) if off.size else reached_until  # robot number of the last follower that agrees
+    out = {
         "robots": n,
         "chain": "homogeneous: every follower uses follower 2's K, P, ρ and ϑ",
         "disturbance": f"leader reference + {spec.amplitude:g}·sin({omega:.4g} t) along its heading",
         "frequency_rad_s": omega,
         "gain_at_frequency": gain,
-        "t_final": t_final,
-        "diverged": False,
+        **horizon,
+        "diverged": bool(diverged),
         "amplitude_follower_2": float(amp[1]),
         "amplification": rows,
         "linear_regime_until_robot": linear_until,
@@ -241,6 +413,9 @@ def simulated_amplification(scenario: Scenario, leader: TrackingCertificate, fol
         "max_dt_times_fastest_mode": stiffness,
         "wall_time_s": time.perf_counter() - start,
     }
+    if diverged:
+        out["message"] = diverged[n]
+    return out
 
 
 # --------------------------------------------------------------------------- noise
@@ -290,6 +465,7 @@ class PlatoonRunResult:
     noise_certificates: tuple | None = None  # (leader, follower) NoiseCertificate or None each
     noise_terms: tuple | None = None  # per robot NoiseTerms
     monte_carlo: dict | None = None
+    verdict: V.Verdict | None = None
 
     @property
     def certificate(self) -> TrackingCertificate:
@@ -303,6 +479,7 @@ class PlatoonRunResult:
         stiff = layer_stiffness(self.design, s.simulation.dt)
         return {
             **summary_header(s),
+            "verdict": self.verdict.to_dict(),
             "leader_certificate": self.leader.to_dict(),
             "follower_certificate": self.follower.to_dict(),
             "platoon": d,
@@ -339,8 +516,41 @@ class PlatoonRunResult:
         }
 
 
-def run_platoon(scenario: Scenario) -> PlatoonRunResult:
-    t0 = time.perf_counter()
+@dataclass(frozen=True)
+class PlatoonCertification:
+    """Everything a platoon run is certified by, before any simulation."""
+
+    leader: TrackingCertificate
+    follower: TrackingCertificate
+    design: PlatoonDesign
+    noise_certificates: tuple | None  # (leader, follower) NoiseCertificate or None each; None without noise
+    noise_terms: tuple | None  # per robot NoiseTerms (None for an uncertified robot); None without noise
+    member_index: np.ndarray  # (batch,): which distinct initial state each batch member has
+
+    def checks(self) -> list:
+        """The :class:`cortege.verdict.CertificateCheck` of every certificate the run relies on."""
+        fthm = {"2.1": "3.1", "2.2": "3.2", "2.3": "3.3"}[self.follower.theorem]
+        out = [V.certificate_check(f"leader: Theorem {self.leader.theorem}", self.leader),
+               V.certificate_check(f"followers: Theorem {fthm}", self.follower)]
+        for who, nc in zip(("leader", "followers"), self.noise_certificates or ()):
+            if nc is not None:
+                out.append(V.certificate_check(f"{who}: Theorem 2.3 noise bound", nc))
+        d = self.design
+        bad = [lk for lk in d.links if lk.certificate.certified and not lk.valid]
+        if self.leader.certified and self.follower.certified:
+            reason = ""
+            if bad:
+                more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+                reason = (f"robot {bad[0].robot}{more}: the 'thesis' rule's ρ = η + ρ needs sup V < 1 (Theorem 3.2 "
+                          f"(ii)), but its comparison bound gives sup W = {bad[0].level_sup:.3g}, so the next robot's "
+                          "ρ is not guaranteed; use rho_rule = \"certified\"")
+            out.append(V.CertificateCheck(f"ρ chain (rule '{d.rule}')", not bad, reason))
+        return out
+
+
+def certify_platoon(scenario: Scenario) -> PlatoonCertification:
+    """Design the leader, the followers and the ρ chain (no simulation): ρ from the worst of the
+    batch's distinct initial states, a level bound for each of them."""
     noise = scenario.noise.build() if scenario.noise is not None else None
     from .pipeline import certificates_for
 
@@ -355,6 +565,15 @@ def run_platoon(scenario: Scenario) -> PlatoonRunResult:
         t_lead, t_foll = term(leader, n_lead), term(follower, n_foll)
         terms = [t_lead] + [t_foll] * (scenario.n_robots - 1)
     design = design_for(scenario, leader, follower, terms)
+    _, index = member_initial_errors(scenario, scenario.initial_states())
+    return PlatoonCertification(leader, follower, design, None if noise is None else (n_lead, n_foll),
+                                None if terms is None else tuple(terms), index)
+
+
+def run_platoon(scenario: Scenario) -> PlatoonRunResult:
+    t0 = time.perf_counter()
+    pc = certify_platoon(scenario)
+    leader, follower, design = pc.leader, pc.follower, pc.design
     t1 = time.perf_counter()
     sim = scenario.simulation
     traj = simulate(loop_for(scenario, design), scenario.initial_states(), dt=sim.dt, t_final=sim.t_final,
@@ -368,18 +587,21 @@ def run_platoon(scenario: Scenario) -> PlatoonRunResult:
     for k, axis in enumerate("xy"):
         ds[f"d{axis}"] = (("time", "robot"), d[..., k], {"long_name": f"desired offset d_{axis} to the predecessor", "units": "m"})
     metrics = tracking_metrics(ds, sim.steady_state_fraction)
-    checks = bound_checks(ds, design, traj)
+    checks, rows = bound_checks(ds, design, traj, scenario, pc.member_index, pc.noise_terms)
+    verdict = V.Verdict.build(pc.checks(), rows, V.run_reasons(traj, sim.v_min, checks["min_speed"]),
+                              scenario.advisories())
     t3 = time.perf_counter()
     stability = string_stability(scenario, leader, follower, design)
     t4 = time.perf_counter()
     mc = None
-    if noise is not None:
+    if pc.noise_certificates is not None:
+        n_foll = pc.noise_certificates[1]
         claimed = n_foll.bound if n_foll is not None and n_foll.certified else None
         mc = platoon_noise_metrics(ds, design, sim.steady_state_fraction, claimed)
     timings = {"design": t1 - t0, "lmi_solve": leader.solve_time + follower.solve_time, "simulate": t2 - t1,
                "analyse": t3 - t2, "string_stability": t4 - t3}
     return PlatoonRunResult(scenario, leader, follower, design, traj, ds, metrics, checks, stability, timings,
-                            None if noise is None else (n_lead, n_foll), None if terms is None else tuple(terms), mc)
+                            pc.noise_certificates, pc.noise_terms, mc, verdict)
 
 
 def write_platoon_figures(result: PlatoonRunResult, out: Path, label: str = "") -> dict[str, Path]:
@@ -402,7 +624,8 @@ def write_platoon_figures(result: PlatoonRunResult, out: Path, label: str = "") 
             ds, env_p, claimed, f"{tag}‖e_p(t)‖ under noise against the bounds")
     sim = result.stability.get("simulation")
     if sim and not sim.get("diverged") and "per_robot_amplitude" in sim:
-        figs["amplification"] = plots.amplification(np.array(sim["per_robot_amplitude"]),
+        reached = sim.get("reached_until_robot") or len(sim["per_robot_amplitude"])  # beyond it: not yet reached
+        figs["amplification"] = plots.amplification(np.array(sim["per_robot_amplitude"][:reached]),
                                                     result.stability["analysis"]["peak_gain"],
                                                     f"{tag}disturbance amplitude along the chain")
     return {name: plots.save_figure(fig, out / f"{name}.png") for name, fig in figs.items()}

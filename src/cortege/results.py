@@ -110,35 +110,6 @@ def tracking_metrics(ds: xr.Dataset, steady_state_fraction: float) -> dict:
     return metrics
 
 
-def envelope_check(ds: xr.Dataset, certificate) -> dict:
-    """Compare ‖e(t)‖ with Theorem 2.1's envelope and ‖Ke‖ with Theorem 2.2's η.
-
-    Returns the largest ratio ‖e(t)‖ / envelope(t) over the run (≤ 1: the bound held),
-    and for Theorem 2.2 the initial Lyapunov levels and whether ‖Ke‖ < η held.
-    """
-    if not certificate.certified:
-        return {"applicable": False, "reason": "the gain is not certified; there is no bound to check"}
-    e0 = np.stack([ds[n].isel(time=0).values for n in ("ex", "ey", "evx", "evy")], axis=-1)
-    env = certificate.error_envelope(e0, ds["time"].values)  # (T, batch, robot)
-    ratio = np.where(env > 0, ds["e_norm"].values / np.where(env > 0, env, 1.0), 0.0)
-    # Relative round-off of the recorded error is ~1e-12 of its initial size; below it the ratio means nothing.
-    floor = 1e-9 * ds["e_norm"].isel(time=0).values
-    ratio = np.where(ds["e_norm"].values > floor, ratio, 0.0)
-    result = {
-        "applicable": True,
-        "max_error_to_envelope_ratio": _max(ratio),
-        "envelope_respected": bool(_max(ratio) <= 1.0),
-    }
-    if certificate.theorem == "2.2":
-        level = certificate.lyapunov_level(e0)
-        result["initial_lyapunov_level_max"] = _max(level)
-        result["initial_error_admitted"] = bool(np.all(level < 1.0))
-        result["max_feedback_norm"] = float(ds["u_fb_norm"].max())
-        result["feedback_bound_eta"] = certificate.spec.eta
-        result["feedback_bound_respected"] = bool(float(ds["u_fb_norm"].max()) < certificate.spec.eta)
-    return result
-
-
 QUANTILES = (0.5, 0.9, 0.99)
 
 
@@ -154,7 +125,8 @@ def distribution(values: np.ndarray) -> dict:
     }
 
 
-def noise_metrics(ds: xr.Dataset, certificate, noise, steady_state_fraction: float, robot: int = 0) -> dict:
+def noise_metrics(ds: xr.Dataset, certificate, noise, steady_state_fraction: float, robot: int = 0,
+                  reasons=()) -> tuple[dict, list]:
     """Monte-Carlo check of a noisy run against a :class:`~cortege.design.noise.NoiseCertificate`.
 
     Per batch member (one noise realisation each) the largest ‖e_p‖ (‖e_v‖ for a
@@ -162,7 +134,13 @@ def noise_metrics(ds: xr.Dataset, certificate, noise, steady_state_fraction: flo
     certified bound (2.33), the same certificate evaluated on the noise's support
     (:meth:`~cortege.design.noise.NoiseCertificate.bound_for`), and their ratio.  Also
     checks every recorded sample against Lemma 2.1's envelope over time.
+
+    Returns ``(metrics, rows)``: ``rows`` are the two :class:`cortege.verdict.BoundCheck` (the
+    steady state against the bound on the noise's support, every sample against the envelope),
+    not applicable for ``reasons``; the metrics' flags are those rows' comparisons.
     """
+    from . import verdict as V
+
     t = ds["time"].values
     window = t >= t[-1] * (1.0 - steady_state_fraction)
     names = ("ex", "ey") if certificate.spec.target == "position" else ("evx", "evy")
@@ -173,22 +151,28 @@ def noise_metrics(ds: xr.Dataset, certificate, noise, steady_state_fraction: flo
            "steady_state_error": dist, "certified": certificate.certified}
     if not certificate.certified:
         out["reason"] = "the gain is not certified for this noise; there is no bound to check"
-        return out
+        return out, []
     e0 = np.stack([ds[n].isel(time=0, robot=robot).values for n in ("ex", "ey", "evx", "evy")], axis=-1)
     env = certificate.envelope(e0, t, noise)  # (T, batch)
     tight = certificate.bound_for(noise)
+    unit = " m" if certificate.spec.target == "position" else " m/s"
+    steady_row = V.check(f"steady-state ‖e_{names[0][1:]}‖ within (2.33) on the noise's support", robot + 1, steady,
+                         tight, reasons=reasons, unit=unit, rtol=0.0, atol=0.0)
+    env_row = V.check("error within Lemma 2.1's envelope", robot + 1, err, env, reasons=reasons, unit=unit)
     out.update({
         "bound": certificate.bound,
         "bound_on_noise_support": tight,
         "ratio_max_to_bound": dist["max"] / certificate.bound,
         "ratio_max_to_bound_on_support": dist["max"] / tight,
         "runs_above_bound_in_steady_state": int(np.sum(steady >= certificate.bound)),
-        "runs_above_support_bound_in_steady_state": int(np.sum(steady >= tight)),
-        "samples_above_envelope": int(np.sum(err > env * (1 + 1e-9))),
-        "max_error_to_envelope_ratio": float(np.max(np.where(env > 0, err / np.where(env > 0, env, 1.0), 0.0))),
+        "runs_above_support_bound_in_steady_state": steady_row.comparison.violations,
+        "samples_above_envelope": env_row.comparison.violations,
+        "max_error_to_envelope_ratio": env_row.comparison.ratio,
+        "bound_respected": steady_row.comparison.holds and env_row.comparison.holds,
+        "bound_status": "not applicable" if reasons else ("holds" if steady_row.comparison.holds and
+                                                           env_row.comparison.holds else "violated"),
     })
-    out["bound_respected"] = out["runs_above_support_bound_in_steady_state"] == 0 and out["samples_above_envelope"] == 0
-    return out
+    return out, [steady_row, env_row]
 
 
 # --------------------------------------------------------------------------- writing

@@ -48,7 +48,11 @@ from .errors import CortegeError, ScenarioError
 from .results import dumps, write_atomic, write_dataset
 
 #: the scalar quantities every point reports (NaN when not applicable)
-QUANTITIES = ("certified", "bound", "simulated_error", "simulated_growth", "max_u_norm", "envelope_respected")
+#: ``certified``: every certificate the run relies on holds (the run's verdict, as ``cortege run`` says);
+#: ``envelope_respected``: every bound that applies held (``verdict.bounds_hold``);
+#: ``bounds_applicable``: every bound the run reports applies (``verdict.bounds_applicable``)
+QUANTITIES = ("certified", "bound", "simulated_error", "simulated_growth", "max_u_norm", "envelope_respected",
+              "bounds_applicable")
 
 
 class _Model(BaseModel):
@@ -219,29 +223,47 @@ def evaluate_point(base: dict, point: dict[str, float], simulate: bool = True) -
     return out
 
 
-def _delay_point(sc, simulate: bool) -> dict:
-    from .delay_run import leader_rho
-    from .design.delay import DelaySpec, design_delay
+def certificate_checks(sc, *, tightest: bool = False) -> list:
+    """The certificates a run of ``sc`` relies on, without simulating it (the run's verdict's
+    ``certificates``); an infeasible design is one uncertified entry."""
     from .errors import InfeasibleDesign, SolverFailure
-    from .pipeline import certificate_for
+    from .verdict import CertificateCheck
 
-    delay = sc.delay.build()
-    K = certificate_for(sc.followers.as_design()).K
+    try:
+        if sc.delay is not None:
+            from .delay_run import certify_delayed
+
+            return certify_delayed(sc, tightest=tightest).checks()
+        if sc.followers is not None:
+            from .platoon_run import certify_platoon
+
+            return certify_platoon(sc).checks()
+        from .pipeline import certificate_checks as tracking_checks, certificates_for
+
+        cert, ncert, _ = certificates_for(sc.design, sc.noise.build() if sc.noise is not None else None)
+        return tracking_checks(cert, ncert)
+    except (InfeasibleDesign, SolverFailure) as exc:
+        return [CertificateCheck("design", False, str(exc).splitlines()[0][:300])]
+
+
+def _delay_point(sc, simulate: bool) -> dict:
+    # a feasibility solve per point (the radius of that feasible point, not the tightest one,
+    # which costs a bisection): the sweep maps where every certificate of the run holds
+    from .errors import InfeasibleDesign, SolverFailure
+
     res = {}
     try:
-        rho = leader_rho(sc, certificate_for(sc.design))  # as `cortege run` computes it
-        # a feasibility solve per point (the radius of that feasible point, not the tightest one,
-        # which costs a bisection): the sweep maps where Theorem 4.1 certifies
-        cert = design_delay(K, DelaySpec(sc.delay.alpha, sc.delay.xi, max(delay.h, 1e-9), delay.b, rho),
-                            tightest=False, fallback=False)
-        res["certified"] = float(cert.certified)
-        res["bound"] = cert.radius if cert.certified else math.nan
+        from .delay_run import certify_delayed
+
+        dc = certify_delayed(sc, tightest=False)
+        res["certified"] = float(all(c.certified for c in dc.checks()))
+        res["bound"] = dc.radii()[0] if res["certified"] else math.nan
     except (InfeasibleDesign, SolverFailure):
         res["certified"] = 0.0
     if simulate:
         from .delay_run import simulated_growth
 
-        g = simulated_growth(sc, [delay], t_final=min(sc.simulation.t_final, 40.0))
+        g = simulated_growth(sc, [sc.delay.build()], t_final=min(sc.simulation.t_final, 40.0))
         res["simulated_growth"] = float(g[0])
     return res
 
@@ -250,22 +272,16 @@ def _general_point(sc, simulate: bool) -> dict:
     from .pipeline import run_any
 
     if not simulate:
-        from .pipeline import certificate_for
-
-        noise = sc.noise.build() if sc.noise is not None else None
-        cert = certificate_for(sc.design, noise)
-        return {"certified": float(cert.certified)}
+        return {"certified": float(all(c.certified for c in certificate_checks(sc)))}
     r = run_any(sc)
-    res = {"certified": float(r.certificate.certified), "max_u_norm": float(max(r.metrics["max_u_norm"])),
-           "simulated_error": float(max(r.metrics["steady_state_position_error"]))}
-    mc = getattr(r, "monte_carlo", None)
+    v = r.verdict
+    res = {"certified": float(v.certified), "bounds_applicable": float(v.bounds_applicable),
+           "max_u_norm": float(max(r.metrics["max_u_norm"])),
+           "simulated_error": float(max(r.metrics["steady_state_position_error"])),
+           "envelope_respected": math.nan if v.bounds_hold is None else float(v.bounds_hold)}
+    mc = r.monte_carlo
     if isinstance(mc, dict) and "bound" in mc:
         res["bound"] = float(mc["bound"])
-    checks = getattr(r, "checks", None) or getattr(r, "bound_check", None) or {}
-    if "all_envelopes_respected" in checks:
-        res["envelope_respected"] = float(checks["all_envelopes_respected"])
-    elif "envelope_respected" in checks:
-        res["envelope_respected"] = float(checks["envelope_respected"])
     return res
 
 
@@ -361,7 +377,8 @@ def collect(spec: SweepSpec, out: Path) -> xr.Dataset:
         path = out / "points" / f"{point_key(p)}.json"
         rows.append(json.loads(path.read_text(encoding="utf-8"))["result"] if path.exists() else None)
     names = list(spec.parameters)
-    attrs = {"scenario": spec.scenario, "sweep_mode": spec.mode, "simulate": int(spec.simulate)}  # not "mode": scipy's netcdf_file uses it
+    attrs = {"scenario": spec.scenario, "sweep_mode": spec.mode, "simulate": int(spec.simulate),
+             "certified_meaning": "certified: every certificate the run relies on holds (the run's verdict)"}  # not "mode": scipy's netcdf_file uses it
     # NetCDF3 (scipy) stores text as fixed-width bytes
     status = np.array([(r["status"] if r else "missing").encode()[:40] for r in rows], dtype="S40")
     data = {q: np.array([float(r[q]) if r and r[q] is not None else math.nan for r in rows]) for q in QUANTITIES}

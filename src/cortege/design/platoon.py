@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..bounds import error_from_level, feedback_gain_bound, lyapunov_comparison, ultimate_level
+from ..bounds import error_from_level, feedback_gain_bound, finite_or_none, lyapunov_comparison, ultimate_level
 from ..model import B
 from .tracking import TrackingCertificate
 
@@ -51,20 +51,22 @@ class ChainLink:
     valid: bool  # certificate holds and the rule's hypothesis holds (sup W < 1 for 'thesis')
 
     def to_dict(self) -> dict:
+        """JSON-ready; a bound that does not exist (an uncertified robot's) is None."""
         e_ult, ep_ult = error_from_level(np.array(self.ultimate_level), self.certificate.P)
+        f = finite_or_none
         return {
             "robot": self.robot,
             "theorem": self.certificate.theorem,
             "certified": self.certificate.certified,
-            "rho": self.rho,
+            "rho": f(self.rho),
             "boundary_layer": self.layer,
-            "initial_lyapunov_level": self.initial_level,
-            "lyapunov_level_sup": self.level_sup,
-            "guaranteed_max_u_norm": self.input_bound,
+            "initial_lyapunov_level": f(self.initial_level),
+            "lyapunov_level_sup": f(self.level_sup),
+            "guaranteed_max_u_norm": f(self.input_bound),
             "thesis_bound_eta_plus_rho": self.thesis_input_bound,
-            "certified_bound": self.certified_input_bound,
-            "ultimate_error_bound": float(e_ult),
-            "ultimate_position_error_bound": float(ep_ult),
+            "certified_bound": f(self.certified_input_bound),
+            "ultimate_error_bound": f(float(e_ult)),
+            "ultimate_position_error_bound": f(float(ep_ult)),
             "valid": self.valid,
         }
 
@@ -77,7 +79,9 @@ class PlatoonDesign:
     rule: str
     reference_acceleration: float
     level_time: np.ndarray  # grid on which the level bounds W were computed
-    levels: np.ndarray  # (n, T) level bounds W_i(t)
+    levels: np.ndarray  # (n, T) level bounds W_i(t), for every batch member (the largest of theirs)
+    member_levels: np.ndarray | None = None  # (n, T, m) level bounds of each distinct initial state
+    robust: bool = True  # the followers use the robust term of (3.8)
 
     @property
     def n_robots(self) -> int:
@@ -106,10 +110,14 @@ class PlatoonDesign:
     def certified(self) -> bool:
         return all(lk.valid for lk in self.links)
 
-    def envelopes(self) -> tuple[np.ndarray, np.ndarray]:
-        """(‖e‖ bound, ‖e_p‖ bound) per robot on ``level_time``, each shape (T, n)."""
-        pairs = [error_from_level(self.levels[i], lk.certificate.P) for i, lk in enumerate(self.links)]
-        return np.stack([p[0] for p in pairs], -1), np.stack([p[1] for p in pairs], -1)
+    def envelopes(self, per_member: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """(‖e‖ bound, ‖e_p‖ bound) per robot on ``level_time``, each shape (T, n) — a bound for
+        every batch member — or, with ``per_member``, (T, m, n) for each distinct initial state
+        (in the order of the ``initial_errors`` given to :func:`design_platoon`)."""
+        levels = self.levels[..., None] if not per_member or self.member_levels is None else self.member_levels
+        pairs = [error_from_level(levels[i], lk.certificate.P) for i, lk in enumerate(self.links)]
+        e, ep = np.stack([p[0] for p in pairs], -1), np.stack([p[1] for p in pairs], -1)  # (T, m, n)
+        return (e, ep) if per_member else (e[:, 0], ep[:, 0])
 
     def to_dict(self) -> dict:
         return {
@@ -132,13 +140,19 @@ def design_platoon(
     layer_gain: float | None = None,
     rule: str = "thesis",
     noise: list | None = None,
+    robust: bool = True,
 ) -> PlatoonDesign:
     """Chain the certificates into a platoon design.
 
     noise : per robot, the :class:`cortege.bounds.NoiseTerms` of its (K, P) under the
     measurement noise, or None without noise.  With noise, every level bound W includes
     the noise terms, and the feedback bound adds ``sup‖Kδ‖`` (the law applies K to e + δ).
-    initial_errors : shape (n, 4): e(0) of the leader (2.2) and of every follower (3.4)–(3.5).
+    initial_errors : shape (n, 4) or (m, n, 4): e(0) of the leader (2.2) and of every follower
+        (3.4)–(3.5), for one initial state or for each of m distinct ones (batch members).  ρ is
+        chained from the worst of them (every route of the comparison bound grows with V(0)), and
+        each keeps its own level bound (``member_levels``).
+    robust : False when the followers apply uⁱ = Kⁱẽⁱ without the robust term
+        (``robust_term = false``); the level bounds then use the only route that holds without it.
     offsets : formation offsets (``evaluate(t) -> (d, ḋ)``) of the n−1 followers.
     time : the grid, from 0, on which the level bounds W(t) are computed.
     Exactly one of ``layer`` (ϑ) and ``layer_gain`` (ϑᵢ = ρᵢ/gain) is given.
@@ -152,8 +166,10 @@ def design_platoon(
             raise ValueError(f"`{name}` must be positive; got {value!r}.")
     n = len(followers) + 1
     e0 = np.asarray(initial_errors, dtype=float)
-    if e0.shape != (n, 4):
-        raise ValueError(f"initial_errors must have shape ({n}, 4); got {e0.shape}.")
+    if e0.ndim == 2:
+        e0 = e0[None]
+    if e0.shape[1:] != (n, 4):
+        raise ValueError(f"initial_errors must have shape ({n}, 4) or (members, {n}, 4); got {e0.shape}.")
     if rule == "thesis":
         missing = [i + 1 for i, c in enumerate([leader, *followers]) if c.spec.eta is None]
         if missing:
@@ -167,7 +183,7 @@ def design_platoon(
         return lambda t: offsets.evaluate(t)[1][..., i, :]
 
     constant = math.isinf(getattr(offsets, "rate", 0.0))
-    links, levels = [], []
+    links, levels, member_levels = [], [], []
     certs = [leader, *followers]
     rho = 0.0
     if noise is not None and len(noise) != n:
@@ -175,22 +191,25 @@ def design_platoon(
     for i, cert in enumerate(certs):
         nz = None if noise is None else noise[i]
         extra_noise = 0.0 if nz is None else nz.input
-        V0 = float(cert.lyapunov_level(e0[i])) if cert.certified else math.inf
-        width = 0.0 if i == 0 else (layer if layer is not None else rho / layer_gain)
+        V0s = cert.lyapunov_level(e0[:, i]) if cert.certified else np.full(e0.shape[0], np.inf)
+        V0 = float(V0s.max())
+        width = 0.0 if (i == 0 or not robust) else (layer if layer is not None else rho / layer_gain)
         if cert.certified:
             # a ρ that grows along an unstable chain overflows here; the check below names the robot
             with np.errstate(over="ignore", invalid="ignore"):
-                W = lyapunov_comparison(
-                    time, V0, cert.spec.alpha, cert.P, rho, width, None if (i == 0 or constant) else ddot_of(i - 1),
-                    noise=nz,
-                )
+                Wm = lyapunov_comparison(
+                    time, V0s, cert.spec.alpha, cert.P, rho, width, None if (i == 0 or constant) else ddot_of(i - 1),
+                    noise=nz, robust=robust or i == 0,
+                )  # (T, m)
+            W = Wm.max(axis=1)
             sup = float(W.max())
             certified_fb = feedback_gain_bound(cert.K, cert.P) * math.sqrt(sup) + extra_noise
         else:
-            W = np.full(time.shape, np.inf)
+            Wm = np.full((time.size, e0.shape[0]), np.inf)
+            W = Wm[:, 0]
             sup, certified_fb = math.inf, math.inf
-        extra = reference_acceleration if i == 0 else rho
-        thesis_bound = None if cert.spec.eta is None else cert.spec.eta + extra
+        extra = reference_acceleration if i == 0 else (rho if robust else 0.0)  # ‖a_r‖, or the robust term's ρ
+        thesis_bound = None if cert.spec.eta is None else cert.spec.eta + (reference_acceleration if i == 0 else rho)
         if rule == "thesis":
             fb, valid = cert.spec.eta + extra_noise, cert.certified and sup < 1.0
         else:
@@ -207,11 +226,13 @@ def design_platoon(
                 input_bound=fb + extra,
                 thesis_input_bound=thesis_bound,
                 certified_input_bound=certified_fb + extra,
-                ultimate_level=ultimate_level(cert.spec.alpha, rho, width, cert.P, nz) if (i or nz) else 0.0,
+                ultimate_level=(ultimate_level(cert.spec.alpha, rho, width, cert.P, nz, robust=robust or i == 0)
+                                if (i or nz) and cert.certified else (0.0 if cert.certified else math.inf)),
                 valid=valid,
             )
         )
         levels.append(W)
+        member_levels.append(Wm)
         rho = fb + extra  # the next follower's predecessor is this robot
         if i + 1 < len(certs) and not math.isfinite(rho):
             if not cert.certified:
@@ -223,4 +244,6 @@ def design_platoon(
                 f"ρ along the chain is unbounded after robot {i + 1}: its certificate gives no finite input bound "
                 f"(certified: {cert.certified}, sup W = {sup:.3g}); {hint}."
             )
-    return PlatoonDesign(tuple(links), rule, reference_acceleration, time, np.array(levels))
+    levels = np.array(levels)
+    member = None if e0.shape[0] == 1 else np.array(member_levels)
+    return PlatoonDesign(tuple(links), rule, reference_acceleration, time, levels, member, robust)

@@ -40,6 +40,8 @@ def _stability_rows(r: PlatoonRunResult) -> list[Comparison]:
     elif sim and "amplification" in sim:
         text = "; ".join(
             f"n = {row['n']}: {fmt(row['simulated_amplification'])} (linear {fmt(row['linear_prediction'])})"
+            if row.get("reached", True) and row.get("simulated_amplification") is not None else
+            f"n = {row['n']}: {row.get('reason') or 'not reached'}"
             for row in sim["amplification"]
         )
         if sim["linear_regime_until_robot"] < sim["robots"]:
