@@ -586,6 +586,8 @@ def reproduce(out: Path, only: tuple[str, ...]) -> None:
     for rep in reports:
         counts = {v: sum(r.verdict == v for r in rep.rows) for v in ("matched", "differs", "beyond")}
         click.echo(f"{rep.title}: " + ", ".join(f"{n} {v}" for v, n in counts.items()))
+        if rep.verdict:
+            click.echo(f"  run verdict: {rep.verdict}")
     click.echo(f"wrote {out / 'report.md'} in {time.perf_counter() - t0:.1f} s")
 
 

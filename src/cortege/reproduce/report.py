@@ -46,11 +46,13 @@ class ExampleReport:
     rows: tuple[Comparison, ...]
     figures: dict[str, str] = field(default_factory=dict)  # caption → relative path
     notes: tuple[str, ...] = ()
+    verdict: str = ""  # the headline of the example's run verdict (cortege.verdict), as `cortege run` prints it
 
     def to_dict(self) -> dict:
         return {
             "id": self.example_id,
             "title": self.title,
+            "run_verdict": self.verdict,
             "rows": [r.__dict__ for r in self.rows],
             "figures": self.figures,
             "notes": list(self.notes),
@@ -85,6 +87,8 @@ def _markdown(reports: list[ExampleReport]) -> str:
     for rep in reports:
         counts = {v: sum(r.verdict == v for r in rep.rows) for v in VERDICTS}
         lines += [f"## {rep.title}", "", ", ".join(f"{n} {v}" for v, n in counts.items()), ""]
+        if rep.verdict:
+            lines += [f"Run verdict: {rep.verdict}", ""]
         lines += ["| quantity | thesis | cortege | verdict | reason |", "|---|---|---|---|---|"]
         for r in rep.rows:
             cells = [r.quantity, r.thesis, r.cortege, f"**{r.verdict}**", r.reason]
