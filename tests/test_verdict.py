@@ -259,3 +259,18 @@ def test_a_violated_bound_is_reported_violated_and_leads_the_headline():
     assert bad.status == "violated" and any("VIOLATED" in n for n in v.notes)
     unc = V.Verdict.build([V.CertificateCheck("Theorem 2.1", False, "solver status infeasible")], [ok])
     assert unc.headline() == "NOT CERTIFIED: Theorem 2.1: not certified — solver status infeasible"
+
+
+def test_an_uncertified_follower_gain_is_not_certified_and_the_run_is_written(tmp_path):
+    """A destabilising follower gain: Theorem 3.2 fails, its P bounds nothing. The earlier code
+    ended in 'Singular matrix'; now the verdict says why and the summary has no infinite number."""
+    data = shipped("example-3.1")
+    data["followers"]["gain"] = [-0.0007, 0.01]
+    data["simulation"]["t_final"] = 50.0
+    del data["string_stability"]
+    r = run(data)
+    write_any(r, tmp_path, figures=False)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["verdict"]["certified"] is False
+    assert report_lines(r)[0].startswith("NOT CERTIFIED: followers: Theorem 3.2")
+    assert [b.status for b in r.verdict.bounds if b.robot == 2] == ["not applicable"] * 3

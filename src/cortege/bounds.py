@@ -227,6 +227,8 @@ def error_from_level(W: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarr
     """(‖e‖ bound, ‖e_p‖ bound) from a Lyapunov level bound W."""
     lam_min = float(np.linalg.eigvalsh(P)[0])
     W = np.maximum(W, 0.0)
+    if not lam_min > 0:  # an uncertified P (not positive definite) bounds nothing
+        return np.full(np.shape(W), np.inf), np.full(np.shape(W), np.inf)
     return np.sqrt(W / lam_min), np.sqrt(W * position_factor(P))
 
 

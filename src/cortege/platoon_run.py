@@ -182,7 +182,7 @@ def bound_checks(ds: xr.Dataset, design: PlatoonDesign, trajectory: Trajectory, 
             "max_position_error_to_envelope_ratio": pos_row.comparison.ratio,
             "envelope_respected": env_row.comparison.holds and pos_row.comparison.holds,
             "envelope_status": env_row.status,
-            "steady_state_envelope": steady,
+            "steady_state_envelope": finite_or_none(steady),
             "fraction_of_steps_outside_layer": None if i == 0 or outside is None else float(outside[:, i].sum() / steps),
             "u_total_variation_per_s": float(trajectory.variation["u"][:, i].max() / (trajectory.n_steps * trajectory.dt)),
         })

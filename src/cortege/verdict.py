@@ -56,7 +56,8 @@ class Comparison:
     bound_max: float
 
     def to_dict(self) -> dict:
-        return dict(self.__dict__)
+        """JSON-ready: a bound that does not exist (infinite) is None."""
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in self.__dict__.items()}
 
 
 def compare(measured, bound, *, rtol: float = RTOL, atol: float = ATOL) -> Comparison:
@@ -135,7 +136,7 @@ class BoundCheck:
     def to_dict(self) -> dict:
         return {"name": self.name, "robot": self.robot, "status": self.status, "applicable": self.applicable,
                 "holds": self.holds, "vacuous": self.vacuous, "reason": self.reason or None,
-                "bound": self.bound, **{f"max_{k}" if k == "ratio" else k: v
+                "bound": None if self.bound is None or not math.isfinite(self.bound) else self.bound, **{f"max_{k}" if k == "ratio" else k: v
                                         for k, v in self.comparison.to_dict().items()}}
 
 
