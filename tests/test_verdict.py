@@ -32,6 +32,13 @@ def run(data: dict):
     return run_any(parse_scenario(data, "test"))
 
 
+def run_and_write(data: dict, out: Path):
+    """Run without figures and read back the summary.json it wrote."""
+    r = run(data)
+    write_any(r, out, figures=False)
+    return r, json.loads((out / "summary.json").read_text())
+
+
 def with_noise(data: dict, amplitude: float) -> dict:
     data["noise"] = {"kind": "uniform", "position": [-amplitude, amplitude], "velocity": [-amplitude, amplitude]}
     return data
@@ -72,9 +79,7 @@ def test_a_thesis_rho_rule_that_fails_is_not_certified_in_console_and_summary(tm
                        {"x": 26.0, "y": -2.8, "theta": 1.5707963267948966, "v": 0.05}]
     data["simulation"]["t_final"] = 100.0
     del data["string_stability"]
-    r = run(data)
-    write_any(r, tmp_path, figures=False)
-    summary = json.loads((tmp_path / "summary.json").read_text())
+    r, summary = run_and_write(data, tmp_path)
     assert summary["platoon"]["certified"] is False
     assert summary["verdict"]["certified"] is False and summary["verdict"] == r.verdict.to_dict()
     first = report_lines(r)[0]
@@ -268,9 +273,7 @@ def test_an_uncertified_follower_gain_is_not_certified_and_the_run_is_written(tm
     data["followers"]["gain"] = [-0.0007, 0.01]
     data["simulation"]["t_final"] = 50.0
     del data["string_stability"]
-    r = run(data)
-    write_any(r, tmp_path, figures=False)
-    summary = json.loads((tmp_path / "summary.json").read_text())
+    r, summary = run_and_write(data, tmp_path)
     assert summary["verdict"]["certified"] is False
     assert report_lines(r)[0].startswith("NOT CERTIFIED: followers: Theorem 3.2")
     assert [b.status for b in r.verdict.bounds if b.robot == 2] == ["not applicable"] * 3

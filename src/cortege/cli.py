@@ -54,8 +54,6 @@ def check_output_folder(out: Path) -> None:
     """Fail before any long work if ``out`` cannot be written: one line naming the folder."""
     import tempfile
 
-    from .errors import CortegeError
-
     probe = out.absolute()
     while not probe.exists():  # the nearest folder that exists: nothing is created before the run ends
         probe = probe.parent

@@ -99,21 +99,17 @@ class DelayRunResult:
         }
 
 
-def leader_rho(scenario: Scenario, leader: TrackingCertificate, e0: np.ndarray | None = None) -> float:
-    """ρ of follower 2: a bound on the undelayed leader's acceleration, ``max‖a_r‖`` plus its
-    certified feedback ``‖KP^{−1/2}‖√(e₀ᵀPe₀)`` (e0: the leader's initial error, shape (4,) or
-    (members, 4) — then the worst of them; by default every distinct initial state of the batch).
-
-    Without noise; :func:`certify_delayed` adds the noise terms when the scenario has noise."""
-    if e0 is None:
-        e0 = member_initial_errors(scenario, scenario.initial_states())[0][:, 0]
+def leader_rho(scenario: Scenario, leader: TrackingCertificate, level: float, noise_input: float = 0.0) -> float:
+    """ρ of follower 2: a bound on the undelayed leader's acceleration ‖u¹‖ = ‖K(e + δ) + a_r‖,
+    ``max‖a_r‖ + ‖KP^{−1/2}‖√level + noise_input``, where ``level`` bounds the leader's
+    V = eᵀPe over the run (e₀ᵀPe₀ of its worst initial state without noise, the sup of its noisy
+    comparison bound with noise) and ``noise_input`` is sup‖Kδ‖ (0 without noise)."""
     acc = scenario.build_reference().acceleration_bound()
     if acc is None:
         raise ValueError("the leader's reference has no known acceleration bound; ρ cannot be computed")
     if not leader.certified:
         raise ValueError("the leader's gain is not certified, so no bound on its acceleration (ρ) exists")
-    level = float(np.max(leader.lyapunov_level(e0)))
-    return acc + feedback_gain_bound(leader.K, leader.P) * math.sqrt(level)
+    return acc + feedback_gain_bound(leader.K, leader.P) * math.sqrt(level) + noise_input
 
 
 def delayed_loop(scenario: Scenario, K_leader: np.ndarray, K: np.ndarray, offsets=None) -> PlatoonLoop:
@@ -184,21 +180,15 @@ def certify_delayed(scenario: Scenario, *, tightest: bool | None = None) -> Dela
     sim = scenario.simulation
     t_grid = np.arange(sim.n_records) * (sim.record_interval or sim.dt)
     # the leader: Theorem 2.1's envelope, or with noise the comparison bound with its noise terms
+    V0_lead = leader.lyapunov_level(e0[:, 0])  # (m,)
     if noise is None:
-        rho1 = leader_rho(scenario, leader, e0[:, 0])
-        lead_env = leader.error_envelope(e0[:, 0], t_grid) if leader.certified else np.full((t_grid.size, len(e0)), np.inf)
-        kd = 0.0
+        lead_env = leader.error_envelope(e0[:, 0], t_grid)  # (T, m)
+        rho1, kd = leader_rho(scenario, leader, float(V0_lead.max())), 0.0
     else:
-        if not leader.certified:
-            raise ValueError("the leader's gain is not certified, so no bound on its acceleration (ρ) exists")
         terms = noise_terms(leader.K, leader.P, noise)
-        W = lyapunov_comparison(t_grid, leader.lyapunov_level(e0[:, 0]), leader.spec.alpha, leader.P, noise=terms)
+        W = lyapunov_comparison(t_grid, V0_lead, leader.spec.alpha, leader.P, noise=terms)
         lead_env = error_from_level(W, leader.P)[0]  # (T, m)
-        acc = scenario.build_reference().acceleration_bound()
-        if acc is None:
-            raise ValueError("the leader's reference has no known acceleration bound; ρ cannot be computed")
-        rho1 = acc + feedback_gain_bound(leader.K, leader.P) * math.sqrt(float(W.max())) + terms.input
-        kd = noise.sup_norm(K)
+        rho1, kd = leader_rho(scenario, leader, float(W.max()), terms.input), noise.sup_norm(K)
     d = scenario.delay
     cert = design_delay(K, DelaySpec(d.alpha, d.xi, delay.h, delay.b, rho1 + kd),
                         tightest=d.tightest if tightest is None else tightest)
@@ -254,9 +244,9 @@ def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
     result_switching = None
     if isinstance(offsets, SwitchedOffsets):
         result_switching = _switching(scenario, offsets, dc.constants, ds)
-    checks, rows = _checks(ds, dc, traj, scenario, result_switching)
-    verdict = V.Verdict.build(dc.checks(), rows, V.run_reasons(traj, sim.v_min, checks["min_speed"]),
-                              scenario.advisories())
+    reasons = V.run_reasons(traj, sim.v_min, ds["v"].values)
+    checks, rows = _checks(ds, dc, traj, scenario, result_switching, reasons)
+    verdict = V.Verdict.build(dc.checks(), rows, reasons, scenario.advisories())
     margin = {}
     t3 = time.perf_counter()
     if margins:
@@ -278,15 +268,15 @@ def radius_that_applies(row: dict) -> tuple[str, float] | None:
     return None
 
 
-def _checks(ds, dc: DelayCertification, traj, scenario, switching: dict | None) -> tuple[dict, list]:
-    """Measured against certified, per robot and batch member (see :func:`cortege.platoon_run.bound_checks`)."""
+def _checks(ds, dc: DelayCertification, traj, scenario, switching: dict | None, run: list[str]) -> tuple[dict, list]:
+    """Measured against certified, per robot and batch member (see :func:`cortege.platoon_run.bound_checks`);
+    ``run``: the run-wide reasons no bound applies (:func:`cortege.verdict.run_reasons`)."""
     e = ds["e_norm"].values  # (T, batch, n)
     u = ds["u_norm"].values
     t = ds["time"].values
     window = t >= t[-1] * (1 - scenario.simulation.steady_state_fraction)
     env = dc.member_envelope[:, dc.member_index]  # (T, batch, n)
     min_speed = float(np.abs(ds["v"].values).min())
-    run = V.run_reasons(traj, scenario.simulation.v_min, min_speed)
     scale_lead = V.formation_scale(scenario.build_offsets(), scenario.design.mu1)
     scale = V.formation_scale(scenario.build_offsets(), scenario.followers.mu1)
     rows, table = [], []
@@ -303,7 +293,7 @@ def _checks(ds, dc: DelayCertification, traj, scenario, switching: dict | None) 
         if i == 0 and scenario.noise is not None:
             name = "‖e(t)‖ within the noisy comparison envelope"
         row = V.check(name, i + 1, e[..., i], env[..., i], reasons=why, scale=scale_lead if i == 0 else scale,
-                      vacuity_of=steady, shown=steady, unit=" m")
+                      shown=steady, unit=" m")
         rows.append(row)
         entry = {"robot": i + 1, "max_error_to_envelope_ratio": row.comparison.ratio,
                  "envelope_respected": row.comparison.holds, "envelope_status": row.status,

@@ -165,7 +165,7 @@ def write_any(result, out: str | Path, figures: bool = True) -> list[Path]:
     return write_platoon_run(result, out, figures)
 
 
-def tracking_checks(ds: xr.Dataset, scenario: Scenario, cert: TrackingCertificate, trajectory: Trajectory,
+def tracking_checks(ds: xr.Dataset, scenario: Scenario, cert: TrackingCertificate, run: list[str],
                     noise=None, ncert: NoiseCertificate | None = None) -> tuple[dict, list]:
     """Measured against certified for a tracking run, per robot and batch member.
 
@@ -173,13 +173,12 @@ def tracking_checks(ds: xr.Dataset, scenario: Scenario, cert: TrackingCertificat
     With noise: the comparison bound of :mod:`cortege.bounds` with the noise terms of (K, P)
     (route 4 when Theorem 2.3 certifies K), and the feedback bound ‖KP^{−1/2}‖√(sup W) + sup‖Kδ‖;
     (Theorem 2.3's Monte Carlo against (2.33) is :func:`cortege.results.noise_metrics`.)
+    run : the run-wide reasons no bound applies (:func:`cortege.verdict.run_reasons`).
     Returns ``(bound_check table, rows)``.
     """
     t = ds["time"].values
     e = ds["e_norm"].values  # (T, batch, robot)
     e0 = np.stack([ds[n].isel(time=0).values for n in ("ex", "ey", "evx", "evy")], axis=-1)  # (batch, robot, 4)
-    min_speed = float(np.abs(ds["v"].values).min())
-    run = V.run_reasons(trajectory, scenario.simulation.v_min, min_speed)
     scale = V.formation_scale(None, scenario.design.mu1)
     if not cert.certified:
         return {"applicable": False, "reason": "the gain is not certified; there is no bound to check"}, []
@@ -203,8 +202,7 @@ def tracking_checks(ds: xr.Dataset, scenario: Scenario, cert: TrackingCertificat
     table = {"applicable": not run, "robots": []}
     for r in range(e.shape[2]):
         steady = float(env[window, :, r].max())
-        row = V.check(name, r + 1, e[..., r], env[..., r], reasons=run, scale=scale, vacuity_of=steady,
-                      shown=steady, unit=" m")
+        row = V.check(name, r + 1, e[..., r], env[..., r], reasons=run, scale=scale, shown=steady, unit=" m")
         rows.append(row)
         entry = {"robot": r + 1, "max_error_to_envelope_ratio": row.comparison.ratio,
                  "envelope_respected": row.comparison.holds, "envelope_status": row.status}
@@ -241,8 +239,8 @@ def run_scenario(scenario: Scenario, certificate: TrackingCertificate | None = N
     ds = to_dataset(traj, ref_pos, attrs={"scenario": scenario.name, "thesis": scenario.thesis})
     fraction = scenario.simulation.steady_state_fraction
     metrics = tracking_metrics(ds, fraction)
-    check, rows = tracking_checks(ds, scenario, cert, traj, noise, ncert)
-    reasons = V.run_reasons(traj, scenario.simulation.v_min, float(np.abs(ds["v"].values).min()))
+    reasons = V.run_reasons(traj, scenario.simulation.v_min, ds["v"].values)
+    check, rows = tracking_checks(ds, scenario, cert, reasons, noise, ncert)
     mc = None
     if ncert is not None:
         mc, mc_rows = noise_metrics(ds, ncert, noise, fraction, reasons=reasons)

@@ -31,9 +31,6 @@ from . import verdict as V
 
 #: RK4's stability interval on the negative real axis: dt·λ must stay below it.
 RK4_REAL_STABILITY = 2.785
-#: Absolute allowance [m/s²] for round-off when a guaranteed bound is (nearly) zero, e.g. a
-#: leader that starts exactly on its reference.
-ROUND_OFF = 1e-9
 
 
 def initial_errors(scenario: Scenario, x0: np.ndarray) -> np.ndarray:
@@ -114,7 +111,7 @@ def layer_stiffness(design: PlatoonDesign, dt: float) -> np.ndarray:
 
 # --------------------------------------------------------------------------- checks
 def bound_checks(ds: xr.Dataset, design: PlatoonDesign, trajectory: Trajectory, scenario: Scenario,
-                 member_index: np.ndarray | None = None, noise_terms: list | None = None) -> tuple[dict, list]:
+                 member_index: np.ndarray | None, noise_terms: list | None, run: list[str]) -> tuple[dict, list]:
     """Measured against guaranteed, robot by robot and batch member by batch member.
 
     Returns ``(table, rows)``: ``rows`` are the :class:`cortege.verdict.BoundCheck` of every
@@ -125,6 +122,7 @@ def bound_checks(ds: xr.Dataset, design: PlatoonDesign, trajectory: Trajectory, 
     member_index : shape (batch,), which of the design's distinct initial states each member has
         (see :func:`member_initial_errors`); default: all the first.
     noise_terms : the per-robot noise terms the design accounted for (None without noise).
+    run : the run-wide reasons no bound applies (:func:`cortege.verdict.run_reasons`).
     """
     batch = ds.sizes["batch"]
     idx = np.zeros(batch, dtype=int) if member_index is None else np.asarray(member_index)
@@ -136,7 +134,6 @@ def bound_checks(ds: xr.Dataset, design: PlatoonDesign, trajectory: Trajectory, 
     t = ds["time"].values
     window = t >= t[-1] * (1.0 - scenario.simulation.steady_state_fraction)
     min_speed = float(np.abs(ds["v"].values).min())
-    run = V.run_reasons(trajectory, scenario.simulation.v_min, min_speed)
     offsets = scenario.build_offsets()
     scales = [V.formation_scale(offsets, scenario.design.mu1)] + \
         [V.formation_scale(offsets, scenario.followers.mu1)] * (design.n_robots - 1)
@@ -158,10 +155,10 @@ def bound_checks(ds: xr.Dataset, design: PlatoonDesign, trajectory: Trajectory, 
         why.append(V.noise_reason(scenario, accounted))
         steady = float(env_e[window, :, i].max())
         env_row = V.check("‖e(t)‖ within the certified envelope", lk.robot, e[..., i], env_e[..., i], reasons=why,
-                          scale=scales[i], vacuity_of=steady, shown=steady, unit=" m")
+                          scale=scales[i], shown=steady, unit=" m")
         steady_p = float(env_p[window, :, i].max())
         pos_row = V.check("‖e_p(t)‖ within the certified envelope", lk.robot, ep[..., i], env_p[..., i], reasons=why,
-                          scale=scales[i], vacuity_of=steady_p, shown=steady_p, unit=" m")
+                          scale=scales[i], shown=steady_p, unit=" m")
         own = [] if lk.valid or not cert.certified else [
             f"the 'thesis' ρ rule needs sup V < 1 for Theorem 3.2 (ii); its comparison bound gives sup W = "
             f"{lk.level_sup:.3g}"]
@@ -587,9 +584,9 @@ def run_platoon(scenario: Scenario) -> PlatoonRunResult:
     for k, axis in enumerate("xy"):
         ds[f"d{axis}"] = (("time", "robot"), d[..., k], {"long_name": f"desired offset d_{axis} to the predecessor", "units": "m"})
     metrics = tracking_metrics(ds, sim.steady_state_fraction)
-    checks, rows = bound_checks(ds, design, traj, scenario, pc.member_index, pc.noise_terms)
-    verdict = V.Verdict.build(pc.checks(), rows, V.run_reasons(traj, sim.v_min, checks["min_speed"]),
-                              scenario.advisories())
+    reasons = V.run_reasons(traj, sim.v_min, ds["v"].values)
+    checks, rows = bound_checks(ds, design, traj, scenario, pc.member_index, pc.noise_terms, reasons)
+    verdict = V.Verdict.build(pc.checks(), rows, reasons, scenario.advisories())
     t3 = time.perf_counter()
     stability = string_stability(scenario, leader, follower, design)
     t4 = time.perf_counter()

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from . import verdict as V
 from .simulate import Trajectory
 
 _UMASK = os.umask(0)
@@ -70,10 +71,6 @@ def to_dataset(traj: Trajectory, ref_pos: np.ndarray | None = None, attrs: dict 
 
 
 # --------------------------------------------------------------------------- metrics
-def _max(a) -> float:
-    return float(np.max(a))
-
-
 def tracking_metrics(ds: xr.Dataset, steady_state_fraction: float) -> dict:
     """Measured quantities of a tracking run, per robot (worst case over the batch).
 
@@ -139,8 +136,6 @@ def noise_metrics(ds: xr.Dataset, certificate, noise, steady_state_fraction: flo
     steady state against the bound on the noise's support, every sample against the envelope),
     not applicable for ``reasons``; the metrics' flags are those rows' comparisons.
     """
-    from . import verdict as V
-
     t = ds["time"].values
     window = t >= t[-1] * (1.0 - steady_state_fraction)
     names = ("ex", "ey") if certificate.spec.target == "position" else ("evx", "evy")

@@ -141,17 +141,17 @@ class BoundCheck:
 
 
 def check(name: str, robot: int | None, measured, bound, *, reasons=(), scale: float | None = None,
-          shown: float | None = None, unit: str = "", vacuity_of=None, rtol: float = RTOL,
-          atol: float = ATOL) -> BoundCheck:
+          shown: float | None = None, unit: str = "", rtol: float = RTOL, atol: float = ATOL) -> BoundCheck:
     """A :class:`BoundCheck` of ``measured`` against ``bound``.
 
     reasons : why the bound does not apply in this run (empty: it applies).
-    scale : the scenario's length (or input) scale; the bound is vacuous when ``vacuity_of``
-        (default: ``shown``, else the bound's largest value) exceeds it.
+    shown : the bound's representative value (e.g. its largest value over the steady-state
+        window); default: the bound's largest value.
+    scale : the scenario's length (or input) scale; the bound is vacuous when ``shown`` exceeds it.
     """
     comp = compare(measured, bound, rtol=rtol, atol=atol)
     reasons = [r for r in reasons if r]
-    judged = vacuity_of if vacuity_of is not None else (shown if shown is not None else comp.bound_max)
+    judged = shown if shown is not None else comp.bound_max
     vac = scale is not None and math.isfinite(scale) and (not math.isfinite(judged) or judged > scale)
     why = "; ".join(reasons) if reasons else (f"bound {judged:.4g}{unit} exceeds the scenario's scale "
                                               f"{scale:.4g}{unit}" if vac else "")
@@ -238,13 +238,14 @@ class Verdict:
 
 
 # --------------------------------------------------------------------------- run-wide rules
-def run_reasons(trajectory, v_min: float, min_speed: float) -> list[str]:
+def run_reasons(trajectory, v_min: float, speed) -> list[str]:
     """Why no bound of this run applies: an input limit that was active, or the speed floor.
 
     ``trajectory.counts`` holds, per limit, the number of steps (per batch member and robot) it
-    was active; ``min_speed`` is the smallest recorded |v| (between recorded samples the floor
+    was active; ``speed`` the recorded speeds v (any shape; between recorded samples the floor
     may have been reached unseen: record more often to be sure).
     """
+    min_speed = float(np.abs(np.asarray(speed, dtype=float)).min())
     out = []
     steps = max(1, trajectory.n_steps * trajectory.batch)
     for name in ("u_max", "a_max", "omega_max"):
