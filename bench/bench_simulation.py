@@ -3,7 +3,7 @@
 Prints robot-steps per second for a closed-loop platoon (RK4, dt = 0.01, the robust law (3.8)
 with its boundary layer, a leader on a straight line, constant column offsets, the robots
 starting in formation) at N robots — so that a 10⁴-robot chain, which is string unstable
-(cortege.string_stability), stays bounded over the benchmark's horizon; the cost per step
+(cortege.analysis.string_stability), stays bounded over the benchmark's horizon; the cost per step
 does not depend on the size of the errors — the
 ratios between the engines measured in this same process (machines are shared and noisy:
 compare ratios, not absolute numbers), and the peak memory of each run (tracemalloc: numpy
@@ -25,12 +25,12 @@ import tracemalloc
 
 import numpy as np
 
-from cortege.delay import SinusoidalDelay
+from cortege.signals.delay import SinusoidalDelay
 from cortege.design import TrackingSpec, certify_gain, design_tracking, gain_from_pair
-from cortege.formation import ConstantOffsets, column, predecessor_offsets
+from cortege.signals.formation import ConstantOffsets, column, predecessor_offsets
 from cortege.model import B
-from cortege.noise import NoiseStream, UniformNoise
-from cortege.references import Ramp
+from cortege.signals.noise import NoiseStream, UniformNoise
+from cortege.signals.references import Ramp
 from cortege.simulate import PlatoonLoop, kernel, simulate
 
 DT = 0.01
@@ -167,7 +167,7 @@ def main() -> None:
         rec = sum(a.nbytes for a in tr.outputs.values()) / 2**20 + tr.state.nbytes / 2**20
         print(f"10⁴ robots × 10⁴ steps (kernel): {el:.1f} s ({n * 1e4 / el:.3e} robot-steps/s); peak traced "
               f"{peak:.0f} MB, of which recorded samples {rec:.0f} MB")
-        from cortege.pipeline import run_scenario
+        from cortege.runs.tracking import run_scenario
         from cortege.reproduce import load_example_scenario
 
         sc = load_example_scenario("2.2")

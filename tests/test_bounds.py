@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from cortege.bounds import error_from_level, feedback_gain_bound, lyapunov_comparison, position_factor, ultimate_level
+from cortege.analysis.comparison import error_from_level, feedback_gain_bound, lyapunov_comparison, position_factor, ultimate_level
 from cortege.design import TrackingSpec, certify_gain, design_tracking, gain_from_pair
 
 

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from cortege.delay import ConstantDelay, RandomDelay, SawtoothDelay, SinusoidalDelay, check_bounds
-from cortege.delay_margin import characteristic, closed_form_margin, exact_constant_delay_margin
+from cortege.signals.delay import ConstantDelay, RandomDelay, SawtoothDelay, SinusoidalDelay, check_bounds
+from cortege.analysis.delay_margin import characteristic, closed_form_margin, exact_constant_delay_margin
 from cortege.design import gain_from_pair
 from cortege.model import A, B, state_from_planar
-from cortege.references import Ramp
+from cortege.signals.references import Ramp
 from cortege.simulate import TrackingLoop, simulate
 from cortege.simulate.history import DelayLine
 
@@ -155,7 +155,7 @@ def test_exact_margin_matches_the_closed_form_and_the_characteristic_equation():
 
 
 def test_simulation_decays_just_below_the_margin_and_grows_just_above():
-    from cortege.delay_run import simulated_growth
+    from cortege.runs.delayed import simulated_growth
     from cortege.reproduce import load_example_scenario
 
     tau = exact_constant_delay_margin(K).tau
@@ -165,7 +165,7 @@ def test_simulation_decays_just_below_the_margin_and_grows_just_above():
 
 
 def test_delay_and_noise_together_read_the_noise_held_at_the_delayed_time():
-    from cortege.noise import NoiseStream, UniformNoise
+    from cortege.signals.noise import NoiseStream, UniformNoise
 
     delta = np.array([1e-3, -2e-3, 0.0, 0.0])
     noise = NoiseStream(UniformNoise(delta, delta), np.random.default_rng(0), (1, 1))

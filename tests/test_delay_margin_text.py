@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-import cortege.delay_margin as dm
-from cortege.delay_margin import exact_constant_delay_margin
+import cortege.analysis.delay_margin as dm
+from cortege.analysis.delay_margin import exact_constant_delay_margin
 from cortege.design import gain_from_pair
 
 GAINS = [(-4.0, -3.0), (-0.0007, -0.0469), (-1.6724, -0.7615), (-10.0, -0.5)]

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cortege.pipeline import run_scenario
+from cortege.runs.tracking import run_scenario
 from cortege.reproduce import load_example_scenario, reproduce
 
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from cortege.formation import (
+from cortege.signals.formation import (
     ConstantOffsets,
     LinearOffsets,
     TransitionOffsets,

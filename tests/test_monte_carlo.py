@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cortege.design.noise import steady_offset
-from cortege.pipeline import run_scenario
+from cortege.runs.tracking import run_scenario
 from cortege.reproduce import load_example_scenario
 
 

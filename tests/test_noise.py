@@ -4,8 +4,8 @@ from scipy import stats
 
 from cortege.design.noise import steady_offset
 from cortege.model import state_from_planar
-from cortege.noise import DiscNoise, NoiseStream, TruncatedGaussianNoise, UniformNoise
-from cortege.references import Ramp
+from cortege.signals.noise import DiscNoise, NoiseStream, TruncatedGaussianNoise, UniformNoise
+from cortege.signals.references import Ramp
 from cortege.simulate import TrackingLoop, simulate
 
 EX22 = UniformNoise([0, 0, 0, 0], [2e-5, 2e-5, 1e-3, 1e-3])

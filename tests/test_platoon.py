@@ -12,10 +12,10 @@ from scipy.integrate import solve_ivp
 from cortege.cli import main
 from cortege.design import TrackingSpec, certify_gain, gain_from_pair, verify_tracking
 from cortege.design.platoon import design_platoon
-from cortege.formation import TransitionOffsets
+from cortege.signals.formation import TransitionOffsets
 from cortege.model import B
-from cortege.platoon_run import run_platoon
-from cortege.references import circle
+from cortege.runs.platoon import run_platoon
+from cortege.signals.references import circle
 from cortege.reproduce import load_example_scenario
 from cortege.scenario import load_scenario
 from cortege.simulate import PlatoonLoop, simulate
@@ -168,7 +168,7 @@ def test_column_50_summary_reports_rho_bounds_and_string_stability(tmp_path):
     assert st["analysis"]["peak_gain"] == pytest.approx(mag.max(), rel=1e-5)
     assert sc.n_robots == 50 and {p.name for p in out.glob("*.png")} >= {"formation.png", "amplification.png"}
     # per-follower peaks (computed once per distinct ρ/ϑ) equal a direct computation for each link
-    from cortege.string_stability import effective_gain, peak_gain
+    from cortege.analysis.string_stability import effective_gain, peak_gain
 
     peaks = st["analysis"]["per_follower_peak"]
     assert len(peaks) == 49
@@ -194,7 +194,7 @@ def test_a_certified_rho_that_overflows_along_the_chain_is_a_named_error():
 
 
 def test_noisy_level_bound_dominates_every_realisation(ex32_noisy):
-    # the noise-aware comparison bound W (cortege.bounds) holds for each realisation's V
+    # the noise-aware comparison bound W (cortege.analysis.comparison) holds for each realisation's V
     e = ex32_noisy.trajectory.outputs["e"]  # (T, batch, n, 4)
     for i, lk in enumerate(ex32_noisy.design.links):
         V = np.einsum("tbi,ij,tbj->tb", e[:, :, i], lk.certificate.P, e[:, :, i])
@@ -214,7 +214,7 @@ def test_remark_3_3_bound_fails_where_the_robust_term_meets_biased_noise(ex32_no
     # ... and that offset is the equilibrium of the linear layer regime, −(A+BK_eff)⁻¹BK_eff δ̄
     lk = ex32_noisy.design.links[2]
     from cortege.design.noise import steady_offset
-    from cortege.string_stability import effective_gain
+    from cortege.analysis.string_stability import effective_gain
 
     K_eff = effective_gain(lk.certificate.K, B.T @ lk.certificate.P, lk.rho, lk.layer)
     offset = np.linalg.norm(steady_offset(K_eff, ex32_noisy.scenario.noise.build().mean)[:2])

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from cortege.references import Custom, Harmonic, Ramp, Waypoints, circle, figure_eight
+from cortege.signals.references import Custom, Harmonic, Ramp, Waypoints, circle, figure_eight
 
 T = np.linspace(0.0, 60.0, 241)
 

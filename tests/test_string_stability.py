@@ -4,7 +4,7 @@ import pytest
 from scipy import signal
 
 from cortege.design import gain_from_pair
-from cortege.string_stability import acceleration_gain, effective_gain, peak_gain
+from cortege.analysis.string_stability import acceleration_gain, effective_gain, peak_gain
 
 
 @pytest.mark.parametrize("k1, k2", [(-0.0007, -0.042), (-1.6724, -0.7615), (-1.0, -3.0)])
@@ -38,7 +38,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from cortege.model import B
-from cortege.string_stability import disturbance_arrival, group_delay
+from cortege.analysis.string_stability import disturbance_arrival, group_delay
 
 ROOT = Path(__file__).parents[1]
 
@@ -113,7 +113,7 @@ def test_arrival_bound_covers_the_settling_of_an_independent_linear_chain(k1, k2
 def _amplification(string_stability: dict, k1: float = -1.0, k2: float = -3.0) -> dict:
     """The [string_stability] experiment for a homogeneous chain of bare gains K = [k1 I, k2 I]
     (ρ = 0, so K_eff = K) in column-50's setting (ramp at 0.5 m/s, 1 m spacing)."""
-    from cortege.platoon_run import simulated_amplification
+    from cortege.runs.platoon import simulated_amplification
     from cortege.scenario import parse_scenario
 
     data = tomllib.loads((ROOT / "src" / "cortege" / "scenarios" / "column-50.toml").read_text())

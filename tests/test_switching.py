@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from cortege.dwell import constants, sigma_corrected, sigma_thesis
-from cortege.switching import SwitchedOffsets, average_dwell_schedule, check_schedule, dwell_schedule
+from cortege.analysis.dwell import constants, sigma_corrected, sigma_thesis
+from cortege.signals.switching import SwitchedOffsets, average_dwell_schedule, check_schedule, dwell_schedule
 
 P_THESIS = np.array([[227.3297, 0, 71.2285, 0], [0, 227.3297, 0, 71.2285],
                      [71.2285, 0, 78.0058, 0], [0, 71.2285, 0, 78.0058]])

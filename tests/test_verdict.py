@@ -1,4 +1,4 @@
-"""One verdict per run (cortege.verdict): one test per class of false verdict seen on the
+"""One verdict per run (cortege.analysis.verdict): one test per class of false verdict seen on the
 earlier code (issue "One honest verdict per run"), each built to fail there.
 
 The runs are shipped thesis scenarios changed in one place each, so that what makes a bound
@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cortege import verdict as V
+from cortege.analysis import verdict as V
 from cortege.cli import report_lines
-from cortege.pipeline import run_any, write_any
+from cortege.runs.tracking import run_any, write_any
 from cortege.scenario import parse_scenario
 from cortege.sweep import evaluate_point
 
@@ -147,7 +147,7 @@ def test_a_batch_with_an_initial_spread_is_checked_member_by_member(name):
 def test_the_spread_members_own_envelopes_are_tighter_than_the_worst_one():
     """Per member: the member closest to its target has a smaller envelope than the batch's worst,
     so a single worst-case envelope would not have been a per-member check."""
-    from cortege.platoon_run import certify_platoon
+    from cortege.runs.platoon import certify_platoon
 
     data = shipped("example-3.1")
     data["simulation"].update(batch=3, initial_spread=0.3, t_final=50.0)

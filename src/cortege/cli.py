@@ -74,7 +74,7 @@ def check_output_folder(out: Path) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print summary.json instead of the report lines.")
 def run(scenario: Path, out: Path | None, no_figures: bool, as_json: bool) -> None:
     """Design the scenario's controller, simulate it, write summary.json, run.nc and figures."""
-    from .pipeline import run_any, write_any
+    from .runs.tracking import run_any, write_any
     from .scenario import load_scenario
 
     from .simulate.integrate import SHOW_PROGRESS
@@ -124,7 +124,7 @@ def report_lines(result) -> list[str]:
         lines.append(f"  … {rest} more notes in summary.json (verdict.notes)")
     sc = result.scenario
     if sc.delay is not None:
-        from .delay_run import radius_that_applies
+        from .runs.delayed import radius_that_applies
 
         lines.append(result.certificate.summary_line())
         for row in result.checks["robots"][1:]:
@@ -461,7 +461,7 @@ def margin() -> None:
 @_delay_options
 def margin_delay_cmd(gain, alpha, xi, b, solver, as_json) -> None:
     """Largest h for which (4.12) is feasible, and the exact margin for a constant delay."""
-    from .delay_margin import exact_constant_delay_margin
+    from .analysis.delay_margin import exact_constant_delay_margin
     from .design.delay import max_delay_bound
 
     K = _parse_gain(gain)
@@ -504,7 +504,7 @@ def bounds_dwell_cmd(h, rho, epsilon, lam, dwell, average_dwell, chatter, target
                      as_json) -> None:
     """Radius for a (average) dwell time, or the dwell time for a radius, from Theorem 4.1's certificate."""
     from .design.delay import DelaySpec, design_delay
-    from .dwell import constants
+    from .analysis.dwell import constants
 
     asked = [x is not None for x in (dwell, average_dwell, target)]
     if sum(asked) != 1 and not (target is not None and chatter is not None and average_dwell is None):

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import verdict as V
+from .analysis import verdict as V
 from .simulate import Trajectory
 
 _UMASK = os.umask(0)
@@ -132,7 +132,7 @@ def noise_metrics(ds: xr.Dataset, certificate, noise, steady_state_fraction: flo
     (:meth:`~cortege.design.noise.NoiseCertificate.bound_for`), and their ratio.  Also
     checks every recorded sample against Lemma 2.1's envelope over time.
 
-    Returns ``(metrics, rows)``: ``rows`` are the two :class:`cortege.verdict.BoundCheck` (the
+    Returns ``(metrics, rows)``: ``rows`` are the two :class:`cortege.analysis.verdict.BoundCheck` (the
     steady state against the bound on the noise's support, every sample against the envelope),
     not applicable for ``reasons``; the metrics' flags are those rows' comparisons.
     """

@@ -57,7 +57,7 @@ import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
 
-from . import references as refs
+from .signals import references as refs
 from .control import Saturation
 from .errors import ScenarioError
 
@@ -262,7 +262,7 @@ class DesignSpec(_Model):
 
 
 class ShapeSpec(_Model):
-    """A formation shape given as positions relative to the leader (see cortege.formation)."""
+    """A formation shape given as positions relative to the leader (see cortege.signals.formation)."""
 
     shape: Literal["column", "line_abreast", "wedge"]
     spacing: Positive
@@ -270,7 +270,7 @@ class ShapeSpec(_Model):
     half_angle: Annotated[Number, Field(gt=0, lt=math.pi / 2)] = math.pi / 6
 
     def relative(self, n_robots: int) -> np.ndarray:
-        from . import formation
+        from .signals import formation
 
         if self.shape == "wedge":
             return formation.wedge(n_robots, self.spacing, self.heading, self.half_angle)
@@ -333,7 +333,7 @@ class FormationSpec(_Model):
 
     def schedule(self, t_end: float) -> tuple[np.ndarray, tuple]:
         """(switch times, target order) of a switching formation over [0, t_end]."""
-        from .switching import average_dwell_schedule, dwell_schedule
+        from .signals.switching import average_dwell_schedule, dwell_schedule
 
         if self.dwell is not None:
             return dwell_schedule(t_end, self.dwell, len(self.targets))
@@ -342,7 +342,7 @@ class FormationSpec(_Model):
         return average_dwell_schedule(t_end, self.average_dwell, self.chatter, len(self.targets), seed=self.seed)
 
     def _predecessor(self, rows, n_followers: int) -> np.ndarray:
-        from .formation import predecessor_offsets
+        from .signals.formation import predecessor_offsets
 
         if isinstance(rows, ShapeSpec):
             return predecessor_offsets(rows.relative(n_followers + 1))
@@ -360,8 +360,8 @@ class FormationSpec(_Model):
         return default
 
     def build(self, n_followers: int, t_end: float | None = None):
-        from .formation import ConstantOffsets, TransitionOffsets
-        from .switching import SwitchedOffsets
+        from .signals.formation import ConstantOffsets, TransitionOffsets
+        from .signals.switching import SwitchedOffsets
 
         start = self._predecessor(self.start, n_followers)
         if self.targets is not None:
@@ -451,7 +451,7 @@ class UniformNoiseSpec(_Model):
         return self
 
     def build(self):
-        from .noise import UniformNoise
+        from .signals.noise import UniformNoise
 
         (pl, ph), (vl, vh) = self.position, self.velocity
         return UniformNoise([pl, pl, vl, vl], [ph, ph, vh, vh])
@@ -468,7 +468,7 @@ class GaussianNoiseSpec(_Model):
     hold: Positive | None = None
 
     def build(self):
-        from .noise import TruncatedGaussianNoise
+        from .signals.noise import TruncatedGaussianNoise
 
         return TruncatedGaussianNoise(self.mean, self.std, self.clip)
 
@@ -483,7 +483,7 @@ class DiscNoiseSpec(_Model):
     hold: Positive | None = None
 
     def build(self):
-        from .noise import DiscNoise
+        from .signals.noise import DiscNoise
 
         return DiscNoise(self.position_radius, self.velocity_radius)
 
@@ -511,7 +511,7 @@ class ConstantDelaySpec(_DelayCommon):
     tau: Annotated[Number, Field(gt=0, allow_inf_nan=False)]
 
     def build(self):
-        from .delay import ConstantDelay
+        from .signals.delay import ConstantDelay
 
         return ConstantDelay(self.tau)
 
@@ -534,7 +534,7 @@ class SinusoidalDelaySpec(_DelayCommon):
         return data
 
     def build(self):
-        from .delay import SinusoidalDelay
+        from .signals.delay import SinusoidalDelay
 
         return SinusoidalDelay(self.mean, self.amplitude, self.frequency, self.phase)
 
@@ -547,7 +547,7 @@ class SawtoothDelaySpec(_DelayCommon):
     rise: Annotated[Number, Field(gt=0, lt=1)] = 0.9
 
     def build(self):
-        from .delay import SawtoothDelay
+        from .signals.delay import SawtoothDelay
 
         return SawtoothDelay(self.low, self.high, self.period, self.rise)
 
@@ -560,7 +560,7 @@ class RandomDelaySpec(_DelayCommon):
     seed: Annotated[Integer, Field(ge=0)] = 0
 
     def build(self):
-        from .delay import RandomDelay
+        from .signals.delay import RandomDelay
 
         return RandomDelay(self.low, self.high, self.rate, self.seed, horizon=1e5)
 
@@ -674,14 +674,14 @@ class Scenario(_Model):
         return int(round(self.noise.hold / self.simulation.dt))
 
     def noise_stream(self):
-        """The simulator's noise (:class:`cortege.noise.NoiseStream`), or None without [noise].
+        """The simulator's noise (:class:`cortege.signals.noise.NoiseStream`), or None without [noise].
 
         Seeded by ``noise.seed`` (default ``simulation.seed + 1``, so it differs from the
         initial-state spread's stream).
         """
         if self.noise is None:
             return None
-        from .noise import NoiseStream
+        from .signals.noise import NoiseStream
 
         return NoiseStream(self.noise.build(), np.random.default_rng(self.noise_seed),
                            (self.simulation.batch, self.n_robots), self.noise_hold_steps)

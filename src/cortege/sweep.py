@@ -227,18 +227,18 @@ def certificate_checks(sc, *, tightest: bool = False) -> list:
     """The certificates a run of ``sc`` relies on, without simulating it (the run's verdict's
     ``certificates``); an infeasible design is one uncertified entry."""
     from .errors import InfeasibleDesign, SolverFailure
-    from .verdict import CertificateCheck
+    from .analysis.verdict import CertificateCheck
 
     try:
         if sc.delay is not None:
-            from .delay_run import certify_delayed
+            from .runs.delayed import certify_delayed
 
             return certify_delayed(sc, tightest=tightest).checks()
         if sc.followers is not None:
-            from .platoon_run import certify_platoon
+            from .runs.platoon import certify_platoon
 
             return certify_platoon(sc).checks()
-        from .pipeline import certificate_checks as tracking_checks, certificates_for
+        from .runs.tracking import certificate_checks as tracking_checks, certificates_for
 
         cert, ncert, _ = certificates_for(sc.design, sc.noise.build() if sc.noise is not None else None)
         return tracking_checks(cert, ncert)
@@ -253,7 +253,7 @@ def _delay_point(sc, simulate: bool) -> dict:
 
     res = {}
     try:
-        from .delay_run import certify_delayed
+        from .runs.delayed import certify_delayed
 
         dc = certify_delayed(sc, tightest=False)
         res["certified"] = float(all(c.certified for c in dc.checks()))
@@ -261,7 +261,7 @@ def _delay_point(sc, simulate: bool) -> dict:
     except (InfeasibleDesign, SolverFailure):
         res["certified"] = 0.0
     if simulate:
-        from .delay_run import simulated_growth
+        from .runs.delayed import simulated_growth
 
         g = simulated_growth(sc, [sc.delay.build()], t_final=min(sc.simulation.t_final, 40.0))
         res["simulated_growth"] = float(g[0])
@@ -269,7 +269,7 @@ def _delay_point(sc, simulate: bool) -> dict:
 
 
 def _general_point(sc, simulate: bool) -> dict:
-    from .pipeline import run_any
+    from .runs.tracking import run_any
 
     if not simulate:
         return {"certified": float(all(c.certified for c in certificate_checks(sc)))}

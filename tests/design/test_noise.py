@@ -9,7 +9,7 @@ from cortege.design.noise import (
 )
 from cortege.errors import InfeasibleDesign, SolverFailure
 from cortege.model import A, B
-from cortege.noise import UniformNoise
+from cortege.signals.noise import UniformNoise
 
 NOISE = UniformNoise([0, 0, 0, 0], [2e-5, 2e-5, 1e-3, 1e-3])  # Example 2.2
 SPEC = NoiseSpec(0.04, 1.55, NOISE.delta_p, NOISE.delta_v)

@@ -7,7 +7,7 @@ from cortege.control import Saturation
 from cortege.design import TrackingSpec, design_tracking, gain_from_pair
 from cortege.errors import SimulationDiverged
 from cortege.model import A, B, DEFAULT_V_MIN, effective_speed
-from cortege.references import Ramp, circle
+from cortege.signals.references import Ramp, circle
 from cortege.simulate import OpenLoop, TrackingLoop, simulate
 
 

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cortege.pipeline import certificate_for
+from cortege.runs.tracking import certificate_for
 from cortege.scenario import load_scenario
 from cortege.simulate import TrackingLoop, simulate
 from cortege.simulate import kernel
@@ -20,13 +20,13 @@ def _inputs(sc):
     sim = sc.simulation
     kw = {"dt": sim.dt, "record_interval": sim.record_interval, "divergence_bound": sim.divergence_bound}
     if sc.delay is not None:
-        from cortege.delay_run import delayed_loop
+        from cortege.runs.delayed import delayed_loop
 
         loop = delayed_loop(sc, certificate_for(sc.design).K, certificate_for(sc.followers.as_design()).K)
         kw["delay"] = sc.delay.build()
     elif sc.followers is not None:
-        from cortege.pipeline import certificates_for
-        from cortege.platoon_run import design_for, loop_for
+        from cortege.runs.tracking import certificates_for
+        from cortege.runs.platoon import design_for, loop_for
 
         noise = sc.noise.build() if sc.noise is not None else None
         leader = certificates_for(sc.design, noise)[0]
@@ -66,10 +66,10 @@ def test_kernel_agrees_with_numpy_on_every_shipped_scenario(path):
 
 
 def test_kernel_with_saturation_noise_and_delay_together():
-    from cortege.delay import SinusoidalDelay
+    from cortege.signals.delay import SinusoidalDelay
     from cortege.control import Saturation
-    from cortege.noise import NoiseStream, UniformNoise
-    from cortege.references import circle
+    from cortege.signals.noise import NoiseStream, UniformNoise
+    from cortege.signals.references import circle
 
     K = np.hstack((-4.0 * np.eye(2), -3.0 * np.eye(2)))
     loop = TrackingLoop(circle(2.0, 0.025), K, saturation=Saturation(u_max=0.3, a_max=0.2, omega_max=0.5))
@@ -85,7 +85,7 @@ def test_kernel_with_saturation_noise_and_delay_together():
 
 def test_kernel_reports_divergence_like_numpy():
     from cortege.errors import SimulationDiverged
-    from cortege.references import Ramp
+    from cortege.signals.references import Ramp
 
     loop = TrackingLoop(Ramp((0.4, 0.4)), np.hstack((1.0 * np.eye(2), 0.5 * np.eye(2))))  # unstable gain
     x0 = np.array([[[0.1, 0.0, 0.7, 0.5]]])
@@ -116,8 +116,8 @@ def test_kernel_parallel_path_agrees_with_numpy_on_a_long_chain():
 def test_kernel_parallel_path_with_delay_and_noise():
     import sys
 
-    from cortege.delay import SinusoidalDelay
-    from cortege.noise import NoiseStream, UniformNoise
+    from cortege.signals.delay import SinusoidalDelay
+    from cortege.signals.noise import NoiseStream, UniformNoise
 
     sys.path.insert(0, str(Path(__file__).parents[2] / "bench"))
     from bench_simulation import platoon

@@ -9,7 +9,7 @@ its own input, so ρ follows from the robots ahead (DESIGN.md, "ρ along a chain
 ``thesis`` rule
     ρ₂ = max‖a_r‖ + η₁ and ρᵢ₊₁ = ηᵢ + ρᵢ, i.e. Theorem 3.2 (ii) ``‖uⁱ‖ < η + ρ``
     propagated.  Needs η for every robot, and holds only while each robot's level
-    V stays below 1 — checked here with the comparison bound of :mod:`cortege.bounds`.
+    V stays below 1 — checked here with the comparison bound of :mod:`cortege.analysis.comparison`.
 ``certified`` rule
     ρᵢ₊₁ = ‖KⁱPⁱ^{−1/2}‖ √(sup W) + ρᵢ, with W the rigorous level bound for the actual
     initial errors and offsets: never larger than the thesis rule when it applies, and
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..bounds import error_from_level, feedback_gain_bound, finite_or_none, lyapunov_comparison, ultimate_level
+from ..analysis.comparison import error_from_level, feedback_gain_bound, finite_or_none, lyapunov_comparison, ultimate_level
 from ..model import B
 from .tracking import TrackingCertificate
 
@@ -144,7 +144,7 @@ def design_platoon(
 ) -> PlatoonDesign:
     """Chain the certificates into a platoon design.
 
-    noise : per robot, the :class:`cortege.bounds.NoiseTerms` of its (K, P) under the
+    noise : per robot, the :class:`cortege.analysis.comparison.NoiseTerms` of its (K, P) under the
     measurement noise, or None without noise.  With noise, every level bound W includes
     the noise terms, and the feedback bound adds ``sup‖Kδ‖`` (the law applies K to e + δ).
     initial_errors : shape (n, 4) or (m, n, 4): e(0) of the leader (2.2) and of every follower

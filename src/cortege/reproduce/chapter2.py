@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from ..design import design_tracking, max_certified_alpha, spectral_alpha
-from ..pipeline import run_scenario, write_figures
+from ..runs.tracking import run_scenario, write_figures
 from ..results import write_dataset, write_json
 from .report import Comparison, ExampleReport, fmt, gain_pair_text, load_scenario, scenario_path
 

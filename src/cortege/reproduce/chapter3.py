@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..design import design_tracking, spectral_alpha
-from ..platoon_run import PlatoonRunResult, run_platoon, write_platoon_figures
+from ..runs.platoon import PlatoonRunResult, run_platoon, write_platoon_figures
 from ..results import write_dataset, write_json
 from .report import Comparison, ExampleReport, fmt, gain_pair_text, load_scenario, scenario_path
 
@@ -128,7 +128,7 @@ def _convergence_rows(r: PlatoonRunResult, figs: str) -> list[Comparison]:
             "not printed",
             f"max ratio simulated/bound per robot: {ratios}",
             "beyond" if env_ok else "differs",
-            "comparison-lemma bound of cortege.bounds (Cauchy–Schwarz route, tighter than the thesis's Young route)",
+            "comparison-lemma bound of cortege.analysis.comparison (Cauchy–Schwarz route, tighter than the thesis's Young route)",
         )
     )
     return rows
@@ -231,7 +231,7 @@ def _noise_rows(r: PlatoonRunResult) -> list[Comparison]:
             f"steady state: {sum(x['runs_above_certified_bound'] for x in mc)} runs above; over time: "
             f"envelopes respected: {r.checks['all_envelopes_respected']}",
             "beyond",
-            "noise-aware comparison bounds (cortege.bounds): Cauchy–Schwarz, Young and Theorem 2.3 routes",
+            "noise-aware comparison bounds (cortege.analysis.comparison): Cauchy–Schwarz, Young and Theorem 2.3 routes",
         )
     )
     return rows

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..delay import ConstantDelay, SinusoidalDelay
-from ..delay_run import DelayRunResult, run_delayed, simulated_margin, write_delay_figures
+from ..signals.delay import ConstantDelay, SinusoidalDelay
+from ..runs.delayed import DelayRunResult, run_delayed, simulated_margin, write_delay_figures
 from ..design.delay import DelaySpec, check_given, design_delay, radius
-from ..dwell import constants
+from ..analysis.dwell import constants
 from ..results import write_dataset, write_json
 from .report import Comparison, ExampleReport, fmt, load_scenario, scenario_path
 

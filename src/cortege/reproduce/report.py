@@ -9,7 +9,7 @@ cortege's, a verdict and the reason) and the figures it wrote.  Verdicts:
 ``beyond``   a quantity the thesis does not print, certified or measured by cortege.
 
 No number here is fitted to the thesis: every cortege value is computed by the same
-code a user runs (:mod:`cortege.pipeline`).
+code a user runs (:mod:`cortege.runs.tracking`).
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ class ExampleReport:
     rows: tuple[Comparison, ...]
     figures: dict[str, str] = field(default_factory=dict)  # caption → relative path
     notes: tuple[str, ...] = ()
-    verdict: str = ""  # the headline of the example's run verdict (cortege.verdict), as `cortege run` prints it
+    verdict: str = ""  # the headline of the example's run verdict (cortege.analysis.verdict), as `cortege run` prints it
 
     def to_dict(self) -> dict:
         return {

@@ -118,10 +118,10 @@ def simulate(
         Sampling interval of the recorded data, a whole multiple of ``dt`` (default dt).
     divergence_bound : float
         A recorded state or output with magnitude above this stops the run.
-    noise : :class:`cortege.noise.NoiseStream`, optional
+    noise : :class:`cortege.signals.noise.NoiseStream`, optional
         Measurement noise added to the error each law measures ((2.20), (3.17)); drawn per
         block of steps for the whole ``(batch, robot)`` array at once.
-    delay : a delay model of :mod:`cortege.delay` (``evaluate(t)`` of shape () or
+    delay : a delay model of :mod:`cortege.signals.delay` (``evaluate(t)`` of shape () or
         (batch,), bound ``h``), optional
         The robots in ``loop.delay_mask`` use their measured error at ``t − τ(t)`` (4.10),
         read from a :class:`~.history.DelayLine` (memory ∝ h/dt).
@@ -312,7 +312,7 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     if noise is not None:
         block = max(1, min(block, (1 << 22) // max(1, batch * n * 4)))
 
-    from ..formation import ConstantOffsets
+    from ..signals.formation import ConstantOffsets
 
     constant_d = not platoon or isinstance(loop.offsets, ConstantOffsets)
     if constant_d:  # one row, whatever the block length (memory and time ∝ robots, not robots × steps)

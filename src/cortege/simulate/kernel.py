@@ -4,7 +4,7 @@ The numpy path of :func:`cortege.simulate.simulate` pays a fixed cost per array 
 per RK4 stage; at the thesis's sizes (1–3 robots) that overhead dominates.  This kernel
 does a whole block of steps in one compiled call: RK4 over the nonlinear unicycle (2.1),
 the errors (2.2)/(3.4)–(3.5), the laws (2.7)/(2.20)/(3.8)/(3.17)/(4.10), the boundary layer,
-saturation, measurement noise (drawn by the same :class:`~cortege.noise.NoiseStream`),
+saturation, measurement noise (drawn by the same :class:`~cortege.signals.noise.NoiseStream`),
 the delay line (the same ring buffer and cubic Lagrange read as
 :class:`~.history.DelayLine`), switching offsets (evaluated in numpy per block, like every
 exogenous signal), decimated recording, counts and the total variation of u.

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..control import Saturation, feedback, robust_term, saturate_abs, saturate_norm
 from ..model import DEFAULT_V_MIN, effective_speed, planar_velocity
-from ..references import Reference
+from ..signals.references import Reference
 
 #: Names of the outputs a tracking loop records, each with its trailing size.
 TRACKING_OUTPUTS = {"e": 4, "u": 2, "u_fb": 2, "inputs": 2}

@@ -13,14 +13,14 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import plots
-from . import verdict as V
-from .bounds import error_from_level, feedback_gain_bound, lyapunov_comparison, noise_terms
-from .design import TrackingCertificate, TrackingSpec, certify_gain, design_tracking
-from .design.noise import BSearch, NoiseCertificate, NoiseSpec, certify_noise_gain, design_noise, search_b
-from .results import noise_metrics, summary_header, to_dataset, tracking_metrics, write_run_files
-from .scenario import DesignSpec, Scenario
-from .simulate import TrackingLoop, Trajectory, simulate
+from .. import plots
+from ..analysis import verdict as V
+from ..analysis.comparison import error_from_level, feedback_gain_bound, lyapunov_comparison, noise_terms
+from ..design import TrackingCertificate, TrackingSpec, certify_gain, design_tracking
+from ..design.noise import BSearch, NoiseCertificate, NoiseSpec, certify_noise_gain, design_noise, search_b
+from ..results import noise_metrics, summary_header, to_dataset, tracking_metrics, write_run_files
+from ..scenario import DesignSpec, Scenario
+from ..simulate import TrackingLoop, Trajectory, simulate
 
 
 def noise_certificate_for(design: DesignSpec, noise) -> tuple[NoiseCertificate, BSearch | None]:
@@ -143,11 +143,11 @@ class RunResult:
 def run_any(scenario: Scenario):
     """Run a single-robot tracking scenario, a platoon ([followers]) or a delayed platoon ([delay])."""
     if scenario.delay is not None:
-        from .delay_run import run_delayed
+        from .delayed import run_delayed
 
         return run_delayed(scenario)
     if scenario.followers is not None:
-        from .platoon_run import run_platoon
+        from .platoon import run_platoon
 
         return run_platoon(scenario)
     return run_scenario(scenario)
@@ -156,11 +156,11 @@ def run_any(scenario: Scenario):
 def write_any(result, out: str | Path, figures: bool = True) -> list[Path]:
     if isinstance(result, RunResult):
         return write_run(result, out, figures)
-    from .delay_run import DelayRunResult, write_delay_run
+    from .delayed import DelayRunResult, write_delay_run
 
     if isinstance(result, DelayRunResult):
         return write_delay_run(result, out, figures)
-    from .platoon_run import write_platoon_run
+    from .platoon import write_platoon_run
 
     return write_platoon_run(result, out, figures)
 
@@ -170,10 +170,10 @@ def tracking_checks(ds: xr.Dataset, scenario: Scenario, cert: TrackingCertificat
     """Measured against certified for a tracking run, per robot and batch member.
 
     Without noise: Theorem 2.1's envelope and, for Theorem 2.2, ‖Ke‖ < η where e₀ᵀPe₀ < 1.
-    With noise: the comparison bound of :mod:`cortege.bounds` with the noise terms of (K, P)
+    With noise: the comparison bound of :mod:`cortege.analysis.comparison` with the noise terms of (K, P)
     (route 4 when Theorem 2.3 certifies K), and the feedback bound ‖KP^{−1/2}‖√(sup W) + sup‖Kδ‖;
     (Theorem 2.3's Monte Carlo against (2.33) is :func:`cortege.results.noise_metrics`.)
-    run : the run-wide reasons no bound applies (:func:`cortege.verdict.run_reasons`).
+    run : the run-wide reasons no bound applies (:func:`cortege.analysis.verdict.run_reasons`).
     Returns ``(bound_check table, rows)``.
     """
     t = ds["time"].values
@@ -225,7 +225,7 @@ def tracking_checks(ds: xr.Dataset, scenario: Scenario, cert: TrackingCertificat
 def run_scenario(scenario: Scenario, certificate: TrackingCertificate | None = None) -> RunResult:
     """Design (or take ``certificate``), simulate and measure one single-robot scenario."""
     if scenario.followers is not None:
-        raise ValueError(f"{scenario.name} is a platoon scenario; use cortege.platoon_run.run_platoon")
+        raise ValueError(f"{scenario.name} is a platoon scenario; use cortege.runs.platoon.run_platoon")
     t0 = time.perf_counter()
     noise = scenario.noise.build() if scenario.noise is not None else None
     if certificate is not None:

@@ -56,7 +56,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import B as B4
+from ..model import B as B4
 
 #: Fractions f of σ_max = α·λ_min(P) tried in the pointwise minimum (ξ = α(1 − f)).
 SIGMA_FRACTIONS = np.linspace(0.05, 0.95, 19)
@@ -78,7 +78,7 @@ class NoiseTerms:
 
 
 def noise_terms(K: np.ndarray, P: np.ndarray, noise, b: float | None = None) -> NoiseTerms:
-    """The :class:`NoiseTerms` of (K, P) for a noise model of :mod:`cortege.noise`.
+    """The :class:`NoiseTerms` of (K, P) for a noise model of :mod:`cortege.signals.noise`.
 
     ``b`` only when (K, P) are certified by Theorem 2.3 at that b (enables route 4).
     """

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .checks import finite_number
+from ..checks import finite_number
 
 SIGMA1_FRACTION = 1.0 - 1e-9
 

@@ -17,22 +17,22 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import plots
-from . import verdict as V
-from .bounds import error_from_level, feedback_gain_bound, lyapunov_comparison, noise_terms
-from .delay import check_bounds
-from .errors import InfeasibleDesign
-from .delay_margin import exact_constant_delay_margin
-from .design import TrackingCertificate
-from .design.delay import DelayCertificate, DelaySpec, design_delay, max_delay_bound
-from .dwell import DwellConstants, constants, initial_functional, level_envelope
-from .formation import ConstantOffsets, TransitionOffsets
-from .references import Ramp
-from .platoon_run import member_initial_errors
-from .results import summary_header, to_dataset, tracking_metrics, write_run_files
-from .scenario import Scenario
-from .simulate import PlatoonLoop, Trajectory, simulate
-from .switching import SwitchedOffsets, check_schedule
+from .. import plots
+from ..analysis import verdict as V
+from ..analysis.comparison import error_from_level, feedback_gain_bound, lyapunov_comparison, noise_terms
+from ..signals.delay import check_bounds
+from ..errors import InfeasibleDesign
+from ..analysis.delay_margin import exact_constant_delay_margin
+from ..design import TrackingCertificate
+from ..design.delay import DelayCertificate, DelaySpec, design_delay, max_delay_bound
+from ..analysis.dwell import DwellConstants, constants, initial_functional, level_envelope
+from ..signals.formation import ConstantOffsets, TransitionOffsets
+from ..signals.references import Ramp
+from .platoon import member_initial_errors
+from ..results import summary_header, to_dataset, tracking_metrics, write_run_files
+from ..scenario import Scenario
+from ..simulate import PlatoonLoop, Trajectory, simulate
+from ..signals.switching import SwitchedOffsets, check_schedule
 
 
 def pieces(offsets, n_followers: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -158,7 +158,7 @@ def certify_delayed(scenario: Scenario, *, tightest: bool | None = None) -> Dela
     """Leader certificate, Theorem 4.1 for the followers' gain, ρ along the chain and the
     certified envelopes (no simulation).  ``tightest``: minimise the radius (default: the
     scenario's ``delay.tightest``); False solves for a feasible point only."""
-    from .pipeline import certificate_for
+    from .tracking import certificate_for
 
     if scenario.followers.robust_term:
         raise ValueError("Theorem 4.1 is for uⁱ = Kⁱeⁱ(t − τ(t)) without the robust term; "
@@ -269,8 +269,8 @@ def radius_that_applies(row: dict) -> tuple[str, float] | None:
 
 
 def _checks(ds, dc: DelayCertification, traj, scenario, switching: dict | None, run: list[str]) -> tuple[dict, list]:
-    """Measured against certified, per robot and batch member (see :func:`cortege.platoon_run.bound_checks`);
-    ``run``: the run-wide reasons no bound applies (:func:`cortege.verdict.run_reasons`)."""
+    """Measured against certified, per robot and batch member (see :func:`cortege.runs.platoon.bound_checks`);
+    ``run``: the run-wide reasons no bound applies (:func:`cortege.analysis.verdict.run_reasons`)."""
     e = ds["e_norm"].values  # (T, batch, n)
     u = ds["u_norm"].values
     t = ds["time"].values
@@ -372,8 +372,8 @@ def simulated_growth(scenario: Scenario, delays, *, t_final: float | None = None
     third: above 1 the error grows (a stable loop decays to round-off, so the ratio is then
     tiny, never ≈ 1 by accident).
     """
-    from .delay import DelayBatch
-    from .pipeline import certificate_for
+    from ..signals.delay import DelayBatch
+    from .tracking import certificate_for
 
     leader = certificate_for(scenario.design)
     K = certificate_for(scenario.followers.as_design()).K

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .checks import finite_number
+from ..checks import finite_number
 
 
 def _num(x, name: str, minimum: float | None = 0.0, strict: bool = False) -> float:

@@ -17,7 +17,7 @@ truncated at ``clip`` standard deviations) and :class:`DiscNoise` (a user-given 
 
 In the simulator the noise is a sampled sensor: one draw per ``hold`` interval (default one
 RK4 step), held over the interval, independent across batch members, robots and samples
-(:class:`NoiseStream`).  The bounds of :mod:`cortege.bounds` and :mod:`cortege.design.noise`
+(:class:`NoiseStream`).  The bounds of :mod:`cortege.analysis.comparison` and :mod:`cortege.design.noise`
 only use the support, so they hold for every hold interval and every correlation in time.
 """
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from .model import A, B
+from ..model import A, B
 
 
 def effective_gain(K: np.ndarray, BtP: np.ndarray | None = None, rho: float = 0.0, layer: float = 1.0) -> np.ndarray:

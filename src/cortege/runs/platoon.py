@@ -1,7 +1,7 @@
 """A platoon run (Chapter 3): design the chain, simulate it, check every bound, diagnose
 string stability.
 
-Kept apart from :mod:`cortege.pipeline` (single-robot tracking) so that each reads top
+Kept apart from :mod:`cortege.runs.tracking` (single-robot tracking) so that each reads top
 to bottom; both share the certificate construction and the writers.
 """
 
@@ -15,19 +15,19 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from . import plots
-from .design import TrackingCertificate
-from .design.platoon import PlatoonDesign, design_platoon
-from .errors import SimulationDiverged
-from .formation import ConstantOffsets, column
-from .model import A, B, planar_velocity
-from .references import Harmonic, Ramp, Sum
-from .bounds import error_from_level, finite_or_none, noise_terms
-from .results import distribution, summary_header, to_dataset, tracking_metrics, write_run_files
-from .scenario import Scenario
-from .simulate import PlatoonLoop, Trajectory, simulate
-from .string_stability import acceleration_gain, effective_gain, peak_gain
-from . import verdict as V
+from .. import plots
+from ..design import TrackingCertificate
+from ..design.platoon import PlatoonDesign, design_platoon
+from ..errors import SimulationDiverged
+from ..signals.formation import ConstantOffsets, column
+from ..model import A, B, planar_velocity
+from ..signals.references import Harmonic, Ramp, Sum
+from ..analysis.comparison import error_from_level, finite_or_none, noise_terms
+from ..results import distribution, summary_header, to_dataset, tracking_metrics, write_run_files
+from ..scenario import Scenario
+from ..simulate import PlatoonLoop, Trajectory, simulate
+from ..analysis.string_stability import acceleration_gain, effective_gain, peak_gain
+from ..analysis import verdict as V
 
 #: RK4's stability interval on the negative real axis: dt·λ must stay below it.
 RK4_REAL_STABILITY = 2.785
@@ -62,7 +62,7 @@ def design_for(scenario: Scenario, leader: TrackingCertificate, follower: Tracki
                noise: list | None = None) -> PlatoonDesign:
     """Chain one follower certificate (shared by every follower) behind the leader.
 
-    noise : per robot :class:`cortege.bounds.NoiseTerms` under measurement noise, or None.
+    noise : per robot :class:`cortege.analysis.comparison.NoiseTerms` under measurement noise, or None.
     """
     e0, _ = member_initial_errors(scenario, scenario.initial_states())
     sim = scenario.simulation
@@ -114,7 +114,7 @@ def bound_checks(ds: xr.Dataset, design: PlatoonDesign, trajectory: Trajectory, 
                  member_index: np.ndarray | None, noise_terms: list | None, run: list[str]) -> tuple[dict, list]:
     """Measured against guaranteed, robot by robot and batch member by batch member.
 
-    Returns ``(table, rows)``: ``rows`` are the :class:`cortege.verdict.BoundCheck` of every
+    Returns ``(table, rows)``: ``rows`` are the :class:`cortege.analysis.verdict.BoundCheck` of every
     robot (‖e‖ and ‖e_p‖ against the certified envelope, ‖u‖ against the guaranteed input
     bound), with the reasons a bound does not apply in this run; ``table`` is the per-robot
     summary of the same comparisons (``bound_check`` in summary.json).
@@ -122,7 +122,7 @@ def bound_checks(ds: xr.Dataset, design: PlatoonDesign, trajectory: Trajectory, 
     member_index : shape (batch,), which of the design's distinct initial states each member has
         (see :func:`member_initial_errors`); default: all the first.
     noise_terms : the per-robot noise terms the design accounted for (None without noise).
-    run : the run-wide reasons no bound applies (:func:`cortege.verdict.run_reasons`).
+    run : the run-wide reasons no bound applies (:func:`cortege.analysis.verdict.run_reasons`).
     """
     batch = ds.sizes["batch"]
     idx = np.zeros(batch, dtype=int) if member_index is None else np.asarray(member_index)
@@ -311,7 +311,7 @@ def simulated_amplification(scenario: Scenario, leader: TrackingCertificate, fol
 
     Horizon: the disturbance needs time to travel down the chain — about ``(m−1)·τ_g(ω)`` to
     robot m (``front_arrival_s``), τ_g the group delay of one link — and its start-up transient
-    needs time to die out behind it; :func:`cortege.string_stability.disturbance_arrival` bounds
+    needs time to die out behind it; :func:`cortege.analysis.string_stability.disturbance_arrival` bounds
     when it is below 1 % of the steady amplitude at robot m (``arrival_time_s``).  The run lasts
     the base horizon (``periods`` periods) or, if longer, until the measurement window
     ``[t_final/2, t_final]`` opens after the arrival time of the farthest robot asked for, capped
@@ -326,7 +326,7 @@ def simulated_amplification(scenario: Scenario, leader: TrackingCertificate, fol
     ``diverged = True``, ``reached = False`` and the divergence as their ``reason``;
     ``robots_simulated`` is the chain that was measured.
     """
-    from .string_stability import disturbance_arrival
+    from ..analysis.string_stability import disturbance_arrival
 
     spec = scenario.string_stability
     n = max(spec.robots)
@@ -525,7 +525,7 @@ class PlatoonCertification:
     member_index: np.ndarray  # (batch,): which distinct initial state each batch member has
 
     def checks(self) -> list:
-        """The :class:`cortege.verdict.CertificateCheck` of every certificate the run relies on."""
+        """The :class:`cortege.analysis.verdict.CertificateCheck` of every certificate the run relies on."""
         fthm = {"2.1": "3.1", "2.2": "3.2", "2.3": "3.3"}[self.follower.theorem]
         out = [V.certificate_check(f"leader: Theorem {self.leader.theorem}", self.leader),
                V.certificate_check(f"followers: Theorem {fthm}", self.follower)]
@@ -549,7 +549,7 @@ def certify_platoon(scenario: Scenario) -> PlatoonCertification:
     """Design the leader, the followers and the ρ chain (no simulation): ρ from the worst of the
     batch's distinct initial states, a level bound for each of them."""
     noise = scenario.noise.build() if scenario.noise is not None else None
-    from .pipeline import certificates_for
+    from .tracking import certificates_for
 
     leader, n_lead, _ = certificates_for(scenario.design, noise)
     follower, n_foll, _ = certificates_for(scenario.followers.as_design(), noise)

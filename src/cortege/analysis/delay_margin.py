@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from .model import A, B
+from ..model import A, B
 
 
 @dataclass(frozen=True)
