@@ -31,7 +31,7 @@ from cortege.signals.formation import ConstantOffsets, column, predecessor_offse
 from cortege.model import B
 from cortege.signals.noise import NoiseStream, UniformNoise
 from cortege.signals.references import Ramp
-from cortege.simulate import PlatoonLoop, kernel, simulate
+from cortege.simulator import PlatoonLoop, kernel, simulate
 
 DT = 0.01
 K = gain_from_pair(-1.6724, -0.7615)

@@ -9,6 +9,8 @@ from click.testing import CliRunner
 
 from cortege.cli import main
 
+pytestmark = pytest.mark.slow  # end to end: whole scenarios, CLI processes (pytest -m "not slow" skips)
+
 ROOT = Path(__file__).parents[1]
 
 
@@ -44,7 +46,7 @@ def test_certify_an_unstable_gain_exits_one_and_says_so():
     "args, message",
     [
         (["design", "tracking", "--alpha", "0.1", "--eta", "0.04", "--mu1", "4", "--mu2", "0.3"], "Theorem 2.2 is infeasible"),
-        (["design", "tracking", "--alpha", "-1"], "`alpha` must be positive"),
+        (["design", "tracking", "--alpha", "-1"], "`alpha` must be finite and > 0"),
         (["design", "tracking", "--alpha", "0.1", "--eta", "1"], "needs all of"),
         (["run", "missing.toml"], "no such scenario file"),
         (["certify", "tracking", "--gain", "1,2,3", "--alpha", "0.1"], "give 2 numbers"),

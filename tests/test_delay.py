@@ -12,8 +12,8 @@ from cortege.analysis.delay_margin import characteristic, closed_form_margin, ex
 from cortege.design import gain_from_pair
 from cortege.model import A, B, state_from_planar
 from cortege.signals.references import Ramp
-from cortege.simulate import TrackingLoop, simulate
-from cortege.simulate.history import DelayLine
+from cortege.simulator import TrackingLoop, simulate
+from cortege.simulator.history import DelayLine
 
 K = gain_from_pair(-4.0, -3.0)  # (4.39b)
 

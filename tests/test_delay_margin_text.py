@@ -73,6 +73,7 @@ def test_roots_enter_the_right_half_plane_exactly_at_the_margin(k1, k2):
     assert _rhp_zeros(_axis(k1, k2, 1.01 * tau), radius) == 2  # one conjugate pair has crossed
 
 
+@pytest.mark.slow
 def test_roots_of_a_coupled_gain_enter_the_right_half_plane_at_the_margin():
     tau = exact_constant_delay_margin(K2).tau
     # in Re s ≥ 0, ‖(sI − A)⁻¹BK e^{−sτ}‖ ≤ ‖K‖(1/|s| + 1/|s|²) < 1 beyond this radius: no roots there

@@ -6,6 +6,8 @@ import pytest
 from cortege.runs.tracking import run_scenario
 from cortege.reproduce import load_example_scenario, reproduce
 
+pytestmark = pytest.mark.slow  # end to end: whole scenarios, CLI processes (pytest -m "not slow" skips)
+
 
 @pytest.fixture(scope="module", params=["2.1a", "2.1b"])
 def run(request):
@@ -14,7 +16,7 @@ def run(request):
 
 def test_thesis_gain_is_certified_and_feedback_stays_below_eta(run):
     assert run.certificate.certified
-    check = run.bound_check
+    check = run.checks.to_dict()  # robot 1's row, flat, as summary.json writes it
     assert check["initial_error_admitted"]  # e₀ᵀPe₀ < 1 (2.18)
     assert check["max_feedback_norm"] < 0.04  # ‖Ke(t)‖ < η, Theorem 2.2
     assert check["feedback_bound_respected"]
@@ -23,8 +25,9 @@ def test_thesis_gain_is_certified_and_feedback_stays_below_eta(run):
 def test_tracking_error_decays_inside_the_certified_envelope(run):
     m = run.metrics
     assert m["final_error_norm"][0] < 1e-4 * m["initial_error_norm"][0]
-    assert run.bound_check["envelope_respected"]
-    assert run.bound_check["max_error_to_envelope_ratio"] <= 1.0
+    env = run.checks.robots[0].envelope
+    assert env.status == "holds" and env.comparison.holds
+    assert env.comparison.ratio <= 1.0
     # the error components stay inside Theorem 2.2's envelope μ₁, μ₂
     assert m["max_abs_position_error_component"][0] <= 4.0
     assert m["max_abs_velocity_error_component"][0] <= 0.3
@@ -90,7 +93,7 @@ def test_reproduce_chapter_4_writes_figs_4_1_to_4_6(tmp_path):
 def test_scenario_engine_key_selects_the_engine_and_both_agree():
     """``[simulation] engine`` reaches the simulator (the summary says which ran) and the
     compiled kernel reproduces the numpy reference on a thesis example."""
-    from cortege.simulate import kernel
+    from cortege.simulator import kernel
 
     if not kernel.AVAILABLE:
         pytest.skip("numba not installed")

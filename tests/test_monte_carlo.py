@@ -7,6 +7,8 @@ from cortege.design.noise import steady_offset
 from cortege.runs.tracking import run_scenario
 from cortege.reproduce import load_example_scenario
 
+pytestmark = pytest.mark.slow  # end to end: whole scenarios, CLI processes (pytest -m "not slow" skips)
+
 
 @pytest.fixture(scope="module", params=["well-posed", "thesis K"])
 def run(request):
@@ -18,14 +20,14 @@ def run(request):
 
 def test_thousand_realisations_never_exceed_the_certified_bound(run):
     mc = run.monte_carlo
-    assert run.trajectory.batch >= 1000 and mc["steady_state_error"]["runs"] >= 1000
-    assert mc["certified"] and run.noise_certificate.certified
-    assert mc["runs_above_bound_in_steady_state"] == 0
-    assert mc["runs_above_support_bound_in_steady_state"] == 0
-    assert mc["samples_above_envelope"] == 0  # Lemma 2.1 over time, every sample of every run
-    assert mc["bound_respected"]
+    assert run.trajectory.batch >= 1000 and mc.steady_state_error["runs"] >= 1000
+    assert mc.certified and run.noise_certificate.certified
+    assert mc.runs_above_bound == 0
+    assert mc.steady.comparison.violations == 0
+    assert mc.envelope.comparison.violations == 0  # Lemma 2.1 over time, every sample of every run
+    assert mc.holds and mc.status == "holds"
     # the measured conservatism (ratio of the worst run to the bound): ~0.06 (thesis K), ~0.1 (cortege K)
-    assert 0.02 < mc["ratio_max_to_bound"] < 0.2
+    assert 0.02 < mc.ratio_max_to_bound < 0.2
 
 
 def test_realisations_differ_and_centre_on_the_mean_noise_offset(run):
@@ -34,5 +36,5 @@ def test_realisations_differ_and_centre_on_the_mean_noise_offset(run):
     offset = steady_offset(run.certificate.K, run.scenario.noise.build().mean)[:2]
     # non-zero-mean noise: the error settles around the exact offset −(A+BK)⁻¹BKδ̄
     np.testing.assert_allclose(mean_err, offset, rtol=0.02)
-    spread = run.monte_carlo["steady_state_error"]
+    spread = run.monte_carlo.steady_state_error
     assert spread["max"] > spread["min"]  # independent realisations along the batch axis

@@ -6,7 +6,7 @@ from cortege.design.noise import steady_offset
 from cortege.model import state_from_planar
 from cortege.signals.noise import DiscNoise, NoiseStream, TruncatedGaussianNoise, UniformNoise
 from cortege.signals.references import Ramp
-from cortege.simulate import TrackingLoop, simulate
+from cortege.simulator import TrackingLoop, simulate
 
 EX22 = UniformNoise([0, 0, 0, 0], [2e-5, 2e-5, 1e-3, 1e-3])
 

@@ -18,7 +18,7 @@ from cortege.runs.platoon import run_platoon
 from cortege.signals.references import circle
 from cortege.reproduce import load_example_scenario
 from cortege.scenario import load_scenario
-from cortege.simulate import PlatoonLoop, simulate
+from cortege.simulator import PlatoonLoop, simulate
 
 ROOT = Path(__file__).parents[1]
 SPEC = TrackingSpec(0.04, 0.04, 4.0, 0.3)
@@ -109,18 +109,20 @@ def ex32_noisy():
     return run_platoon(_ex32(noisy=True, batch=40))
 
 
+@pytest.mark.slow
 def test_example_3_2_inputs_stay_below_their_guaranteed_bounds(ex32):
-    for row, lk in zip(ex32.checks["robots"], ex32.design.links):
-        assert row["measured_max_u_norm"] <= lk.input_bound + 1e-9, row
-    assert ex32.checks["all_input_bounds_respected"]
-    assert not ex32.checks["saturation_active"]
-    assert ex32.checks["min_speed"] > 10 * ex32.scenario.simulation.v_min  # linearisation exact
+    for row, lk in zip(ex32.checks.robots, ex32.design.links):
+        assert row.input.comparison.measured_max <= lk.input_bound + 1e-9, row
+        assert row.input.status == "holds"
+    assert not ex32.checks.saturation_active
+    assert ex32.checks.min_speed > 10 * ex32.scenario.simulation.v_min  # linearisation exact
 
 
+@pytest.mark.slow
 def test_example_3_2_followers_converge_inside_their_certified_envelopes(ex32):
     m = ex32.metrics
     assert max(m["final_position_error"][1:]) < 1e-5
-    assert ex32.checks["all_envelopes_respected"]
+    assert ex32.checks.all_envelopes_respected
     # the triangle's final side is 1 m
     x = np.stack([ex32.dataset[a].isel(batch=0, time=-1).values for a in ("x", "y")], -1)
     np.testing.assert_allclose([np.linalg.norm(x[1] - x[0]), np.linalg.norm(x[2] - x[0]), np.linalg.norm(x[2] - x[1])],
@@ -130,6 +132,7 @@ def test_example_3_2_followers_converge_inside_their_certified_envelopes(ex32):
         assert c.certified and verify_tracking(c.K, c.P, c.spec).passed
 
 
+@pytest.mark.slow
 def test_level_bound_dominates_the_simulated_lyapunov_function(ex32):
     e = ex32.trajectory.outputs["e"][:, 0]  # (T, n, 4)
     for i, lk in enumerate(ex32.design.links):
@@ -138,6 +141,7 @@ def test_level_bound_dominates_the_simulated_lyapunov_function(ex32):
         assert np.all(V <= W * (1 + 1e-9) + 1e-18), (i, np.max(V / np.maximum(W, 1e-300)))
 
 
+@pytest.mark.slow
 def test_column_50_summary_reports_rho_bounds_and_string_stability(tmp_path):
     out = tmp_path / "col"
     res = CliRunner().invoke(main, ["run", str(ROOT / "scenarios" / "column-50.toml"), "--out", str(out)],
@@ -193,6 +197,7 @@ def test_a_certified_rho_that_overflows_along_the_chain_is_a_named_error():
             run_platoon(parse_scenario(data))
 
 
+@pytest.mark.slow
 def test_noisy_level_bound_dominates_every_realisation(ex32_noisy):
     # the noise-aware comparison bound W (cortege.analysis.comparison) holds for each realisation's V
     e = ex32_noisy.trajectory.outputs["e"]  # (T, batch, n, 4)
@@ -200,11 +205,13 @@ def test_noisy_level_bound_dominates_every_realisation(ex32_noisy):
         V = np.einsum("tbi,ij,tbj->tb", e[:, :, i], lk.certificate.P, e[:, :, i])
         W = ex32_noisy.design.levels[i][:, None]
         assert np.all(V <= W * (1 + 1e-9) + 1e-18), (i, np.max(V / np.maximum(W, 1e-300)))
-    assert ex32_noisy.checks["all_envelopes_respected"] and ex32_noisy.checks["all_input_bounds_respected"]
+    assert ex32_noisy.checks.all_envelopes_respected
+    assert all(r.input.comparison.holds for r in ex32_noisy.checks.robots)
 
 
+@pytest.mark.slow
 def test_remark_3_3_bound_fails_where_the_robust_term_meets_biased_noise(ex32_noisy):
-    mc = ex32_noisy.monte_carlo
+    mc = ex32_noisy.monte_carlo.to_dict()  # as summary.json writes it
     assert mc["all_bounds_respected"]  # cortege's corrected bounds hold in steady state
     leader, f1, f2 = mc["robots"]
     assert leader["runs_above_certified_bound"] == 0

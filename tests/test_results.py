@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from cortege.results import dumps, write_atomic, write_dataset, write_json
+from cortege.io import dumps, write_atomic, write_dataset, write_json
 
 
 def test_atomic_write_leaves_nothing_when_interrupted(tmp_path):

@@ -8,6 +8,8 @@ import xarray as xr
 from cortege.errors import ScenarioError
 from cortege.sweep import load_spec, point_key, points, run_sweep
 
+pytestmark = pytest.mark.slow  # end to end: whole scenarios, CLI processes (pytest -m "not slow" skips)
+
 SPEC = """
 scenario = "example-4.1"
 mode = "grid"

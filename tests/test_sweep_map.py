@@ -1,6 +1,5 @@
 """The sweep heat map: cells centred on uneven grids, exact certified hatching, invalid cells, caption."""
 
-import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 import xarray as xr
@@ -28,17 +27,12 @@ def _sweep(xs, ys, certified=None, growth=None, status=None, attrs=None):
 
 @pytest.fixture
 def draw():
-    figs = []
-
     def _draw(ds, **kw):
         fig = sweep_map(ds, **kw)
-        figs.append(fig)
-        fig.canvas.draw()
+        fig.draw_without_rendering()  # colours are mapped at draw time (the figure has no pyplot canvas)
         return fig, fig.axes[0]
 
-    yield _draw
-    for fig in figs:
-        plt.close(fig)
+    return _draw
 
 
 def _mesh(ax) -> QuadMesh:

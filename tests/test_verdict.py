@@ -3,7 +3,7 @@ earlier code (issue "One honest verdict per run"), each built to fail there.
 
 The runs are shipped thesis scenarios changed in one place each, so that what makes a bound
 not apply (saturation, noise, a spread batch, switching, a long delayed chain) is the only
-change.  The console is :func:`cortege.cli.report_lines`, what ``cortege run`` prints.
+change.  The console is the result's ``report_lines()``, what ``cortege run`` prints.
 """
 
 import json
@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 
 from cortege.analysis import verdict as V
-from cortege.cli import report_lines
-from cortege.runs.tracking import run_any, write_any
+from cortege import run as cortege_run
 from cortege.scenario import parse_scenario
 from cortege.sweep import evaluate_point
+
+pytestmark = pytest.mark.slow  # end to end: whole scenarios, CLI processes (pytest -m "not slow" skips)
 
 SCENARIOS = Path(__file__).parents[1] / "src" / "cortege" / "scenarios"
 
@@ -29,13 +30,13 @@ def shipped(name: str) -> dict:
 
 
 def run(data: dict):
-    return run_any(parse_scenario(data, "test"))
+    return cortege_run(parse_scenario(data, "test"))
 
 
 def run_and_write(data: dict, out: Path):
     """Run without figures and read back the summary.json it wrote."""
     r = run(data)
-    write_any(r, out, figures=False)
+    r.write(out, figures=False)
     return r, json.loads((out / "summary.json").read_text())
 
 
@@ -82,7 +83,7 @@ def test_a_thesis_rho_rule_that_fails_is_not_certified_in_console_and_summary(tm
     r, summary = run_and_write(data, tmp_path)
     assert summary["platoon"]["certified"] is False
     assert summary["verdict"]["certified"] is False and summary["verdict"] == r.verdict.to_dict()
-    first = report_lines(r)[0]
+    first = r.report_lines()[0]
     assert first.startswith("NOT CERTIFIED: ") and "ρ chain" in first and "rho_rule" in first
     # robot 4's bounds rest on ρ₄, which is not guaranteed: they are not applicable, not "respected"
     for b in [b for b in r.verdict.bounds if b.robot == 4]:
@@ -136,7 +137,7 @@ def test_a_batch_with_an_initial_spread_is_checked_member_by_member(name):
     data["simulation"].update(batch=4, initial_spread=0.1, t_final=100.0)
     data.pop("string_stability", None)
     r = run(data)
-    assert r.checks["per_batch_member"] is True
+    assert r.checks.per_batch_member is True
     env = rows(r.verdict, "envelope")
     assert env and all(b.applicable and b.comparison.holds for b in env), [b.line() for b in env]
     lead = [b for b in env if b.robot == 1][0]
@@ -185,7 +186,7 @@ def test_active_saturation_makes_the_bounds_not_applicable_and_is_warned():
     assert all(b.status == "not applicable" for b in v.bounds)
     assert any("saturation u_max active on" in n and "% of steps" in n for n in v.notes)
     assert any("below the reference's own acceleration" in n for n in v.notes)  # the advisory
-    assert "do not apply" in report_lines(r)[0] and "VIOLATED" not in "\n".join(report_lines(r))
+    assert "do not apply" in r.report_lines()[0] and "VIOLATED" not in "\n".join(r.report_lines())
 
 
 # --------------------------------------------------------------------------- 7. switching radius
@@ -195,10 +196,10 @@ def test_a_switching_run_shows_the_dwell_time_radius_not_4_14():
     data = shipped("example-4.2")
     data["simulation"]["t_final"] = 60.0
     r = run(data)
-    row = r.checks["robots"][1]
+    row = r.checks.robots[1].to_dict()  # as summary.json writes it
     assert "radius_4_14" not in row and row["radius_4_14_without_switching"] > 0
     assert row["radius_4_29"] > row["radius_4_14_without_switching"]
-    text = "\n".join(report_lines(r))
+    text = "\n".join(r.report_lines())
     assert "radius (4.29)" in text and "radius (4.14)" not in text
 
 
@@ -211,9 +212,9 @@ def test_a_bound_beyond_the_scenarios_scale_is_called_vacuous():
     r = run(data)
     status = {b.robot: b.status for b in rows(r.verdict, "envelope")}
     assert status[2] == "holds" and status[3] == "vacuous" and status[4] == "vacuous"
-    assert r.checks["robots"][2]["radius_vacuous"] is True
+    assert r.checks.robots[2].radius_vacuous is True
     assert any("vacuous" in n and "scale" in n for n in r.verdict.notes)
-    assert "(vacuous)" in "\n".join(report_lines(r))
+    assert "(vacuous)" in "\n".join(r.report_lines())
 
 
 # --------------------------------------------------------------------------- 9. the law that ran
@@ -275,5 +276,6 @@ def test_an_uncertified_follower_gain_is_not_certified_and_the_run_is_written(tm
     del data["string_stability"]
     r, summary = run_and_write(data, tmp_path)
     assert summary["verdict"]["certified"] is False
-    assert report_lines(r)[0].startswith("NOT CERTIFIED: followers: Theorem 3.2")
+    assert r.report_lines()[0].startswith("NOT CERTIFIED: followers: Theorem 3.2")
     assert [b.status for b in r.verdict.bounds if b.robot == 2] == ["not applicable"] * 3
+

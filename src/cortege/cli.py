@@ -14,7 +14,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .errors import CortegeError
 
 EXIT_USER_ERROR = 2
@@ -50,22 +50,6 @@ def main() -> None:
 
 
 # --------------------------------------------------------------------------- run / validate
-def check_output_folder(out: Path) -> None:
-    """Fail before any long work if ``out`` cannot be written: one line naming the folder."""
-    import tempfile
-
-    probe = out.absolute()
-    while not probe.exists():  # the nearest folder that exists: nothing is created before the run ends
-        probe = probe.parent
-    if not probe.is_dir():
-        raise CortegeError(f"--out {out}: {probe} is a file, not a folder; choose another --out")
-    try:
-        with tempfile.NamedTemporaryFile(dir=probe, prefix=".cortege-probe-"):
-            pass
-    except OSError as exc:
-        raise CortegeError(f"--out {out}: cannot write in {probe} ({exc.strerror or exc}); choose another --out") from None
-
-
 @main.command()
 @click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
@@ -74,10 +58,10 @@ def check_output_folder(out: Path) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print summary.json instead of the report lines.")
 def run(scenario: Path, out: Path | None, no_figures: bool, as_json: bool) -> None:
     """Design the scenario's controller, simulate it, write summary.json, run.nc and figures."""
-    from .runs.tracking import run_any, write_any
+    from .io import check_output_folder, dumps
+    from .runs import run as run_scenario
     from .scenario import load_scenario
-
-    from .simulate.integrate import SHOW_PROGRESS
+    from .simulator.integrate import SHOW_PROGRESS
 
     t0 = time.perf_counter()
     sc = load_scenario(scenario)
@@ -88,98 +72,12 @@ def run(scenario: Path, out: Path | None, no_figures: bool, as_json: bool) -> No
     if not as_json:
         for line in sc.advisories():
             click.echo(f"cortege: warning: {line}", err=True)
-    result = run_any(sc)
-    write_any(result, out, figures=not no_figures)
+    result = run_scenario(sc, out=out, figures=not no_figures)
     if as_json:
-        from .results import dumps
-
         click.echo(dumps(result.summary()))
         return
-    for line in report_lines(result):
-        click.echo(line)
+    click.echo("\n".join(result.report_lines()))
     click.echo(f"wrote {out}/ in {time.perf_counter() - t0:.2f} s (simulation {result.timings['simulate']:.2f} s)")
-
-
-def _bound_lines(verdict) -> list[str]:
-    """One line counting the bound checks by status (each row is in summary.json's verdict.bounds;
-    the notes above name every row that does not simply hold)."""
-    if not verdict.bounds:
-        return []
-    counts = {}
-    for b in verdict.bounds:
-        counts[b.status] = counts.get(b.status, 0) + 1
-    order = ("holds", "vacuous", "not applicable", "violated")
-    text = ", ".join(f"{counts[k]} {k if k != 'violated' else 'VIOLATED'}" for k in order if k in counts)
-    return [f"bound checks: {text} (verdict.bounds in summary.json)"]
-
-
-def report_lines(result) -> list[str]:
-    """What ``cortege run`` prints after a run: the verdict first, then the run kind's numbers."""
-    v = result.verdict
-    lines = [v.headline()]
-    shown = v.notes[1:9] if not v.certified else v.notes[:8]
-    lines += [f"  note: {n}" for n in shown]
-    rest = len(v.notes) - len(shown) - (0 if v.certified else 1)
-    if rest > 0:
-        lines.append(f"  … {rest} more notes in summary.json (verdict.notes)")
-    sc = result.scenario
-    if sc.delay is not None:
-        from .runs.delayed import radius_that_applies
-
-        lines.append(result.certificate.summary_line())
-        for row in result.checks["robots"][1:]:
-            radius = radius_that_applies(row)
-            rtxt = "" if radius is None else (f", radius {radius[0]} = {radius[1]:.4g}"
-                                              + (" (vacuous)" if row.get("radius_vacuous") else ""))
-            lines.append(f"  robot {row['robot']}: ρ = {row['rho']:.4g}{rtxt}, steady-state ‖e‖ = "
-                         f"{row['steady_state_error']:.4g}, envelope: {row['envelope_status']}")
-        if result.margins:
-            lines.append(f"  delay margins: LMI h_max = {result.margins['lmi_h_max']:.4g} s, exact constant "
-                         f"{result.margins['exact_constant_delay']:.4g} s")
-    elif sc.followers is not None:
-        lines += _platoon_lines(result)
-    else:
-        m = result.metrics
-        lines.append(result.certificate.summary_line())
-        lines.append(f"max ‖u‖ = {max(m['max_u_norm']):.4g}, max ‖Ke‖ = {max(m['max_feedback_norm']):.4g}, "
-                     f"final ‖e‖ = {max(m['final_error_norm']):.3g}, steady-state ‖e_p‖ = "
-                     f"{max(m['steady_state_position_error']):.3g}")
-        if result.noise_certificate is not None:
-            lines.append(result.noise_certificate.summary_line())
-            mc = result.monte_carlo
-            d = mc["steady_state_error"]
-            if mc["certified"]:
-                lines.append(f"steady-state ‖e_p‖ over {d['runs']} noise realisations: max {d['max']:.4g}, "
-                             f"q99 {d['quantiles']['q99']:.4g}, median {d['quantiles']['q50']:.4g} — bound "
-                             f"{mc['bound']:.4g}: {mc['bound_status']} (max/bound = {mc['ratio_max_to_bound']:.3g})")
-    lines += _bound_lines(v)
-    return lines
-
-
-def _platoon_lines(result) -> list[str]:
-    fthm = result.follower.summary_line().replace("Theorem 2.", "Theorem 3.")
-    lines = ["leader: " + result.leader.summary_line(), "followers: " + fthm]
-    rows = result.checks["robots"]
-    n = len(rows)
-    show = rows if n <= 8 else rows[:4] + rows[-2:]
-    lines.append(f"ρ rule: {result.design.rule}; robot  ρ  guaranteed‖u‖  measured‖u‖  input bound")
-    for r in show:
-        rho = "—" if r["rho"] is None else f"{r['rho']:.4g}"
-        bound = "—" if r["guaranteed_max_u_norm"] is None else f"{r['guaranteed_max_u_norm']:.4g}"
-        lines.append(f"  {r['robot']:>4}  {rho}  {bound}  {r['measured_max_u_norm']:.4g}  {r['input_bound_status']}")
-    if n > len(show):
-        lines.append(f"  … {n - len(show)} more in summary.json")
-    st = result.stability
-    lines.append(f"string stability: {st['verdict']} (peak {st['analysis']['peak_gain']:.4g} at "
-                 f"{st['analysis']['peak_frequency_rad_s']:.4g} rad/s; {st['analysis']['model']})")
-    for row in st.get("simulation", {}).get("amplification", []):
-        if row.get("reached", True) and row.get("simulated_amplification") is not None:
-            lines.append(f"  simulated amplification follower 2 → {row['n']}: {row['simulated_amplification']:.4g} "
-                         f"(linear prediction {row['linear_prediction']:.4g})")
-        else:
-            lines.append(f"  follower 2 → {row['n']}: {row.get('reason') or 'not reached within the horizon'} "
-                         f"(linear prediction {row['linear_prediction']:.4g})")
-    return lines
 
 
 @main.command()
@@ -189,7 +87,7 @@ def validate(scenario: Path) -> None:
     from .scenario import load_scenario
 
     sc = load_scenario(scenario)
-    kind = f"platoon of {sc.n_robots}" if sc.followers is not None else f"{sc.n_robots} robot(s)"
+    kind = f"{sc.kind} run, " + (f"platoon of {sc.n_robots}" if sc.followers is not None else f"{sc.n_robots} robot(s)")
     click.echo(
         f"{scenario}: valid — {kind}, {sc.simulation.n_steps} steps, "
         f"theorem {sc.design.theorem}, {'given' if sc.design.gain else 'synthesised'} gain"
@@ -200,9 +98,7 @@ def validate(scenario: Path) -> None:
 def _print_certificate(cert, as_json: bool, extra: dict | None = None) -> None:
     payload = cert.to_dict() | (extra or {})
     if as_json:
-        from .results import dumps
-
-        click.echo(dumps(payload))
+        _echo_json(payload)
         return
     click.echo(cert.summary_line())
     click.echo(f"K =\n{np.array2string(cert.K, precision=6, suppress_small=True)}")
@@ -219,15 +115,36 @@ def _print_certificate(cert, as_json: bool, extra: dict | None = None) -> None:
         click.echo(f"  {k}: {v}")
 
 
-def _spec_options(f):
-    f = click.option("--mu2", type=float, default=None, help="Velocity-error envelope μ₂ [m/s] (Thm 2.2).")(f)
-    f = click.option("--mu1", type=float, default=None, help="Position-error envelope μ₁ [m] (Thm 2.2).")(f)
-    f = click.option("--eta", type=float, default=None, help="Bound η on ‖Ke‖ [m/s²]: selects Theorem 2.2.")(f)
-    f = click.option("--alpha", type=float, required=True, help="Decay rate α of V = eᵀPe [1/s].")(f)
-    f = click.option("--solver", type=click.Choice(["CLARABEL", "SCS"], case_sensitive=False), default="CLARABEL")(f)
-    f = click.option("--margin", type=float, default=1e-6, show_default=True, help="Strictness margin of the LMIs.")(f)
-    f = click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")(f)
-    return f
+#: The options every design/certify/margin command shares, declared once.
+_JSON = click.option("--json", "as_json", is_flag=True, help="Print one JSON object.")
+_SOLVER = click.option("--solver", type=click.Choice(["CLARABEL", "SCS"], case_sensitive=False), default="CLARABEL",
+                       help="Conic solver of the LMIs (the certificate is re-verified in numpy either way).")
+_MARGIN = click.option("--margin", type=float, default=1e-6, show_default=True, help="Strictness margin of the LMIs.")
+_GAIN = click.option("--gain", "gain", required=True, help="'k1,k2' for K = [k1·I, k2·I], or 8 numbers row by row.")
+
+
+def _options(*opts):
+    """Apply click options in the order listed (the first is the first in --help)."""
+    def apply(f):
+        for opt in reversed(opts):
+            f = opt(f)
+        return f
+    return apply
+
+
+def _echo_json(payload) -> None:
+    from .io import dumps
+
+    click.echo(dumps(payload))
+
+
+_spec_options = _options(
+    _JSON, _MARGIN, _SOLVER,
+    click.option("--alpha", type=float, required=True, help="Decay rate α of V = eᵀPe [1/s]."),
+    click.option("--eta", type=float, default=None, help="Bound η on ‖Ke‖ [m/s²]: selects Theorem 2.2."),
+    click.option("--mu1", type=float, default=None, help="Position-error envelope μ₁ [m] (Thm 2.2)."),
+    click.option("--mu2", type=float, default=None, help="Velocity-error envelope μ₂ [m/s] (Thm 2.2)."),
+)
 
 
 @main.group()
@@ -262,9 +179,7 @@ def _interval(text: str | None, name: str) -> tuple[float, float] | None:
 
 def _noise_options(f):
     opts = [
-        click.option("--json", "as_json", is_flag=True, help="Print one JSON object."),
-        click.option("--margin", type=float, default=1e-6, show_default=True, help="Strictness margin of the LMIs."),
-        click.option("--solver", type=click.Choice(["CLARABEL", "SCS"], case_sensitive=False), default="CLARABEL"),
+        _JSON, _MARGIN, _SOLVER,
         click.option("--target", type=click.Choice(["position", "velocity"]), default="position", show_default=True,
                      help="Bound ‖e_p(∞)‖ (Theorem 2.3) or ‖e_v(∞)‖ (Remark 2.1)."),
         click.option("--b-range", "b_range", default=None,
@@ -306,9 +221,7 @@ def _noise_spec(alpha, b, delta_p, delta_v, position_interval, velocity_interval
 def _print_noise(cert, as_json: bool, search=None, extra: dict | None = None) -> None:
     payload = cert.to_dict() | ({"b_search": search.to_dict()} if search is not None else {}) | (extra or {})
     if as_json:
-        from .results import dumps
-
-        click.echo(dumps(payload))
+        _echo_json(payload)
         return
     click.echo(cert.summary_line())
     click.echo(f"K =\n{np.array2string(cert.K, precision=6, suppress_small=True)}")
@@ -352,18 +265,19 @@ def design_noise_cmd(formulation, weights, eps0, alpha, b, delta_p, delta_v, pos
 
 
 def _parse_gain(text: str) -> np.ndarray:
+    """``--gain`` text, 'k1,k2' or 8 numbers row by row, through the one gain reading
+    (:func:`cortege.control.gain_matrix`)."""
+    from .control import gain_matrix
+
     try:
         values = [float(v) for v in text.replace(";", ",").split(",") if v.strip()]
     except ValueError:
         raise click.BadParameter(f"{text!r} is not a comma-separated list of numbers", param_hint="--gain") from None
-    if len(values) == 2:
-        return np.hstack((values[0] * np.eye(2), values[1] * np.eye(2)))
-    if len(values) == 8:
-        return np.array(values).reshape(2, 4)
-    raise click.BadParameter(
-        f"give 2 numbers 'k1,k2' (K = [k1·I, k2·I]) or 8 numbers (K row by row); got {len(values)}",
-        param_hint="--gain",
-    )
+    try:
+        return gain_matrix(values if len(values) != 8 else np.reshape(values, (2, 4)), name="--gain")
+    except ValueError as exc:
+        raise click.BadParameter(f"give 2 numbers 'k1,k2' (K = [k1·I, k2·I]) or 8 numbers (K row by row); got "
+                                 f"{len(values)} ({exc})", param_hint="--gain") from None
 
 
 @main.group()
@@ -372,7 +286,7 @@ def certify() -> None:
 
 
 @certify.command("tracking")
-@click.option("--gain", "gain", required=True, help="'k1,k2' for K = [k1·I, k2·I], or 8 numbers row by row.")
+@_GAIN
 @_spec_options
 def certify_tracking_cmd(gain, alpha, eta, mu1, mu2, solver, margin, as_json) -> None:
     """Is K certified by Theorem 2.1/2.2 at this α, and what is the largest α it certifies?"""
@@ -391,7 +305,7 @@ def certify_tracking_cmd(gain, alpha, eta, mu1, mu2, solver, margin, as_json) ->
 
 
 @certify.command("noise")
-@click.option("--gain", "gain", required=True, help="'k1,k2' for K = [k1·I, k2·I], or 8 numbers row by row.")
+@_GAIN
 @_noise_options
 def certify_noise_cmd(gain, alpha, b, delta_p, delta_v, position_interval, velocity_interval, b_range, target,
                       solver, margin, as_json) -> None:
@@ -414,12 +328,11 @@ def certify_noise_cmd(gain, alpha, b, delta_p, delta_v, position_interval, veloc
 # --------------------------------------------------------------------------- delay (Chapter 4)
 def _delay_options(f):
     opts = [
-        click.option("--json", "as_json", is_flag=True, help="Print one JSON object."),
-        click.option("--solver", type=click.Choice(["CLARABEL", "SCS"], case_sensitive=False), default="CLARABEL"),
+        _JSON, _SOLVER,
         click.option("--b", "b", type=float, required=True, help="Bound on |dτ/dt| (4.11b), 0 ≤ b < 1."),
         click.option("--xi", type=float, required=True, help="ξ of Theorem 4.1 (rate ξ/2), 0 < ξ < α."),
         click.option("--alpha", type=float, required=True, help="α of Theorem 4.1."),
-        click.option("--gain", "gain", required=True, help="'k1,k2' for K = [k1·I, k2·I], or 8 numbers row by row."),
+        _GAIN,
     ]
     for opt in opts:
         f = opt(f)
@@ -438,9 +351,7 @@ def design_delay_cmd(tightest, rho, h, gain, alpha, xi, b, solver, as_json) -> N
 
     cert = design_delay(_parse_gain(gain), DelaySpec(alpha, xi, h, b, rho), tightest=tightest, solver=solver.upper())
     if as_json:
-        from .results import dumps
-
-        click.echo(dumps(cert.to_dict()))
+        _echo_json(cert.to_dict())
     else:
         click.echo(cert.summary_line())
         click.echo(f"P =\n{np.array2string(cert.P, precision=6)}")
@@ -469,9 +380,7 @@ def margin_delay_cmd(gain, alpha, xi, b, solver, as_json) -> None:
     payload = {"lmi_h_max": max_delay_bound(K, alpha, xi, b, solver=solver.upper()), "for_b": b,
                "alpha": alpha, "xi": xi} | exact.to_dict()
     if as_json:
-        from .results import dumps
-
-        click.echo(dumps(payload))
+        _echo_json(payload)
         return
     h = payload["lmi_h_max"]
     click.echo(f"Theorem 4.1 (LMI 4.12) feasible up to h = {h:.4g} s (b = {b:g})" if h else
@@ -529,9 +438,7 @@ def bounds_dwell_cmd(h, rho, epsilon, lam, dwell, average_dwell, chatter, target
         out["radius"], out["chatter"] = target, chatter
         out["smallest_average_dwell_time"] = c.average_dwell_for_radius(target, chatter)
     if as_json:
-        from .results import dumps
-
-        click.echo(dumps(out))
+        _echo_json(out)
         return
     click.echo(f"σ ({rule}) = {c.sigma:.4g}, ς = {c.varsigma:.4g}, γ = {c.gamma:.4g}, ζ_f = {c.zeta_f:.4g}, "
                f"λ_min(P) = {c.lam_min:.4g}")

@@ -10,6 +10,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .checks import finite_array, finite_number
+
+
+def gain_matrix(value, name: str = "gain") -> np.ndarray:
+    """The one reading of a gain: ``[k1, k2]`` → ``K = [k₁ I₂, k₂ I₂]`` (the thesis's structure,
+    (2.34)); a 2×4 matrix (nested lists or an array) as it is.  Returns a finite float (2, 4)
+    array, or a ValueError naming the field ``name`` and the two accepted forms."""
+    try:
+        g = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"`{name}` must be numbers: [k1, k2] (K = [k1 I, k2 I]) or a 2x4 matrix; "
+                         f"got {value!r}.") from None
+    if g.shape == (2,):
+        g = np.hstack((g[0] * np.eye(2), g[1] * np.eye(2)))
+    elif g.shape != (2, 4):
+        raise ValueError(f"`{name}` must be [k1, k2] (K = [k1 I, k2 I]) or a 2x4 matrix; got shape {g.shape}.")
+    return finite_array(g, name, None)
+
 
 def feedback(K: np.ndarray, e: np.ndarray) -> np.ndarray:
     """``K e`` for errors of shape (..., robot, 4) and K of shape (2, 4) or (robot, 2, 4)."""
@@ -38,8 +56,8 @@ class Saturation:
     def __post_init__(self) -> None:
         for name in ("u_max", "a_max", "omega_max"):
             value = getattr(self, name)
-            if value is not None and not (np.isfinite(value) and value > 0):
-                raise ValueError(f"saturation `{name}` must be positive and finite; got {value!r}.")
+            if value is not None:
+                finite_number(value, name, prefix="saturation ")
 
     @property
     def active(self) -> bool:

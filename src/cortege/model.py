@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .checks import finite_number
+
 #: Error dynamics (2.6): A is the planar double integrator, B selects the velocity rows.
 A = np.array(
     [[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]]
@@ -30,6 +32,12 @@ B = np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
 
 #: Default lower bound on |v| used by the inverse map [m/s].
 DEFAULT_V_MIN = 1e-3
+
+
+def _stack(*components: np.ndarray) -> np.ndarray:
+    """``np.stack(components, axis=-1)`` for equal shapes, without its per-call overhead (the
+    simulator calls these functions at every RK4 stage)."""
+    return np.concatenate([c[..., None] for c in components], axis=-1)
 
 
 def unicycle_rhs(state: np.ndarray, inputs: np.ndarray) -> np.ndarray:
@@ -47,11 +55,7 @@ def unicycle_rhs(state: np.ndarray, inputs: np.ndarray) -> np.ndarray:
     ndarray, shape (..., 4)
         ``(v cos θ, v sin θ, ω, a)``.
     """
-    theta = state[..., 2]
-    v = state[..., 3]
-    return np.stack(
-        (v * np.cos(theta), v * np.sin(theta), inputs[..., 1], inputs[..., 0]), axis=-1
-    )
+    return np.concatenate((planar_velocity(state), inputs[..., ::-1]), axis=-1)
 
 
 def u_from_inputs(state: np.ndarray, inputs: np.ndarray) -> np.ndarray:
@@ -64,7 +68,7 @@ def u_from_inputs(state: np.ndarray, inputs: np.ndarray) -> np.ndarray:
     v = state[..., 3]
     a = inputs[..., 0]
     w = inputs[..., 1]
-    return np.stack((c * a - v * s * w, s * a + v * c * w), axis=-1)
+    return _stack(c * a - v * s * w, s * a + v * c * w)
 
 
 def effective_speed(v: np.ndarray, v_min: float) -> np.ndarray:
@@ -81,20 +85,18 @@ def inputs_from_u(state: np.ndarray, u: np.ndarray, v_min: float = DEFAULT_V_MIN
 
     state : shape (..., 4); u : shape (..., 2); returns shape (..., 2).
     """
-    if not v_min > 0.0:
-        raise ValueError(f"`v_min` must be positive (got {v_min!r}); it bounds the turn rate at rest.")
+    finite_number(v_min, "v_min")  # it bounds the turn rate at rest
     c = np.cos(state[..., 2])
     s = np.sin(state[..., 2])
     a = c * u[..., 0] + s * u[..., 1]
-    w = (-s * u[..., 0] + c * u[..., 1]) / effective_speed(state[..., 3], v_min)
-    return np.stack((a, w), axis=-1)
+    w = (c * u[..., 1] - s * u[..., 0]) / effective_speed(state[..., 3], v_min)
+    return _stack(a, w)
 
 
 def planar_velocity(state: np.ndarray) -> np.ndarray:
     """``(v cos θ, v sin θ)``: the robot's velocity in the plane, shape (..., 2)."""
-    return np.stack(
-        (state[..., 3] * np.cos(state[..., 2]), state[..., 3] * np.sin(state[..., 2])), axis=-1
-    )
+    theta = state[..., 2:3]
+    return state[..., 3:4] * np.concatenate((np.cos(theta), np.sin(theta)), axis=-1)
 
 
 def tracking_error(

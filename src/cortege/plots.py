@@ -1,26 +1,26 @@
 """Figures of a run, as pure functions of a run dataset (no simulation, no solving here).
 
-Each function returns a ``matplotlib.figure.Figure``; :func:`save_figure` writes it
-atomically.  The tracking figures are the equivalents of the thesis's Figs 2.3–2.12.
+Each function returns a ``matplotlib.figure.Figure`` made without pyplot (so figures live only
+as long as they are referenced, and a notebook shows what it is given); :func:`save_figure` writes
+it atomically.  The tracking figures are the equivalents of the thesis's Figs 2.3–2.12.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import xarray as xr
+from matplotlib import colormaps
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.collections import LineCollection  # noqa: E402
-import numpy as np  # noqa: E402
-import xarray as xr  # noqa: E402
-
-from .results import write_atomic  # noqa: E402
+from .io import write_atomic
 
 
 def _figure(title: str):
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), layout="constrained")
+    fig = Figure(figsize=(6.4, 4.0), layout="constrained")  # no pyplot: no global state, no backend to choose
+    ax = fig.subplots()
     ax.set_title(title, fontsize=10)
     ax.grid(True, alpha=0.3)
     return fig, ax
@@ -147,16 +147,9 @@ def noise_monte_carlo(ds: xr.Dataset, certificate, noise, title: str, robot: int
     return fig
 
 
-def close(fig) -> None:
-    plt.close(fig)
-
-
 def save_figure(fig, path: str | Path) -> Path:
-    """Write ``fig`` as PNG atomically and close it."""
-    try:
-        return write_atomic(path, lambda p: fig.savefig(p, format="png", dpi=110))
-    finally:
-        plt.close(fig)
+    """Write ``fig`` as PNG atomically."""
+    return write_atomic(path, lambda p: fig.savefig(p, format="png", dpi=110))
 
 
 # --------------------------------------------------------------------------- platoons
@@ -376,7 +369,7 @@ def sweep_map(ds: xr.Dataset, quantity: str | None = None):
         quantity == "simulated_growth" and positive.size and positive.max() > 10 * positive.min()) else None
     if norm is not None:
         valid &= Z > 0
-    cmap = plt.get_cmap("viridis").with_extremes(bad="0.6")  # invalid cells: grey
+    cmap = colormaps["viridis"].with_extremes(bad="0.6")  # invalid cells: grey
     if xlog:
         ax.set_xscale("log")
     if ylog:

@@ -44,8 +44,12 @@ import numpy as np
 import xarray as xr
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from .errors import CortegeError, ScenarioError
-from .results import dumps, write_atomic, write_dataset
+from . import plots
+from .analysis.verdict import CertificateCheck
+from .errors import CortegeError, InfeasibleDesign, ScenarioError, SolverFailure
+from .io import dumps, write_atomic, write_dataset
+from .runs import kind_of
+from .scenario import parse_scenario, shipped_path
 
 #: the scalar quantities every point reports (NaN when not applicable)
 #: ``certified``: every certificate the run relies on holds (the run's verdict, as ``cortege run`` says);
@@ -135,8 +139,6 @@ def load_spec(path: str | Path) -> SweepSpec:
             raise ScenarioError(f"{path}: {loc}: {e['msg'].removeprefix('Value error, ')}") from None
         raise
     base = _base_dict(spec.scenario, path.parent)
-    from .scenario import parse_scenario
-
     for name, param in spec.parameters.items():
         first = param.values[0] if param.values is not None else (param.start if param.start is not None else param.low)
         data = _set(copy.deepcopy(base), name, float(first), check=True)
@@ -149,12 +151,10 @@ def load_spec(path: str | Path) -> SweepSpec:
 
 
 def _base_dict(name: str, relative_to: Path | None = None) -> dict:
-    from .reproduce.report import scenario_path
-
     candidates = [Path(name)]
     if relative_to is not None:
         candidates.insert(0, relative_to / name)
-    candidates.append(scenario_path(name.removesuffix(".toml")))
+    candidates.append(shipped_path(name.removesuffix(".toml")))
     for c in candidates:
         if c.is_file():
             return tomllib.loads(c.read_text(encoding="utf-8"))
@@ -200,13 +200,12 @@ def point_key(point: dict[str, float]) -> str:
 
 # --------------------------------------------------------------------------- evaluation
 def evaluate_point(base: dict, point: dict[str, float], simulate: bool = True) -> dict:
-    """Design, certify and (optionally) simulate the base scenario at one point.
+    """Design, certify and (optionally) simulate the base scenario at one point, through its
+    run kind's ``sweep_point`` (:class:`cortege.runs.protocol.RunKind`).
 
     Never raises for a bad point: an invalid or infeasible point is a result
     (``status``) like any other, so a sweep maps the whole region.
     """
-    from .scenario import parse_scenario
-
     data = copy.deepcopy(base)
     for name, value in point.items():
         _set(data, name, value)
@@ -214,75 +213,24 @@ def evaluate_point(base: dict, point: dict[str, float], simulate: bool = True) -
     out = {q: math.nan for q in QUANTITIES} | {"status": "ok", "message": ""}
     try:
         sc = parse_scenario(data, "sweep point")
-        if sc.delay is not None:
-            out |= _delay_point(sc, simulate)
-        else:
-            out |= _general_point(sc, simulate)
+        try:
+            out |= kind_of(sc).sweep_point(sc, simulate)
+        except (InfeasibleDesign, SolverFailure):
+            if simulate:
+                raise
+            out["certified"] = 0.0  # without simulation an infeasible design is an uncertified point
     except (CortegeError, ValueError) as exc:
         out["status"], out["message"] = type(exc).__name__, str(exc).splitlines()[0][:300]
     return out
 
 
-def certificate_checks(sc, *, tightest: bool = False) -> list:
+def certificate_checks(sc) -> list:
     """The certificates a run of ``sc`` relies on, without simulating it (the run's verdict's
     ``certificates``); an infeasible design is one uncertified entry."""
-    from .errors import InfeasibleDesign, SolverFailure
-    from .analysis.verdict import CertificateCheck
-
     try:
-        if sc.delay is not None:
-            from .runs.delayed import certify_delayed
-
-            return certify_delayed(sc, tightest=tightest).checks()
-        if sc.followers is not None:
-            from .runs.platoon import certify_platoon
-
-            return certify_platoon(sc).checks()
-        from .runs.tracking import certificate_checks as tracking_checks, certificates_for
-
-        cert, ncert, _ = certificates_for(sc.design, sc.noise.build() if sc.noise is not None else None)
-        return tracking_checks(cert, ncert)
+        return kind_of(sc).certify(sc)
     except (InfeasibleDesign, SolverFailure) as exc:
         return [CertificateCheck("design", False, str(exc).splitlines()[0][:300])]
-
-
-def _delay_point(sc, simulate: bool) -> dict:
-    # a feasibility solve per point (the radius of that feasible point, not the tightest one,
-    # which costs a bisection): the sweep maps where every certificate of the run holds
-    from .errors import InfeasibleDesign, SolverFailure
-
-    res = {}
-    try:
-        from .runs.delayed import certify_delayed
-
-        dc = certify_delayed(sc, tightest=False)
-        res["certified"] = float(all(c.certified for c in dc.checks()))
-        res["bound"] = dc.radii()[0] if res["certified"] else math.nan
-    except (InfeasibleDesign, SolverFailure):
-        res["certified"] = 0.0
-    if simulate:
-        from .runs.delayed import simulated_growth
-
-        g = simulated_growth(sc, [sc.delay.build()], t_final=min(sc.simulation.t_final, 40.0))
-        res["simulated_growth"] = float(g[0])
-    return res
-
-
-def _general_point(sc, simulate: bool) -> dict:
-    from .runs.tracking import run_any
-
-    if not simulate:
-        return {"certified": float(all(c.certified for c in certificate_checks(sc)))}
-    r = run_any(sc)
-    v = r.verdict
-    res = {"certified": float(v.certified), "bounds_applicable": float(v.bounds_applicable),
-           "max_u_norm": float(max(r.metrics["max_u_norm"])),
-           "simulated_error": float(max(r.metrics["steady_state_position_error"])),
-           "envelope_respected": math.nan if v.bounds_hold is None else float(v.bounds_hold)}
-    mc = r.monte_carlo
-    if isinstance(mc, dict) and "bound" in mc:
-        res["bound"] = float(mc["bound"])
-    return res
 
 
 # --------------------------------------------------------------------------- running
@@ -363,8 +311,6 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, spec_dir: Path | None = None,
     ds = collect(spec, out)
     write_dataset(out / "sweep.nc", ds, missing=QUANTITIES)
     if spec.mode == "grid" and len(spec.parameters) == 2:
-        from . import plots
-
         plots.save_figure(plots.sweep_map(ds), out / "sweep.png")
     return SweepResult(ds, len(todo), len(pts) - len(todo), out)
 

@@ -28,7 +28,6 @@ import numpy as np
 
 DEFAULT_SOLVER = "CLARABEL"
 FALLBACK_SOLVER = "SCS"
-STATUSES = ("optimal", "inaccurate", "infeasible", "unbounded", "failed")
 
 _STATUS_MAP = {
     cp.OPTIMAL: "optimal",
@@ -38,12 +37,6 @@ _STATUS_MAP = {
     cp.UNBOUNDED: "unbounded",
     cp.UNBOUNDED_INACCURATE: "unbounded",
 }
-
-
-def installed_solvers() -> list[str]:
-    """Names of the SDP-capable solvers cvxpy can call here."""
-    sdp = {"CLARABEL", "SCS", "MOSEK", "CVXOPT", "COPT", "SDPA"}
-    return [s for s in cp.installed_solvers() if s in sdp]
 
 
 @dataclass(frozen=True)
@@ -56,10 +49,6 @@ class SolveResult:
     solve_time: float
     values: dict[str, np.ndarray] = field(default_factory=dict)
     objective: float | None = None
-
-    @property
-    def ok(self) -> bool:
-        return self.status == "optimal"
 
 
 class LMIProblem:
@@ -103,10 +92,6 @@ class LMIProblem:
     def block(rows):
         """Block matrix from a nested list of expressions or arrays."""
         return cp.bmat(rows)
-
-    @staticmethod
-    def trace(expr):
-        return cp.trace(expr)
 
     @staticmethod
     def inv_pos(expr):

@@ -35,22 +35,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..checks import finite_number
+from ..control import gain_matrix
 from ..errors import InfeasibleDesign, SolverFailure
 from ..model import A, B
 from ._lmi import DEFAULT_SOLVER, LMIProblem
+from .certificate import Certificate, solved
 from .verification import DEFAULT_RTOL, InequalityCheck, Verification, check_positive_definite
 
 DEFAULT_DELAY_MARGIN = 1e-7
-
-
-def _pos(x, name: str, strict: bool = True) -> float:
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        raise ValueError(f"`{name}` must be a number; got {x!r}.") from None
-    if not math.isfinite(v) or v < 0 or (strict and v == 0):
-        raise ValueError(f"`{name}` must be finite and {'> 0' if strict else '≥ 0'}; got {x!r}.")
-    return v
 
 
 @dataclass(frozen=True)
@@ -65,9 +58,9 @@ class DelaySpec:
 
     def __post_init__(self) -> None:
         for name in ("alpha", "xi", "h"):
-            object.__setattr__(self, name, _pos(getattr(self, name), name))
-        object.__setattr__(self, "b", _pos(self.b, "b", strict=False))
-        object.__setattr__(self, "rho", _pos(self.rho, "rho", strict=False))
+            object.__setattr__(self, name, finite_number(getattr(self, name), name))
+        object.__setattr__(self, "b", finite_number(self.b, "b", strict=False))
+        object.__setattr__(self, "rho", finite_number(self.rho, "rho", strict=False))
         if not self.xi < self.alpha:
             raise ValueError(f"Theorem 4.1 needs 0 < ξ < α; got ξ = {self.xi:g}, α = {self.alpha:g}.")
         if not self.b < 1.0:
@@ -132,7 +125,9 @@ def verify_delay(K, P, Q, Z1, Z2, N, delta1, delta2, varsigma1, spec: DelaySpec,
 
 
 @dataclass(frozen=True)
-class DelayCertificate:
+class DelayCertificate(Certificate):
+    """Theorem 4.1's matrices and scalars for a given K, with the radius (4.14) they certify."""
+
     spec: DelaySpec
     K: np.ndarray
     P: np.ndarray
@@ -144,16 +139,7 @@ class DelayCertificate:
     delta2: float
     varsigma1: float
     tightest: bool
-    solver: str
-    status: str
-    solver_status: str
-    solve_time: float
-    verification: Verification
     origin: str = "LMI (4.12)"
-
-    @property
-    def certified(self) -> bool:
-        return self.status == "optimal" and self.verification.passed
 
     @property
     def varsigma(self) -> float:
@@ -181,9 +167,8 @@ class DelayCertificate:
                              f"|τ̇| ≤ b (Theorem 4.1)"}
 
     def summary_line(self) -> str:
-        verdict = "CERTIFIED" if self.certified else "NOT CERTIFIED"
         return (f"Theorem 4.1 (h = {self.spec.h:g}, b = {self.spec.b:g}, α = {self.spec.alpha:g}, ξ = {self.spec.xi:g})"
-                f"{' tightest' if self.tightest else ''}: {verdict} — radius {self.radius:.4g}, rate {self.rate:g}, "
+                f"{' tightest' if self.tightest else ''}: {self._verdict} — radius {self.radius:.4g}, rate {self.rate:g}, "
                 f"solver {self.solver} status {self.status}")
 
     def to_dict(self) -> dict:
@@ -192,9 +177,8 @@ class DelayCertificate:
             "P": self.P.tolist(), "lambda_min_P": float(np.linalg.eigvalsh(self.P)[0]),
             "Q": self.Q.tolist(), "Z1": self.Z1.tolist(), "Z2": self.Z2.tolist(), "N": self.N.tolist(),
             "delta1": self.delta1, "delta2": self.delta2, "varsigma1": self.varsigma1, "varsigma": self.varsigma,
-            "tightest": self.tightest, "radius": self.radius, "rate": self.rate, "status": self.status,
-            "solver": self.solver, "solver_status": self.solver_status, "solve_time_s": self.solve_time,
-            "certified": self.certified, "guarantees": self.guarantees(), "verification": self.verification.to_dict(),
+            "tightest": self.tightest, "radius": self.radius, "rate": self.rate, **self.solve_dict(),
+            "guarantees": self.guarantees(), "verification": self.verification.to_dict(),
         }
 
 
@@ -235,9 +219,7 @@ def design_delay(K: np.ndarray, spec: DelaySpec, *, tightest: bool = True, solve
 
     Raises :class:`InfeasibleDesign` naming what to relax when (4.12) has no solution.
     """
-    K = np.asarray(K, dtype=float)
-    if K.shape != (2, 4) or not np.all(np.isfinite(K)):
-        raise ValueError(f"gain K must be a finite (2, 4) array; got shape {K.shape}.")
+    K = gain_matrix(K, "K")
     result = _build(K, spec, margin, False).solve(solver, fallback=fallback)
     what = f"Theorem 4.1 (h = {spec.h:g}, b = {spec.b:g}, α = {spec.alpha:g}, ξ = {spec.xi:g})"
     if result.status in ("failed", "unbounded"):
@@ -275,8 +257,8 @@ def _certificate(K, spec, result, rtol, tightest) -> DelayCertificate:
     sym = {k: 0.5 * (v[k] + v[k].T) for k in ("P", "Q", "Z1", "Z2")}
     d1, d2, s1 = float(v["delta1"]), float(v["delta2"]), float(v["varsigma1"])
     ver = verify_delay(K, sym["P"], sym["Q"], sym["Z1"], sym["Z2"], v["N"], d1, d2, s1, spec, rtol)
-    return DelayCertificate(spec, K, sym["P"], sym["Q"], sym["Z1"], sym["Z2"], v["N"], d1, d2, s1, tightest,
-                            result.solver, result.status, result.solver_status, result.solve_time, ver)
+    return DelayCertificate(spec=spec, K=K, P=sym["P"], Q=sym["Q"], Z1=sym["Z1"], Z2=sym["Z2"], N=v["N"], delta1=d1,
+                            delta2=d2, varsigma1=s1, tightest=tightest, **solved(result), verification=ver)
 
 
 def check_given(K, spec: DelaySpec, P, varsigma1: float, delta1: float, delta2: float | None = None, *,
@@ -286,16 +268,17 @@ def check_given(K, spec: DelaySpec, P, varsigma1: float, delta1: float, delta2: 
     A feasibility LMI in the unprinted variables; returns its status and, when feasible,
     whether the numpy re-check passes.
     """
+    K = gain_matrix(K, "K")
     fixed = {"P": np.asarray(P, dtype=float), "varsigma1": float(varsigma1), "delta1": float(delta1)}
     if delta2 is not None:
         fixed["delta2"] = float(delta2)
-    result = _build(np.asarray(K, dtype=float), spec, margin, False, fixed).solve(solver)
+    result = _build(K, spec, margin, False, fixed).solve(solver)
     out = {"status": result.status, "solver": result.solver, "solver_status": result.solver_status,
            "fixed": sorted(fixed)}
     if result.status == "optimal":
         v = result.values
         d2 = fixed.get("delta2", float(v.get("delta2", np.nan)))
-        ver = verify_delay(np.asarray(K, dtype=float), fixed["P"], v["Q"], v["Z1"], v["Z2"], v["N"], fixed["delta1"],
+        ver = verify_delay(K, fixed["P"], v["Q"], v["Z1"], v["Z2"], v["N"], fixed["delta1"],
                            d2, fixed["varsigma1"], spec)
         out["verified"] = ver.passed
         out["min_eigenvalue_of_minus_E"] = ver.checks[0].min_eigenvalue
@@ -312,7 +295,7 @@ def max_delay_bound(K: np.ndarray, alpha: float, xi: float, b: float, *, h_hi: f
     Feasibility is monotone in h for this LMI family (a solution for h serves every smaller
     h' after the free-weighting terms are rescaled), which the bisection assumes.
     """
-    K = np.asarray(K, dtype=float)
+    K = gain_matrix(K, "K")
     built = _build(K, DelaySpec(alpha, xi, 0.01, b), DEFAULT_DELAY_MARGIN, False, h_parameter=True)
 
     def ok(h: float) -> bool:

@@ -57,9 +57,11 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ..checks import finite_number
+from ..control import gain_matrix
 from ..errors import InfeasibleDesign, SolverFailure
 from ..model import A, B
 from ._lmi import DEFAULT_SOLVER, LMIProblem
+from .certificate import Certificate, solved
 from .tracking import DEFAULT_MARGIN, TrackingCertificate, TrackingSpec, verify_tracking
 from .verification import DEFAULT_RTOL, Verification, check_positive_definite
 
@@ -130,7 +132,7 @@ def verify_noise(
 
 
 @dataclass(frozen=True)
-class NoiseCertificate:
+class NoiseCertificate(Certificate):
     """A gain with the matrices that certify its steady-state error bound (2.33).
 
     ``bound`` is ``√((bγ₁/α)(Δ_p/β₁ + Δ_v/β₂))`` on ‖e_p(∞)‖ (‖e_v(∞)‖ for Remark 2.1); it is
@@ -144,12 +146,6 @@ class NoiseCertificate:
     beta1: float
     beta2: float
     gamma1: float
-    solver: str
-    status: str
-    solver_status: str
-    solve_time: float
-    margin: float
-    verification: Verification
     objective: float | None = None
     eps0: float | None = None
     weights: tuple[float, float, float] | None = None
@@ -162,10 +158,6 @@ class NoiseCertificate:
     @property
     def theorem(self) -> str:
         return "2.3"
-
-    @property
-    def certified(self) -> bool:
-        return self.status == "optimal" and self.verification.passed
 
     @property
     def noise_level(self) -> float:
@@ -236,8 +228,7 @@ class NoiseCertificate:
         }
 
     def summary_line(self) -> str:
-        verdict = "CERTIFIED" if self.certified else "NOT CERTIFIED"
-        return (f"Theorem 2.3 [{self.formulation}] b = {self.spec.b:g}: {verdict} — bound {self.bound:.4g}, "
+        return (f"Theorem 2.3 [{self.formulation}] b = {self.spec.b:g}: {self._verdict} — bound {self.bound:.4g}, "
                 f"solver {self.solver} status {self.status}, verification "
                 f"{'passed' if self.verification.passed else 'failed'}")
 
@@ -258,12 +249,7 @@ class NoiseCertificate:
             "eps0_cap_ratio": self.cap_ratio(),
             "bound": self.bound,
             "bound_squared": self.bound_squared,
-            "status": self.status,
-            "solver": self.solver,
-            "solver_status": self.solver_status,
-            "solve_time_s": self.solve_time,
-            "margin": self.margin,
-            "certified": self.certified,
+            **self.solve_dict(),
             "closed_loop_eigenvalues": [[z.real, z.imag] for z in np.linalg.eigvals(A + B @ self.K)],
             "guarantees": self.guarantees(),
             "verification": self.verification.to_dict(),
@@ -327,8 +313,7 @@ def _certificate(spec, formulation, result, margin, rtol, K=None, eps0=None, wei
     ver = verify_noise(K, R, spec, (beta1, beta2), upper, rtol, name)
     return NoiseCertificate(
         spec=spec, formulation=formulation, K=K, R=R, beta1=beta1, beta2=beta2, gamma1=gamma1,
-        solver=result.solver, status=result.status, solver_status=result.solver_status,
-        solve_time=result.solve_time, margin=margin, verification=ver, objective=result.objective,
+        **solved(result), margin=margin, verification=ver, objective=result.objective,
         eps0=eps0 if formulation == "thesis" else None, weights=tuple(weights) if formulation == "thesis" else None,
     )
 
@@ -396,9 +381,7 @@ def certify_noise_gain(
     rtol: float = DEFAULT_RTOL, fallback: bool = True,
 ) -> NoiseCertificate:
     """The smallest bound (2.33) Theorem 2.3 certifies for a given K at this α and b."""
-    K = np.asarray(K, dtype=float)
-    if K.shape != (2, 4) or not np.all(np.isfinite(K)):
-        raise ValueError(f"gain K must be a finite (2, 4) array; got shape {K.shape}.")
+    K = gain_matrix(K, "K")
     return _solve(spec, "given-gain", K=K, solver=solver, margin=margin, rtol=rtol, eps0=None, weights=None,
                   fallback=fallback)
 

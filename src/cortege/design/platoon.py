@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..analysis.comparison import error_from_level, feedback_gain_bound, finite_or_none, lyapunov_comparison, ultimate_level
+from ..checks import finite_number
 from ..model import B
 from .tracking import TrackingCertificate
 
@@ -162,8 +163,8 @@ def design_platoon(
     if (layer is None) == (layer_gain is None):
         raise ValueError("give exactly one of `boundary_layer` and `layer_gain`.")
     for name, value in (("boundary_layer", layer), ("layer_gain", layer_gain)):
-        if value is not None and not (math.isfinite(value) and value > 0):
-            raise ValueError(f"`{name}` must be positive; got {value!r}.")
+        if value is not None:
+            finite_number(value, name)
     n = len(followers) + 1
     e0 = np.asarray(initial_errors, dtype=float)
     if e0.ndim == 2:

@@ -32,22 +32,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..control import gain_matrix
 from ..errors import InfeasibleDesign, SolverFailure
 from ..model import A, B
+from ..checks import finite_number
 from ._lmi import DEFAULT_SOLVER, LMIProblem, SolveResult
+from .certificate import Certificate, solved
 from .verification import DEFAULT_RTOL, Verification, check_positive_definite
 
 DEFAULT_MARGIN = 1e-6
-
-
-def _positive(value, name: str) -> float:
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"`{name}` must be a number; got {value!r}.") from None
-    if not (math.isfinite(x) and x > 0):
-        raise ValueError(f"`{name}` must be positive and finite; got {value!r}.")
-    return x
 
 
 @dataclass(frozen=True)
@@ -66,7 +59,7 @@ class TrackingSpec:
     mu2: float | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "alpha", _positive(self.alpha, "alpha"))
+        object.__setattr__(self, "alpha", finite_number(self.alpha, "alpha"))
         given = [x is not None for x in (self.eta, self.mu1, self.mu2)]
         if any(given) and not all(given):
             raise ValueError(
@@ -74,7 +67,7 @@ class TrackingSpec:
             )
         if all(given):
             for name in ("eta", "mu1", "mu2"):
-                object.__setattr__(self, name, _positive(getattr(self, name), name))
+                object.__setattr__(self, name, finite_number(getattr(self, name), name))
 
     @property
     def theorem(self) -> str:
@@ -92,17 +85,9 @@ class TrackingSpec:
 
 
 def gain_from_pair(k1: float, k2: float) -> np.ndarray:
-    """``K = [k₁ I₂, k₂ I₂]``, the structure of the thesis's gains (2.34)."""
-    return np.hstack((k1 * np.eye(2), k2 * np.eye(2)))
-
-
-def _check_gain(K) -> np.ndarray:
-    K = np.asarray(K, dtype=float)
-    if K.shape != (2, 4):
-        raise ValueError(f"gain K has the wrong shape; expected (2, 4) instead of {K.shape}.")
-    if not np.all(np.isfinite(K)):
-        raise ValueError("gain K must be finite.")
-    return K
+    """``K = [k₁ I₂, k₂ I₂]``, the structure of the thesis's gains (2.34)
+    (:func:`cortege.control.gain_matrix` of ``[k1, k2]``)."""
+    return gain_matrix([k1, k2])
 
 
 def verify_tracking(
@@ -139,7 +124,7 @@ def verify_tracking(
 
 
 @dataclass(frozen=True)
-class TrackingCertificate:
+class TrackingCertificate(Certificate):
     """A tracking gain with the Lyapunov matrix that certifies it.
 
     ``certified`` is True only when the solver reported ``optimal`` and every inequality
@@ -150,17 +135,11 @@ class TrackingCertificate:
     K: np.ndarray
     P: np.ndarray
     origin: str  # "synthesised" or "given"
-    solver: str
-    status: str
-    solver_status: str
-    solve_time: float
-    margin: float
-    verification: Verification
     R: np.ndarray | None = field(default=None, repr=False)
     S: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "K", _check_gain(self.K))
+        object.__setattr__(self, "K", gain_matrix(self.K, "K"))
         P = np.asarray(self.P, dtype=float)
         if P.shape != (4, 4):
             raise ValueError(f"P has the wrong shape; expected (4, 4) instead of {P.shape}.")
@@ -169,10 +148,6 @@ class TrackingCertificate:
     @property
     def theorem(self) -> str:
         return self.spec.theorem
-
-    @property
-    def certified(self) -> bool:
-        return self.status == "optimal" and self.verification.passed
 
     @property
     def closed_loop_eigenvalues(self) -> np.ndarray:
@@ -218,9 +193,8 @@ class TrackingCertificate:
         return g
 
     def summary_line(self) -> str:
-        verdict = "CERTIFIED" if self.certified else "NOT CERTIFIED"
         return (
-            f"Theorem {self.theorem} ({self.origin} K): {verdict} — solver {self.solver} status {self.status}, "
+            f"Theorem {self.theorem} ({self.origin} K): {self._verdict} — solver {self.solver} status {self.status}, "
             f"verification {'passed' if self.verification.passed else 'failed'}"
         )
 
@@ -231,12 +205,7 @@ class TrackingCertificate:
             "origin": self.origin,
             "K": self.K.tolist(),
             "P": self.P.tolist(),
-            "status": self.status,
-            "solver": self.solver,
-            "solver_status": self.solver_status,
-            "solve_time_s": self.solve_time,
-            "margin": self.margin,
-            "certified": self.certified,
+            **self.solve_dict(),
             "closed_loop_eigenvalues": [[z.real, z.imag] for z in self.closed_loop_eigenvalues],
             "condition_number_P": self.condition_number,
             "guarantees": self.guarantees(),
@@ -301,10 +270,7 @@ def design_tracking(
         K=K,
         P=P,
         origin="synthesised",
-        solver=result.solver,
-        status=result.status,
-        solver_status=result.solver_status,
-        solve_time=result.solve_time,
+        **solved(result),
         margin=margin,
         verification=verify_tracking(K, P, spec, rtol),
         R=R,
@@ -386,7 +352,7 @@ def certify_gain(
     Returns a certificate whether or not one exists: ``certified`` says which, and an
     infeasible problem gives ``status = "infeasible"`` with P = 0 (nothing is claimed).
     """
-    K = _check_gain(K)
+    K = gain_matrix(K, "K")
     prob, _ = _certify_problem(K, spec, margin)
     result = prob.solve(solver)
     _raise_for_status(result, f"Theorem {spec.theorem} certification")
@@ -403,10 +369,7 @@ def certify_gain(
         K=K,
         P=P,
         origin="given",
-        solver=result.solver,
-        status=result.status,
-        solver_status=result.solver_status,
-        solve_time=result.solve_time,
+        **solved(result),
         margin=margin,
         verification=verification,
     )
@@ -417,7 +380,7 @@ def spectral_alpha(K) -> float | None:
 
     None when A+BK is not Hurwitz (no α > 0 is certified).
     """
-    K = _check_gain(K)
+    K = gain_matrix(K, "K")
     sup = float(-2.0 * np.max(np.linalg.eigvals(A + B @ K).real))
     return sup if sup > 0 else None
 
@@ -432,7 +395,7 @@ def max_certified_alpha(
     Theorem 2.2 spec its η, μ₁, μ₂ are kept and only α varies.  Returns None when no
     α > 0 is certified.  The parametrised problem is built once.
     """
-    K = _check_gain(K)
+    K = gain_matrix(K, "K")
     sup = spectral_alpha(K)
     if sup is None:
         return None

@@ -10,11 +10,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from ..scenario import Scenario, load_scenario
+from ..scenario import Scenario, load_scenario, shipped_path
 from .chapter2 import example_2_1, example_2_2
 from .chapter3 import example_3_1, example_3_2
 from .chapter4 import example_4_1, example_4_2
-from .report import VERDICTS, Comparison, ExampleReport, scenario_path, write_report
+from .report import VERDICTS, Comparison, ExampleReport, write_report
 
 EXAMPLES: dict[str, tuple[str, Callable[[Path], ExampleReport]]] = {
     "2.1a": ("Example 2.1(a): circle, Theorem 2.2", lambda out: example_2_1("a", out)),
@@ -40,7 +40,7 @@ def reproduce(out: str | Path, only: list[str] | None = None) -> list[ExampleRep
 
 
 def load_example_scenario(example_id: str) -> Scenario:
-    return load_scenario(scenario_path(f"example-{example_id}"))
+    return load_scenario(shipped_path(f"example-{example_id}"))
 
 
 __all__ = ["EXAMPLES", "VERDICTS", "Comparison", "ExampleReport", "load_example_scenario", "reproduce"]

@@ -7,13 +7,14 @@ from pathlib import Path
 import numpy as np
 
 from ..design import design_tracking, max_certified_alpha, spectral_alpha
-from ..runs.tracking import run_scenario, write_figures
-from ..results import write_dataset, write_json
-from .report import Comparison, ExampleReport, fmt, gain_pair_text, load_scenario, scenario_path
+from ..runs.tracking import run_scenario
+from ..io import write_dataset, write_json
+from ..scenario import load_scenario, shipped_path
+from .report import Comparison, ExampleReport, fmt, gain_pair_text
 
 
 def example_2_1(case: str, out: Path) -> ExampleReport:
-    scenario = load_scenario(scenario_path(f"example-2.1{case}"))
+    scenario = load_scenario(shipped_path(f"example-2.1{case}"))
     thesis_run = run_scenario(scenario)  # the thesis's K (2.34), certified against Thm 2.2
     spec = thesis_run.certificate.spec
     own_cert = design_tracking(spec, solver=scenario.design.solver, margin=scenario.design.margin)
@@ -23,8 +24,8 @@ def example_2_1(case: str, out: Path) -> ExampleReport:
     out.mkdir(parents=True, exist_ok=True)
     first = {"a": 3, "b": 8}[case]
     names = ["x_tracking", "y_tracking", "velocity_error", "path", "u_norm"]
-    paths = write_figures(thesis_run, out, label=f"Example 2.1({case}), thesis K")
-    own_paths = write_figures(own_run, out, prefix="cortege_K_", label=f"Example 2.1({case}), cortege K")
+    paths = thesis_run.write_figures(out, label=f"Example 2.1({case}), thesis K")
+    own_paths = own_run.write_figures(out, prefix="cortege_K_", label=f"Example 2.1({case}), cortege K")
     figures = {f"Fig. 2.{first + i} equivalent: {names[i].replace('_', ' ')}": paths[n].name for i, n in enumerate(names)}
     figures["‖e(t)‖ against the certified envelope (thesis K)"] = paths["error_envelope"].name
     figures["‖e(t)‖ against the certified envelope (cortege K)"] = own_paths["error_envelope"].name
@@ -38,7 +39,9 @@ def example_2_1(case: str, out: Path) -> ExampleReport:
     alpha21 = spectral_alpha(K)
     alpha22 = max_certified_alpha(K, spec)
     m, om = thesis_run.metrics, own_run.metrics
-    chk, ochk = thesis_run.bound_check, own_run.bound_check
+    nan = float("nan")
+    chk = thesis_run.checks.robots[0] if thesis_run.checks.robots else None
+    ochk = own_run.checks.robots[0] if own_run.checks.robots else None
     ref_acc = scenario.build_reference().acceleration_bound()
     eta = spec.eta
     x0 = scenario.robots[0]
@@ -118,20 +121,20 @@ def example_2_1(case: str, out: Path) -> ExampleReport:
         Comparison(
             "‖e(t)‖ ≤ √(e₀ᵀPe₀/λ_min P)·e^{−αt/2} (thesis K)",
             "not printed",
-            f"max ratio simulated/bound = {fmt(chk.get('max_error_to_envelope_ratio', float('nan')))}",
+            f"max ratio simulated/bound = {fmt(chk.envelope.comparison.ratio if chk else nan)}",
             "beyond",
             "the envelope Theorem 2.1 implies; ≤ 1 means the simulated error stayed inside it",
         ),
         Comparison(
             "Thm 2.2 hypothesis e₀ᵀPe₀ < 1 (thesis K)",
             "not printed",
-            f"e₀ᵀPe₀ = {fmt(chk.get('initial_lyapunov_level_max', float('nan')))}",
+            f"e₀ᵀPe₀ = {fmt(chk.initial_lyapunov_level_max if chk and chk.initial_lyapunov_level_max is not None else nan)}",
             "beyond",
         ),
         Comparison(
             "cortege K: max ‖Ke‖ and envelope ratio",
             "not printed",
-            f"max ‖Ke‖ = {fmt(om['max_feedback_norm'][0])} < η; ratio {fmt(ochk.get('max_error_to_envelope_ratio', float('nan')))}; "
+            f"max ‖Ke‖ = {fmt(om['max_feedback_norm'][0])} < η; ratio {fmt(ochk.envelope.comparison.ratio if ochk else nan)}; "
             f"‖e_p(T)‖ = {fmt(om['final_position_error'][0])} m",
             "beyond",
         ),
@@ -146,8 +149,8 @@ def example_2_1(case: str, out: Path) -> ExampleReport:
 
 
 
-def _mc_text(mc: dict) -> str:
-    d = mc["steady_state_error"]
+def _mc_text(mc) -> str:
+    d = mc.steady_state_error
     return (f"max {fmt(d['max'])} m over {d['runs']} realisations (median {fmt(d['quantiles']['q50'])}, "
             f"q99 {fmt(d['quantiles']['q99'])})")
 
@@ -163,7 +166,7 @@ def example_2_2(out: Path) -> ExampleReport:
         NoiseSpec, certify_noise_gain, design_noise, min_feasible_b, search_b, steady_offset,
     )
 
-    scenario = load_scenario(scenario_path("example-2.2"))
+    scenario = load_scenario(shipped_path("example-2.2"))
     noise = scenario.noise.build()
     d = scenario.design
     spec = NoiseSpec(d.alpha, d.b, noise.delta_p, noise.delta_v)
@@ -183,8 +186,8 @@ def example_2_2(out: Path) -> ExampleReport:
                                                       "velocity"))
 
     out.mkdir(parents=True, exist_ok=True)
-    paths = write_figures(thesis_run, out, label="Example 2.2, thesis K")
-    own_paths = write_figures(own, out, prefix="cortege_K_", label="Example 2.2, cortege K", only=("noise_monte_carlo",))
+    paths = thesis_run.write_figures(out, label="Example 2.2, thesis K")
+    own_paths = own.write_figures(out, prefix="cortege_K_", label="Example 2.2, cortege K", only=("noise_monte_carlo",))
     write_dataset(out / "run.nc", thesis_run.dataset)
     write_json(out / "summary.json", thesis_run.summary())
     write_json(out / "cortege_K_summary.json", own.summary())
@@ -269,16 +272,16 @@ def example_2_2(out: Path) -> ExampleReport:
         Comparison(
             "bound ≥ simulated error in steady state, all realisations (thesis K)",
             "yes (9.7e-3 > 5e-3)",
-            f"{mc_t['runs_above_bound_in_steady_state']} of {mc_t['steady_state_error']['runs']} runs above; "
-            f"ratio max/bound = {fmt(mc_t['ratio_max_to_bound'])}; {mc_t['samples_above_envelope']} samples above "
+            f"{mc_t.runs_above_bound} of {mc_t.steady_state_error['runs']} runs above; "
+            f"ratio max/bound = {fmt(mc_t.ratio_max_to_bound)}; {mc_t.envelope.comparison.violations} samples above "
             "Lemma 2.1's envelope",
-            "matched" if mc_t["bound_respected"] else "differs",
+            "matched" if mc_t.holds else "differs",
         ),
         Comparison(
             "cortege K: simulated error against its bound",
             "not in the thesis",
-            f"{_mc_text(mc_o)}; ratio max/bound = {fmt(mc_o['ratio_max_to_bound'])}; "
-            f"{mc_o['runs_above_bound_in_steady_state']} runs above",
+            f"{_mc_text(mc_o)}; ratio max/bound = {fmt(mc_o.ratio_max_to_bound)}; "
+            f"{mc_o.runs_above_bound} runs above",
             "beyond",
         ),
         Comparison(
@@ -290,7 +293,7 @@ def example_2_2(out: Path) -> ExampleReport:
         ),
     ]
     notes = (
-        f"Monte Carlo: {mc_t['steady_state_error']['runs']} noise realisations in one batched RK4 run "
+        f"Monte Carlo: {mc_t.steady_state_error['runs']} noise realisations in one batched RK4 run "
         f"(dt = {scenario.simulation.dt:g} s, {thesis_run.trajectory.n_steps} steps): {thesis_run.timings['simulate']:.2f} s.",
         "The noise is sampled once per step and held (a sampled sensor); the bounds use only its support.",
     )

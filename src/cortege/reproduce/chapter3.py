@@ -8,13 +8,14 @@ from pathlib import Path
 import numpy as np
 
 from ..design import design_tracking, spectral_alpha
-from ..runs.platoon import PlatoonRunResult, run_platoon, write_platoon_figures
-from ..results import write_dataset, write_json
-from .report import Comparison, ExampleReport, fmt, gain_pair_text, load_scenario, scenario_path
+from ..runs.platoon import PlatoonRunResult, run_platoon
+from ..io import write_dataset, write_json
+from ..scenario import load_scenario, shipped_path
+from .report import Comparison, ExampleReport, fmt, gain_pair_text
 
 
 def _run(example: str, out: Path) -> PlatoonRunResult:
-    result = run_platoon(load_scenario(scenario_path(f"example-{example}")))
+    result = run_platoon(load_scenario(shipped_path(f"example-{example}")))
     out.mkdir(parents=True, exist_ok=True)
     write_dataset(out / "run.nc", result.dataset)
     write_json(out / "summary.json", result.summary())
@@ -59,9 +60,9 @@ def _stability_rows(r: PlatoonRunResult) -> list[Comparison]:
 def _chatter_row(r: PlatoonRunResult) -> Comparison:
     res = r.summary()["boundary_layer_resolution"]
     parts = [
-        f"robot {row['robot']}: {fmt(row['fraction_of_steps_outside_layer'] or 0)} of steps outside the layer, "
-        f"TV(u)/t = {fmt(row['u_total_variation_per_s'])} m/s³"
-        for row in r.checks["robots"][1:]
+        f"robot {row.robot}: {fmt(row.fraction_outside_layer or 0)} of steps outside the layer, "
+        f"TV(u)/t = {fmt(row.u_total_variation_per_s)} m/s³"
+        for row in r.checks.robots[1:]
     ]
     return Comparison(
         "chattering of the robust law (3.8) at dt = " + f"{r.scenario.simulation.dt:g} s",
@@ -86,7 +87,7 @@ def _rho_row(r: PlatoonRunResult, thesis_rho: str) -> Comparison:
 
 def _input_rows(r: PlatoonRunResult, fig: str) -> list[Comparison]:
     rows = []
-    for row, lk in zip(r.checks["robots"], r.design.links):
+    for row, lk in zip(r.checks.robots, r.design.links):
         who = "leader" if lk.robot == 1 else f"follower {lk.robot}"
         thesis = "holds" if lk.thesis_input_bound is not None else "not stated"
         bound = f"‖u‖ < η + ρ = {fmt(lk.thesis_input_bound)}" if lk.thesis_input_bound is not None else "certified bound"
@@ -94,10 +95,10 @@ def _input_rows(r: PlatoonRunResult, fig: str) -> list[Comparison]:
             Comparison(
                 f"input bound, {who} ({fig})",
                 thesis,
-                f"measured max ‖u‖ = {fmt(row['measured_max_u_norm'])}; guaranteed {fmt(lk.input_bound)} "
+                f"measured max ‖u‖ = {fmt(row.input.comparison.measured_max)}; guaranteed {fmt(lk.input_bound)} "
                 f"({bound}; certified {fmt(lk.certified_input_bound)})",
-                "matched" if row["input_bound_respected"] else "differs",
-                "" if row["input_bound_respected"] else "the simulated input exceeded its guaranteed bound",
+                "matched" if row.input.comparison.holds else "differs",
+                "" if row.input.comparison.holds else "the simulated input exceeded its guaranteed bound",
             )
         )
     return rows
@@ -120,8 +121,8 @@ def _convergence_rows(r: PlatoonRunResult, figs: str) -> list[Comparison]:
                     if r.scenario.noise is not None else "the follower has not settled within the horizon"),
             )
         )
-    env_ok = r.checks["all_envelopes_respected"]
-    ratios = ", ".join(fmt(row["max_position_error_to_envelope_ratio"]) for row in r.checks["robots"])
+    env_ok = r.checks.all_envelopes_respected
+    ratios = ", ".join(fmt(row.position.comparison.ratio) for row in r.checks.robots)
     rows.append(
         Comparison(
             "‖e_p(t)‖ inside the certified bound (every robot)",
@@ -136,7 +137,7 @@ def _convergence_rows(r: PlatoonRunResult, figs: str) -> list[Comparison]:
 
 def example_3_1(out: Path) -> ExampleReport:
     r = _run("3.1", out)
-    figs = write_platoon_figures(r, out, label="Example 3.1")
+    figs = r.write_figures(out, label="Example 3.1")
     spec = r.follower.spec
     own = design_tracking(spec)
     thesis_K = r.follower.K
@@ -186,9 +187,9 @@ def example_3_1(out: Path) -> ExampleReport:
 def _noise_rows(r: PlatoonRunResult) -> list[Comparison]:
     """Remark 3.3 as stated beside cortege's corrected follower bounds and the Monte Carlo."""
     lead, foll = r.noise_certificates
-    mc = r.monte_carlo["robots"]
+    mc = r.monte_carlo.robots
     claimed = foll.bound if foll is not None and foll.certified else None
-    runs = mc[0]["steady_state_error"]["runs"]
+    runs = mc[0].steady_state_error["runs"]
     rows = [
         Comparison(
             "steady-state position bound of the followers (Remark 3.3 as stated: (2.33))",
@@ -202,21 +203,21 @@ def _noise_rows(r: PlatoonRunResult) -> list[Comparison]:
         Comparison(
             "simulated steady-state position error, follower 1 (robot 2)",
             "≈ 3e-03",
-            f"max {fmt(mc[1]['steady_state_error']['max'])} m over {runs} realisations "
-            f"(median {fmt(mc[1]['steady_state_error']['quantiles']['q50'])})",
+            f"max {fmt(mc[1].steady_state_error['max'])} m over {runs} realisations "
+            f"(median {fmt(mc[1].steady_state_error['quantiles']['q50'])})",
             "differs",
             "this noise's mean leaves an offset of a few 1e-4 m per link; 3e-3 m is about ten times more",
         ),
     ]
     for row, lk in zip(mc[1:], r.design.links[1:]):
-        above = row.get("runs_above_thesis_bound", 0)
+        above = row.runs_above_thesis_bound or 0
         rows.append(
             Comparison(
                 f"follower {lk.robot - 1} (robot {lk.robot}): simulated error against the bounds",
                 "below (2.33)",
-                f"max {fmt(row['steady_state_error']['max'])} m; Remark 3.3's bound exceeded in {above} of {runs} runs; "
-                f"cortege's certified bound {fmt(row['certified_bound'])} (ultimate {fmt(row['ultimate_bound'])}) "
-                f"exceeded in {row['runs_above_certified_bound']} runs",
+                f"max {fmt(row.steady_state_error['max'])} m; Remark 3.3's bound exceeded in {above} of {runs} runs; "
+                f"cortege's certified bound {fmt(row.certified_bound)} (ultimate {fmt(row.ultimate_bound)}) "
+                f"exceeded in {row.runs_above_certified_bound} runs",
                 "matched" if above == 0 else "differs",
                 "" if above == 0 else (
                     f"Remark 3.3 omits the robust term acting on the noisy error: with ρ = {fmt(lk.rho)}, "
@@ -228,8 +229,8 @@ def _noise_rows(r: PlatoonRunResult) -> list[Comparison]:
         Comparison(
             "every realisation inside cortege's certified bounds (every robot, every sample)",
             "not printed",
-            f"steady state: {sum(x['runs_above_certified_bound'] for x in mc)} runs above; over time: "
-            f"envelopes respected: {r.checks['all_envelopes_respected']}",
+            f"steady state: {sum(x.runs_above_certified_bound for x in mc)} runs above; over time: "
+            f"envelopes respected: {r.checks.all_envelopes_respected}",
             "beyond",
             "noise-aware comparison bounds (cortege.analysis.comparison): Cauchy–Schwarz, Young and Theorem 2.3 routes",
         )
@@ -239,7 +240,7 @@ def _noise_rows(r: PlatoonRunResult) -> list[Comparison]:
 
 def example_3_2(out: Path) -> ExampleReport:
     r = _run("3.2", out)
-    figs = write_platoon_figures(r, out, label="Example 3.2")
+    figs = r.write_figures(out, label="Example 3.2")
     K = r.follower.K
     lead_n, foll_n = r.noise_certificates
     d_end = r.scenario.build_offsets().final()

@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 
 from ..signals.delay import ConstantDelay, SinusoidalDelay
-from ..runs.delayed import DelayRunResult, run_delayed, simulated_margin, write_delay_figures
+from ..runs.delayed import DelayRunResult, run_delayed, simulated_margin
 from ..design.delay import DelaySpec, check_given, design_delay, radius
 from ..analysis.dwell import constants
-from ..results import write_dataset, write_json
-from .report import Comparison, ExampleReport, fmt, load_scenario, scenario_path
+from ..io import write_dataset, write_json
+from ..scenario import load_scenario, shipped_path
+from .report import Comparison, ExampleReport, fmt
 
 #: The thesis's printed solution of (4.12) for Examples 4.1 and 4.2 (4.40).
 THESIS_P = np.array([[227.3297, 0, 71.2285, 0], [0, 227.3297, 0, 71.2285],
@@ -22,7 +23,7 @@ THESIS_SIGMA, THESIS_VARSIGMA = 0.5789, 3.8730e-4
 
 
 def _run(example: str, out: Path, margins: bool) -> DelayRunResult:
-    r = run_delayed(load_scenario(scenario_path(f"example-{example}")), margins=margins)
+    r = run_delayed(load_scenario(shipped_path(f"example-{example}")), margins=margins)
     out.mkdir(parents=True, exist_ok=True)
     write_dataset(out / "run.nc", r.dataset)
     write_json(out / "summary.json", r.summary())
@@ -55,7 +56,7 @@ def _tuple_rows(r: DelayRunResult) -> list[Comparison]:
 
 def example_4_1(out: Path) -> ExampleReport:
     r = _run("4.1", out, margins=True)
-    figs = write_delay_figures(r, out, label="Example 4.1")
+    figs = r.write_figures(out, label="Example 4.1")
     c = r.certificate
     spec = c.spec
     feas = design_delay(r.follower.K, spec, tightest=False)
@@ -78,10 +79,10 @@ def example_4_1(out: Path) -> ExampleReport:
         Comparison("rate λ̄ = ξ/2", "0.05", fmt(c.rate), "matched"),
         *_tuple_rows(r),
         Comparison("simulated ‖e‖ of the follower in steady state vs the radius", "inside B(0.0286)",
-                   f"{fmt(r.checks['robots'][1]['steady_state_error'])} (radius {fmt(r.radii()[0])}); whole run inside "
-                   f"the certified envelope: {r.checks['all_envelopes_respected']} (max ratio "
-                   f"{fmt(r.checks['robots'][1]['max_error_to_envelope_ratio'])})",
-                   "matched" if r.checks["all_envelopes_respected"] else "differs"),
+                   f"{fmt(r.checks.robots[1].steady_state_error)} (radius {fmt(r.radii()[0])}); whole run inside "
+                   f"the certified envelope: {r.checks.all_envelopes_respected} (max ratio "
+                   f"{fmt(r.checks.robots[1].envelope.comparison.ratio)})",
+                   "matched" if r.checks.all_envelopes_respected else "differs"),
         Comparison("delay margin: LMI (4.12) feasible up to h (b = 0.2)", "not printed", fmt(m["lmi_h_max"]), "beyond"),
         Comparison("delay margin: exact, constant delay", "not printed",
                    f"τ* = {fmt(m['exact_constant_delay'])} s at ω = {fmt(m['crossover_frequency'])} rad/s; simulated: decays at "
@@ -107,7 +108,7 @@ def example_4_1(out: Path) -> ExampleReport:
 
 def example_4_2(out: Path) -> ExampleReport:
     r = _run("4.2", out, margins=False)
-    figs = write_delay_figures(r, out, label="Example 4.2")
+    figs = r.write_figures(out, label="Example 4.2")
     c = r.certificate
     spec = c.spec
     sw = r.switching["followers"][0]
@@ -144,7 +145,7 @@ def example_4_2(out: Path) -> ExampleReport:
         Comparison("simulated ‖e‖ after the first switch", "inside B(0.3951)",
                    f"max {fmt(sw['simulated_max_error_after_first_switch'])} (at the switch instants "
                    f"{fmt(sw['simulated_max_error_at_switch_instants'] or 0)}); schedule-aware certified envelope respected: "
-                   f"{r.checks['all_envelopes_respected']} (max ratio {fmt(r.checks['robots'][1]['max_error_to_envelope_ratio'])})",
+                   f"{r.checks.all_envelopes_respected} (max ratio {fmt(r.checks.robots[1].envelope.comparison.ratio)})",
                    "differs" if sw["simulated_max_error_after_first_switch"] > 0.3951 else "matched",
                    "each switch makes ḋ jump, and the follower's error (3.5) (relative velocity, no −ḋ) jumps with it: "
                    "the printed ball is left at every switch; cortege's bounds hold"),

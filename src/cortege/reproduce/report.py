@@ -15,13 +15,11 @@ code a user runs (:mod:`cortege.runs.tracking`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from ..results import dumps, write_atomic
-from ..scenario import load_scenario  # noqa: F401  (re-exported for the chapter modules)
+from ..io import dumps, write_atomic
 
 VERDICTS = ("matched", "differs", "beyond")
 
@@ -57,11 +55,6 @@ class ExampleReport:
             "figures": self.figures,
             "notes": list(self.notes),
         }
-
-
-def scenario_path(name: str) -> Path:
-    """Path of a scenario shipped with cortege (``scenarios/NAME.toml``)."""
-    return Path(str(resources.files("cortege") / "scenarios" / f"{name}.toml"))
 
 
 def fmt(x: float) -> str:

@@ -12,16 +12,16 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
 from .. import plots
 from ..analysis import verdict as V
+from ..analysis.checks import DelayedChecks, delayed_checks
 from ..analysis.comparison import error_from_level, feedback_gain_bound, lyapunov_comparison, noise_terms
 from ..signals.delay import check_bounds
-from ..errors import InfeasibleDesign
+from ..errors import InfeasibleDesign, SolverFailure
 from ..analysis.delay_margin import exact_constant_delay_margin
 from ..design import TrackingCertificate
 from ..design.delay import DelayCertificate, DelaySpec, design_delay, max_delay_bound
@@ -29,9 +29,13 @@ from ..analysis.dwell import DwellConstants, constants, initial_functional, leve
 from ..signals.formation import ConstantOffsets, TransitionOffsets
 from ..signals.references import Ramp
 from .platoon import member_initial_errors
-from ..results import summary_header, to_dataset, tracking_metrics, write_run_files
+from .protocol import RunKind, RunResult
+from .tracking import certificate_for
+from ..analysis.metrics import tracking_metrics
+from ..io import summary_header, to_dataset
+from ..model import state_from_planar
 from ..scenario import Scenario
-from ..simulate import PlatoonLoop, Trajectory, simulate
+from ..simulator import PlatoonLoop, Trajectory, simulate
 from ..signals.switching import SwitchedOffsets, check_schedule
 
 
@@ -50,7 +54,9 @@ def pieces(offsets, n_followers: int) -> tuple[np.ndarray, np.ndarray, float]:
 
 
 @dataclass(frozen=True)
-class DelayRunResult:
+class DelayRunResult(RunResult):
+    """A delayed platoon run (Chapter 4); see :class:`cortege.runs.protocol.RunResult`."""
+
     scenario: Scenario
     leader: TrackingCertificate
     follower: TrackingCertificate
@@ -61,7 +67,7 @@ class DelayRunResult:
     trajectory: Trajectory = field(repr=False)
     dataset: xr.Dataset = field(repr=False)
     metrics: dict = field(default_factory=dict)
-    checks: dict = field(default_factory=dict)
+    checks: DelayedChecks | None = None
     margins: dict = field(default_factory=dict)
     switching: dict | None = None
     timings: dict = field(default_factory=dict)
@@ -90,13 +96,44 @@ class DelayRunResult:
             "dwell_constants_corrected": [c.to_dict() for c in self.constants],
             "switching": self.switching,
             "margins": self.margins,
-            "bound_check": self.checks,
+            "bound_check": self.checks.to_dict(),
             "measured": self.metrics,
             "simulation": {"dt": s.simulation.dt, "t_final": s.simulation.t_final, "steps": self.trajectory.n_steps,
                            "engine": self.trajectory.engine, "batch": self.trajectory.batch,
                            "robots": self.trajectory.n_robots},
             "timings_s": self.timings,
         }
+
+
+    def figure_makers(self, label: str = "") -> dict:
+        ds = self.dataset
+        tag = f"{label}: " if label else ""
+        radii = np.array([0.0] + self.radii())
+        return {
+            "relative_x": lambda: plots.relative_position(ds, "x", f"{tag}relative position along x"),
+            "relative_y": lambda: plots.relative_position(ds, "y", f"{tag}relative position along y"),
+            "formation": lambda: plots.formation_motion(ds, f"{tag}planar motion"),
+            "error_envelope": lambda: plots.error_against_envelope(
+                ds, self.envelope, radii, f"{tag}‖eⁱ(t)‖ against Theorem 4.1's envelope and radius"),
+        }
+
+    def detail_lines(self) -> list[str]:
+        lines = [self.certificate.summary_line()]
+        for row in self.checks.robots[1:]:
+            radius = row.radius_that_applies()
+            rtxt = "" if radius is None else (f", radius {radius[0]} = {radius[1]:.4g}"
+                                              + (" (vacuous)" if row.radius_vacuous else ""))
+            lines.append(f"  robot {row.robot}: ρ = {row.rho:.4g}{rtxt}, steady-state ‖e‖ = "
+                         f"{row.steady_state_error:.4g}, envelope: {row.envelope.status}")
+        if self.margins:
+            lines.append(f"  delay margins: LMI h_max = {self.margins['lmi_h_max']:.4g} s, exact constant "
+                         f"{self.margins['exact_constant_delay']:.4g} s")
+        return lines
+
+    def scalars(self) -> dict[str, float]:
+        radii = self.radii()
+        bound = radii[0] if radii and self.verdict.certified else math.nan
+        return {"bound": bound, **self._verdict_scalars()}
 
 
 def leader_rho(scenario: Scenario, leader: TrackingCertificate, level: float, noise_input: float = 0.0) -> float:
@@ -158,8 +195,6 @@ def certify_delayed(scenario: Scenario, *, tightest: bool | None = None) -> Dela
     """Leader certificate, Theorem 4.1 for the followers' gain, ρ along the chain and the
     certified envelopes (no simulation).  ``tightest``: minimise the radius (default: the
     scenario's ``delay.tightest``); False solves for a feasible point only."""
-    from .tracking import certificate_for
-
     if scenario.followers.robust_term:
         raise ValueError("Theorem 4.1 is for uⁱ = Kⁱeⁱ(t − τ(t)) without the robust term; "
                          "set followers.robust_term = false")
@@ -245,8 +280,8 @@ def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
     if isinstance(offsets, SwitchedOffsets):
         result_switching = _switching(scenario, offsets, dc.constants, ds)
     reasons = V.run_reasons(traj, sim.v_min, ds["v"].values)
-    checks, rows = _checks(ds, dc, traj, scenario, result_switching, reasons)
-    verdict = V.Verdict.build(dc.checks(), rows, reasons, scenario.advisories())
+    checks = delayed_checks(ds, dc, traj, scenario, result_switching, reasons)
+    verdict = V.Verdict.build(dc.checks(), checks.rows, reasons, scenario.advisories())
     margin = {}
     t3 = time.perf_counter()
     if margins:
@@ -257,67 +292,6 @@ def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
                "margins": t4 - t3}
     return DelayRunResult(scenario, leader, follower, cert, dc.rho, dc.constants, dc.envelope, traj, ds, metrics,
                           checks, margin, result_switching, timings, verdict, dc.noise_input)
-
-
-def radius_that_applies(row: dict) -> tuple[str, float] | None:
-    """(name, value) of the radius a follower's error converges to in this run: (4.29) with a
-    dwell time, (4.34) with an average dwell time (switching), else Theorem 4.1's (4.14)."""
-    for key in ("radius_4_34", "radius_4_29", "radius_4_14"):
-        if row.get(key) is not None:
-            return key.replace("radius_", "(").replace("_", ".") + ")", row[key]
-    return None
-
-
-def _checks(ds, dc: DelayCertification, traj, scenario, switching: dict | None, run: list[str]) -> tuple[dict, list]:
-    """Measured against certified, per robot and batch member (see :func:`cortege.runs.platoon.bound_checks`);
-    ``run``: the run-wide reasons no bound applies (:func:`cortege.analysis.verdict.run_reasons`)."""
-    e = ds["e_norm"].values  # (T, batch, n)
-    u = ds["u_norm"].values
-    t = ds["time"].values
-    window = t >= t[-1] * (1 - scenario.simulation.steady_state_fraction)
-    env = dc.member_envelope[:, dc.member_index]  # (T, batch, n)
-    min_speed = float(np.abs(ds["v"].values).min())
-    scale_lead = V.formation_scale(scenario.build_offsets(), scenario.design.mu1)
-    scale = V.formation_scale(scenario.build_offsets(), scenario.followers.mu1)
-    rows, table = [], []
-    follow = {r["robot"]: r for r in (switching or {}).get("followers", [])}
-    for i in range(e.shape[2]):
-        why = list(run)
-        if i > 0:
-            pred = V.compare(u[..., i - 1], dc.rho[i])
-            if not pred.holds:
-                why.append(f"Assumption 3.2 fails in this run: the predecessor's measured max ‖u‖ = "
-                           f"{pred.measured_max:.4g} exceeds ρ = {dc.rho[i]:.4g}")
-        steady = float(env[window, :, i].max())
-        name = "‖e(t)‖ within Theorem 2.1's envelope" if i == 0 else "‖e(t)‖ within Theorem 4.1's envelope"
-        if i == 0 and scenario.noise is not None:
-            name = "‖e(t)‖ within the noisy comparison envelope"
-        row = V.check(name, i + 1, e[..., i], env[..., i], reasons=why, scale=scale_lead if i == 0 else scale,
-                      shown=steady, unit=" m")
-        rows.append(row)
-        entry = {"robot": i + 1, "max_error_to_envelope_ratio": row.comparison.ratio,
-                 "envelope_respected": row.comparison.holds, "envelope_status": row.status,
-                 "steady_state_envelope": steady, "steady_state_error": float(e[window, :, i].max())}
-        if i > 0:
-            entry["rho"] = float(dc.rho[i])
-            radius = dc.certificate.radius_for(dc.rho[i] + dc.noise_input)
-            if switching is None:
-                entry["radius_4_14"] = radius
-            else:
-                entry["radius_4_14_without_switching"] = radius
-                sw = follow.get(i + 1, {})
-                if sw.get("radius_4_29") is not None:  # (4.29) at the realised schedule's smallest spacing
-                    entry["radius_4_29"] = sw["radius_4_29"]
-                if sw.get("radius_4_34") is not None:  # (4.34) only if the schedule keeps its average dwell
-                    ok = switching["schedule"].get("satisfies_average_dwell_time", False)
-                    entry["radius_4_34"] = sw["radius_4_34"] if ok else None
-            shown = radius_that_applies(entry)
-            if shown is not None:
-                entry["radius_vacuous"] = bool(shown[1] > scale)
-        table.append(entry)
-    return {"robots": table, "all_envelopes_respected": all(r["envelope_respected"] for r in table),
-            "saturation_active": any(int(c.sum()) > 0 for c in traj.counts.values()),
-            "min_speed": min_speed, "per_batch_member": bool(np.unique(dc.member_index).size > 1)}, rows
 
 
 def _switching(scenario, offsets: SwitchedOffsets, consts, ds) -> dict:
@@ -343,25 +317,6 @@ def _switching(scenario, offsets: SwitchedOffsets, consts, ds) -> dict:
     return out
 
 
-def write_delay_figures(result: DelayRunResult, out: Path, label: str = "") -> dict[str, Path]:
-    ds = result.dataset
-    tag = f"{label}: " if label else ""
-    radii = np.array([0.0] + result.radii())
-    figs = {
-        "relative_x": plots.relative_position(ds, "x", f"{tag}relative position along x"),
-        "relative_y": plots.relative_position(ds, "y", f"{tag}relative position along y"),
-        "formation": plots.formation_motion(ds, f"{tag}planar motion"),
-        "error_envelope": plots.error_against_envelope(ds, result.envelope, radii,
-                                                       f"{tag}‖eⁱ(t)‖ against Theorem 4.1's envelope and radius"),
-    }
-    return {name: plots.save_figure(fig, out / f"{name}.png") for name, fig in figs.items()}
-
-
-def write_delay_run(result: DelayRunResult, out: str | Path, figures: bool = True) -> list[Path]:
-    return write_run_files(out, result.dataset, result.summary(),
-                           (lambda d: write_delay_figures(result, d)) if figures else None)
-
-
 def simulated_growth(scenario: Scenario, delays, *, t_final: float | None = None, e0_scale: float = 1e-3) -> np.ndarray:
     """Does the follower's error grow under each delay model?  One batched simulation.
 
@@ -373,16 +328,13 @@ def simulated_growth(scenario: Scenario, delays, *, t_final: float | None = None
     tiny, never ≈ 1 by accident).
     """
     from ..signals.delay import DelayBatch
-    from .tracking import certificate_for
-
     leader = certificate_for(scenario.design)
     K = certificate_for(scenario.followers.as_design()).K
     offsets = ConstantOffsets(scenario.build_offsets().final()[:1])
     batch = DelayBatch(tuple(delays))
     pos0, vel0, _ = scenario.build_reference().evaluate(0.0)
     ref = Ramp(vel0, start=pos0)  # a straight leader: no forced response, so a stable loop decays to 0
-    heading, speed = math.atan2(vel0[1], vel0[0]), float(np.hypot(*vel0))
-    lead = np.array([pos0[0], pos0[1], heading, speed])
+    lead = state_from_planar(pos0, vel0)
     foll = lead.copy()
     foll[:2] += offsets.offsets[0] + e0_scale
     x0 = np.broadcast_to(np.stack((lead, foll)), (len(batch.models), 2, 4)).copy()
@@ -416,3 +368,30 @@ def simulated_margin(scenario: Scenario, family, lo: float, hi: float, *, points
         found = (float(cs[j - 1]), float(cs[j]))
         grid_lo, grid_hi = found
     return {"largest_decaying": found[0], "smallest_growing": found[1], "scans": history}
+
+
+def certify(scenario: Scenario) -> list:
+    """The certificates a delayed run of ``scenario`` relies on, without simulating it (the
+    feasibility solve of Theorem 4.1, not the tightest radius, which costs a bisection)."""
+    return certify_delayed(scenario, tightest=False).checks()
+
+
+def sweep_point(scenario: Scenario, simulate: bool) -> dict:
+    """One sweep point: whether every certificate holds and the radius (4.14) of that feasible
+    point; simulated, the growth of a small initial error over at most 40 s
+    (:func:`simulated_growth`), which maps where the delayed loop is stable."""
+    res = {}
+    try:
+        dc = certify_delayed(scenario, tightest=False)
+        res["certified"] = float(all(c.certified for c in dc.checks()))
+        res["bound"] = dc.radii()[0] if res["certified"] else math.nan
+    except (InfeasibleDesign, SolverFailure):
+        res["certified"] = 0.0
+    if simulate:
+        g = simulated_growth(scenario, [scenario.delay.build()], t_final=min(scenario.simulation.t_final, 40.0))
+        res["simulated_growth"] = float(g[0])
+    return res
+
+
+KIND = RunKind("delayed", run_delayed, certify, sweep_point,
+               "a platoon whose followers measure late, uⁱ = Kⁱeⁱ(t − τ(t)) (Theorems 4.1–4.3)")

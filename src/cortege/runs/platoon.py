@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import xarray as xr
@@ -20,14 +19,18 @@ from ..design import TrackingCertificate
 from ..design.platoon import PlatoonDesign, design_platoon
 from ..errors import SimulationDiverged
 from ..signals.formation import ConstantOffsets, column
-from ..model import A, B, planar_velocity
+from ..model import A, B, state_from_planar
 from ..signals.references import Harmonic, Ramp, Sum
-from ..analysis.comparison import error_from_level, finite_or_none, noise_terms
-from ..results import distribution, summary_header, to_dataset, tracking_metrics, write_run_files
+from ..analysis.checks import PlatoonChecks, PlatoonNoiseCheck, platoon_checks, platoon_noise_check
+from ..analysis.comparison import noise_terms
+from ..analysis.metrics import tracking_metrics
+from ..io import summary_header, to_dataset
 from ..scenario import Scenario
-from ..simulate import PlatoonLoop, Trajectory, simulate
+from ..simulator import PlatoonLoop, Trajectory, simulate
 from ..analysis.string_stability import acceleration_gain, effective_gain, peak_gain
 from ..analysis import verdict as V
+from .protocol import RunKind, RunResult, sweep_point_by_running
+from .tracking import certificates_for
 
 #: RK4's stability interval on the negative real axis: dt·λ must stay below it.
 RK4_REAL_STABILITY = 2.785
@@ -40,10 +43,7 @@ def initial_errors(scenario: Scenario, x0: np.ndarray) -> np.ndarray:
     """
     ref_pos, ref_vel, _ = scenario.build_reference().evaluate(0.0)
     d0 = scenario.build_offsets().evaluate(0.0)[0]
-    vel = planar_velocity(x0)
-    lead = np.concatenate((x0[..., :1, :2] - ref_pos, vel[..., :1, :] - ref_vel), axis=-1)
-    foll = np.concatenate((x0[..., 1:, :2] - x0[..., :-1, :2] - d0, vel[..., 1:, :] - vel[..., :-1, :]), axis=-1)
-    return np.concatenate((lead, foll), axis=-2)
+    return PlatoonLoop.errors(np.asarray(x0, dtype=float), ref_pos, ref_vel, d0)
 
 
 def member_initial_errors(scenario: Scenario, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -107,91 +107,6 @@ def layer_stiffness(design: PlatoonDesign, dt: float) -> np.ndarray:
         K_eff = effective_gain(lk.certificate.K, B.T @ lk.certificate.P, lk.rho, lk.layer if lk.layer > 0 else 1.0)
         out.append(dt * float(np.max(np.abs(np.linalg.eigvals(A + B @ K_eff)))))
     return np.array(out)
-
-
-# --------------------------------------------------------------------------- checks
-def bound_checks(ds: xr.Dataset, design: PlatoonDesign, trajectory: Trajectory, scenario: Scenario,
-                 member_index: np.ndarray | None, noise_terms: list | None, run: list[str]) -> tuple[dict, list]:
-    """Measured against guaranteed, robot by robot and batch member by batch member.
-
-    Returns ``(table, rows)``: ``rows`` are the :class:`cortege.analysis.verdict.BoundCheck` of every
-    robot (‖e‖ and ‖e_p‖ against the certified envelope, ‖u‖ against the guaranteed input
-    bound), with the reasons a bound does not apply in this run; ``table`` is the per-robot
-    summary of the same comparisons (``bound_check`` in summary.json).
-
-    member_index : shape (batch,), which of the design's distinct initial states each member has
-        (see :func:`member_initial_errors`); default: all the first.
-    noise_terms : the per-robot noise terms the design accounted for (None without noise).
-    run : the run-wide reasons no bound applies (:func:`cortege.analysis.verdict.run_reasons`).
-    """
-    batch = ds.sizes["batch"]
-    idx = np.zeros(batch, dtype=int) if member_index is None else np.asarray(member_index)
-    env_e, env_p = design.envelopes(per_member=True)  # (T, m, n)
-    env_e, env_p = env_e[:, idx], env_p[:, idx]  # (T, batch, n)
-    e = ds["e_norm"].values  # (T, batch, n)
-    ep = np.hypot(ds["ex"], ds["ey"]).values
-    u = ds["u_norm"].values
-    t = ds["time"].values
-    window = t >= t[-1] * (1.0 - scenario.simulation.steady_state_fraction)
-    min_speed = float(np.abs(ds["v"].values).min())
-    offsets = scenario.build_offsets()
-    scales = [V.formation_scale(offsets, scenario.design.mu1)] + \
-        [V.formation_scale(offsets, scenario.followers.mu1)] * (design.n_robots - 1)
-    steps = trajectory.n_steps * trajectory.batch
-    outside = trajectory.counts.get("outside_layer")
-    rows, table = [], []
-    upstream_ok, prev_input = True, None
-    for i, lk in enumerate(design.links):
-        cert = lk.certificate
-        why = list(run)
-        if not cert.certified:
-            why.append(f"Theorem {cert.theorem} does not certify this robot's gain")
-        elif not upstream_ok:
-            why.append("its ρ is the input bound of a predecessor whose bound is not certified (see the ρ chain)")
-        if prev_input is not None and not prev_input.holds:
-            why.append(f"Assumption 3.2 fails in this run: the predecessor's measured max ‖u‖ = "
-                       f"{prev_input.measured_max:.4g} exceeds ρ = {lk.rho:.4g}")
-        accounted = noise_terms is not None and noise_terms[i] is not None
-        why.append(V.noise_reason(scenario, accounted))
-        steady = float(env_e[window, :, i].max())
-        env_row = V.check("‖e(t)‖ within the certified envelope", lk.robot, e[..., i], env_e[..., i], reasons=why,
-                          scale=scales[i], shown=steady, unit=" m")
-        steady_p = float(env_p[window, :, i].max())
-        pos_row = V.check("‖e_p(t)‖ within the certified envelope", lk.robot, ep[..., i], env_p[..., i], reasons=why,
-                          scale=scales[i], shown=steady_p, unit=" m")
-        own = [] if lk.valid or not cert.certified else [
-            f"the 'thesis' ρ rule needs sup V < 1 for Theorem 3.2 (ii); its comparison bound gives sup W = "
-            f"{lk.level_sup:.3g}"]
-        input_row = V.check("‖u(t)‖ within the guaranteed input bound", lk.robot, u[..., i], lk.input_bound,
-                            reasons=why + own, unit=" m/s²")
-        rows += [env_row, pos_row, input_row]
-        prev_input = input_row.comparison
-        upstream_ok = upstream_ok and lk.valid
-        table.append({
-            "robot": lk.robot,
-            "rho": finite_or_none(lk.rho),
-            "guaranteed_max_u_norm": finite_or_none(lk.input_bound),
-            "thesis_bound_eta_plus_rho": lk.thesis_input_bound,
-            "measured_max_u_norm": input_row.comparison.measured_max,
-            "input_bound_respected": input_row.comparison.holds,
-            "input_bound_status": input_row.status,
-            "max_error_to_envelope_ratio": env_row.comparison.ratio,
-            "max_position_error_to_envelope_ratio": pos_row.comparison.ratio,
-            "envelope_respected": env_row.comparison.holds and pos_row.comparison.holds,
-            "envelope_status": env_row.status,
-            "steady_state_envelope": finite_or_none(steady),
-            "fraction_of_steps_outside_layer": None if i == 0 or outside is None else float(outside[:, i].sum() / steps),
-            "u_total_variation_per_s": float(trajectory.variation["u"][:, i].max() / (trajectory.n_steps * trajectory.dt)),
-        })
-    summary = {
-        "robots": table,
-        "all_input_bounds_respected": all(r["input_bound_respected"] for r in table),
-        "all_envelopes_respected": all(r["envelope_respected"] for r in table),
-        "min_speed": min_speed,
-        "saturation_active": any(int(c.sum()) > 0 for k, c in trajectory.counts.items() if k != "outside_layer"),
-        "per_batch_member": bool(member_index is not None and np.unique(idx).size > 1),
-    }
-    return summary, rows
 
 
 # --------------------------------------------------------------------------- string stability
@@ -265,8 +180,8 @@ def _amplification_chain(scenario: Scenario, leader: TrackingCertificate, follow
     :class:`SimulationDiverged`."""
     spec = scenario.string_stability
     _, v0, _ = scenario.build_reference().evaluate(0.0)
-    speed = float(np.hypot(*v0)) or 0.5
-    heading = math.atan2(v0[1], v0[0]) if np.hypot(*v0) > 0 else 0.0
+    _, _, heading, speed = state_from_planar(np.zeros(2), v0).tolist()
+    speed = speed or 0.5
     direction = np.array([math.cos(heading), math.sin(heading)])
     wobble = Harmonic(spec.amplitude * direction, (omega, omega), phase=(-math.pi / 2, -math.pi / 2))  # A sin ωt
     reference = Sum((Ramp(speed * direction), wobble))
@@ -415,40 +330,11 @@ def simulated_amplification(scenario: Scenario, leader: TrackingCertificate, fol
     return out
 
 
-# --------------------------------------------------------------------------- noise
-def platoon_noise_metrics(ds: xr.Dataset, design: PlatoonDesign, steady_state_fraction: float,
-                          claimed: float | None) -> dict:
-    """Per robot: the steady-state ‖e_p‖ of every noise realisation against the certified bounds.
-
-    ``certified_bound`` is the largest ‖e_p‖ bound of the design's envelope over the
-    steady-state window (rigorous at every sample), ``ultimate_bound`` its limit for
-    t → ∞; ``claimed`` is the bound the thesis's Remark 3.3 states for every follower
-    ((2.33) of the follower's certificate), which omits the robust term's noise terms.
-    """
-    t = ds["time"].values
-    window = t >= t[-1] * (1.0 - steady_state_fraction)
-    _, env_p = design.envelopes()
-    ep = np.hypot(ds["ex"].values, ds["ey"].values)  # (T, batch, n)
-    steady = ep[window].max(axis=0)  # (batch, n)
-    robots = []
-    for i, lk in enumerate(design.links):
-        bound = float(env_p[window, i].max())
-        _, ult = error_from_level(np.array(lk.ultimate_level), lk.certificate.P)
-        dist = distribution(steady[:, i])
-        row = {"robot": lk.robot, "steady_state_error": dist, "certified_bound": bound, "ultimate_bound": float(ult),
-               "runs_above_certified_bound": int(np.sum(steady[:, i] > bound)),
-               "ratio_max_to_certified_bound": dist["max"] / bound if bound > 0 else None}
-        if i > 0 and claimed is not None:
-            row["thesis_remark_3_3_bound"] = claimed
-            row["runs_above_thesis_bound"] = int(np.sum(steady[:, i] > claimed))
-        robots.append(row)
-    return {"steady_state_window_s": [float(t[window][0]), float(t[-1])], "robots": robots,
-            "all_bounds_respected": all(r["runs_above_certified_bound"] == 0 for r in robots)}
-
-
 # --------------------------------------------------------------------------- the run
 @dataclass(frozen=True)
-class PlatoonRunResult:
+class PlatoonRunResult(RunResult):
+    """A platoon run (Chapter 3); see :class:`cortege.runs.protocol.RunResult`."""
+
     scenario: Scenario
     leader: TrackingCertificate
     follower: TrackingCertificate
@@ -456,12 +342,12 @@ class PlatoonRunResult:
     trajectory: Trajectory = field(repr=False)
     dataset: xr.Dataset = field(repr=False)
     metrics: dict
-    checks: dict
+    checks: PlatoonChecks
     stability: dict
     timings: dict
     noise_certificates: tuple | None = None  # (leader, follower) NoiseCertificate or None each
     noise_terms: tuple | None = None  # per robot NoiseTerms
-    monte_carlo: dict | None = None
+    monte_carlo: PlatoonNoiseCheck | None = None
     verdict: V.Verdict | None = None
 
     @property
@@ -480,7 +366,7 @@ class PlatoonRunResult:
             "leader_certificate": self.leader.to_dict(),
             "follower_certificate": self.follower.to_dict(),
             "platoon": d,
-            "bound_check": self.checks,
+            "bound_check": self.checks.to_dict(),
             "measured": self.metrics,
             "string_stability": self.stability,
             "boundary_layer_resolution": {
@@ -509,8 +395,64 @@ class PlatoonRunResult:
             "leader_certificate": None if lead is None else lead.to_dict(),
             "follower_certificate": None if foll is None else foll.to_dict(),
             "noise_terms": [t.to_dict() for t in self.noise_terms] if self.noise_terms else None,
-            "monte_carlo": self.monte_carlo,
+            "monte_carlo": None if self.monte_carlo is None else self.monte_carlo.to_dict(),
         }
+
+
+    def figure_makers(self, label: str = "") -> dict:
+        ds = self.dataset
+        tag = f"{label}: " if label else ""
+        env_e, env_p = self.design.envelopes()
+        bounds = np.array([lk.input_bound for lk in self.design.links])
+        makers = {
+            "relative_x": lambda: plots.relative_position(ds, "x", f"{tag}relative position along x"),
+            "relative_y": lambda: plots.relative_position(ds, "y", f"{tag}relative position along y"),
+            "velocity_error": lambda: plots.follower_velocity_error(ds, f"{tag}follower velocity error"),
+            "formation": lambda: plots.formation_motion(ds, f"{tag}planar motion of the formation"),
+            "u_norms": lambda: plots.input_norms(ds, bounds, f"{tag}‖u‖ of leader and followers against their bounds"),
+            "error_bounds": lambda: plots.follower_errors(ds, env_p,
+                                                          f"{tag}‖e_p‖ per robot against the certified bound"),
+        }
+        if self.monte_carlo is not None:
+            foll = self.noise_certificates[1]
+            claimed = foll.bound if foll is not None and foll.certified else None
+            makers["noise_monte_carlo"] = lambda: plots.platoon_noise(
+                ds, env_p, claimed, f"{tag}‖e_p(t)‖ under noise against the bounds")
+        sim = self.stability.get("simulation")
+        if sim and not sim.get("diverged") and "per_robot_amplitude" in sim:
+            reached = sim.get("reached_until_robot") or len(sim["per_robot_amplitude"])  # beyond it: not yet reached
+            makers["amplification"] = lambda: plots.amplification(
+                np.array(sim["per_robot_amplitude"][:reached]), self.stability["analysis"]["peak_gain"],
+                f"{tag}disturbance amplitude along the chain")
+        return makers
+
+    def detail_lines(self) -> list[str]:
+        fthm = self.follower.summary_line().replace("Theorem 2.", "Theorem 3.")
+        lines = ["leader: " + self.leader.summary_line(), "followers: " + fthm]
+        rows = self.checks.robots
+        n = len(rows)
+        show = rows if n <= 8 else rows[:4] + rows[-2:]
+        lines.append(f"ρ rule: {self.design.rule}; robot  ρ  guaranteed‖u‖  measured‖u‖  input bound")
+        for r in show:
+            rho = "—" if not math.isfinite(r.rho) else f"{r.rho:.4g}"
+            bound = "—" if not math.isfinite(r.input_bound) else f"{r.input_bound:.4g}"
+            lines.append(f"  {r.robot:>4}  {rho}  {bound}  {r.input.comparison.measured_max:.4g}  {r.input.status}")
+        if n > len(show):
+            lines.append(f"  … {n - len(show)} more in summary.json")
+        st = self.stability
+        lines.append(f"string stability: {st['verdict']} (peak {st['analysis']['peak_gain']:.4g} at "
+                     f"{st['analysis']['peak_frequency_rad_s']:.4g} rad/s; {st['analysis']['model']})")
+        for row in st.get("simulation", {}).get("amplification", []):
+            if row.get("reached", True) and row.get("simulated_amplification") is not None:
+                lines.append(f"  simulated amplification follower 2 → {row['n']}: {row['simulated_amplification']:.4g} "
+                             f"(linear prediction {row['linear_prediction']:.4g})")
+            else:
+                lines.append(f"  follower 2 → {row['n']}: {row.get('reason') or 'not reached within the horizon'} "
+                             f"(linear prediction {row['linear_prediction']:.4g})")
+        return lines
+
+    def scalars(self) -> dict[str, float]:
+        return {"bound": math.nan, **self._verdict_scalars()}
 
 
 @dataclass(frozen=True)
@@ -549,8 +491,6 @@ def certify_platoon(scenario: Scenario) -> PlatoonCertification:
     """Design the leader, the followers and the ρ chain (no simulation): ρ from the worst of the
     batch's distinct initial states, a level bound for each of them."""
     noise = scenario.noise.build() if scenario.noise is not None else None
-    from .tracking import certificates_for
-
     leader, n_lead, _ = certificates_for(scenario.design, noise)
     follower, n_foll, _ = certificates_for(scenario.followers.as_design(), noise)
     terms = None
@@ -585,8 +525,8 @@ def run_platoon(scenario: Scenario) -> PlatoonRunResult:
         ds[f"d{axis}"] = (("time", "robot"), d[..., k], {"long_name": f"desired offset d_{axis} to the predecessor", "units": "m"})
     metrics = tracking_metrics(ds, sim.steady_state_fraction)
     reasons = V.run_reasons(traj, sim.v_min, ds["v"].values)
-    checks, rows = bound_checks(ds, design, traj, scenario, pc.member_index, pc.noise_terms, reasons)
-    verdict = V.Verdict.build(pc.checks(), rows, reasons, scenario.advisories())
+    checks = platoon_checks(ds, design, traj, scenario, pc.member_index, pc.noise_terms, reasons)
+    verdict = V.Verdict.build(pc.checks(), checks.rows, reasons, scenario.advisories())
     t3 = time.perf_counter()
     stability = string_stability(scenario, leader, follower, design)
     t4 = time.perf_counter()
@@ -594,40 +534,18 @@ def run_platoon(scenario: Scenario) -> PlatoonRunResult:
     if pc.noise_certificates is not None:
         n_foll = pc.noise_certificates[1]
         claimed = n_foll.bound if n_foll is not None and n_foll.certified else None
-        mc = platoon_noise_metrics(ds, design, sim.steady_state_fraction, claimed)
+        mc = platoon_noise_check(ds, design, sim.steady_state_fraction, claimed)
     timings = {"design": t1 - t0, "lmi_solve": leader.solve_time + follower.solve_time, "simulate": t2 - t1,
                "analyse": t3 - t2, "string_stability": t4 - t3}
     return PlatoonRunResult(scenario, leader, follower, design, traj, ds, metrics, checks, stability, timings,
                             pc.noise_certificates, pc.noise_terms, mc, verdict)
 
 
-def write_platoon_figures(result: PlatoonRunResult, out: Path, label: str = "") -> dict[str, Path]:
-    ds = result.dataset
-    tag = f"{label}: " if label else ""
-    env_e, env_p = result.design.envelopes()
-    bounds = np.array([lk.input_bound for lk in result.design.links])
-    figs = {
-        "relative_x": plots.relative_position(ds, "x", f"{tag}relative position along x"),
-        "relative_y": plots.relative_position(ds, "y", f"{tag}relative position along y"),
-        "velocity_error": plots.follower_velocity_error(ds, f"{tag}follower velocity error"),
-        "formation": plots.formation_motion(ds, f"{tag}planar motion of the formation"),
-        "u_norms": plots.input_norms(ds, bounds, f"{tag}‖u‖ of leader and followers against their bounds"),
-        "error_bounds": plots.follower_errors(ds, env_p, f"{tag}‖e_p‖ per robot against the certified bound"),
-    }
-    if result.monte_carlo is not None:
-        foll = result.noise_certificates[1]
-        claimed = foll.bound if foll is not None and foll.certified else None
-        figs["noise_monte_carlo"] = plots.platoon_noise(
-            ds, env_p, claimed, f"{tag}‖e_p(t)‖ under noise against the bounds")
-    sim = result.stability.get("simulation")
-    if sim and not sim.get("diverged") and "per_robot_amplitude" in sim:
-        reached = sim.get("reached_until_robot") or len(sim["per_robot_amplitude"])  # beyond it: not yet reached
-        figs["amplification"] = plots.amplification(np.array(sim["per_robot_amplitude"][:reached]),
-                                                    result.stability["analysis"]["peak_gain"],
-                                                    f"{tag}disturbance amplitude along the chain")
-    return {name: plots.save_figure(fig, out / f"{name}.png") for name, fig in figs.items()}
+def certify(scenario: Scenario) -> list:
+    """The certificates a platoon run of ``scenario`` relies on, without simulating it."""
+    return certify_platoon(scenario).checks()
 
 
-def write_platoon_run(result: PlatoonRunResult, out: str | Path, figures: bool = True) -> list[Path]:
-    return write_run_files(out, result.dataset, result.summary(),
-                           (lambda d: write_platoon_figures(result, d)) if figures else None)
+KIND = RunKind("platoon", run_platoon, certify, sweep_point_by_running(certify, run_platoon),
+               "a leader tracking a reference and followers keeping offsets to their predecessors "
+               "(Theorems 3.1–3.2, Remark 3.3)")

@@ -98,7 +98,7 @@ class SawtoothDelay:
         _num(self.period, "period", strict=True)
         if hi < lo:
             raise ValueError(f"delay high {hi:g} is below low {lo:g}.")
-        if not 0.0 < self.rise < 1.0:
+        if not _num(self.rise, "rise", strict=True) < 1.0:
             raise ValueError(f"delay `rise` must be in (0, 1) (a drop in zero time has unbounded τ̇); got {self.rise!r}.")
 
     def evaluate(self, t):

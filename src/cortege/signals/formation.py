@@ -20,14 +20,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
+from ..checks import finite_array, finite_number
+
 
 def _offset_array(d, name: str) -> np.ndarray:
     d = np.asarray(d, dtype=float)
     if d.ndim != 2 or d.shape[1] != 2 or d.shape[0] < 1:
         raise ValueError(f"`{name}` must have shape (followers, 2); got {d.shape}.")
-    if not np.all(np.isfinite(d)):
-        raise ValueError(f"`{name}` must be finite.")
-    return d
+    return finite_array(d, name, None)
 
 
 @dataclass(frozen=True)
@@ -71,8 +71,7 @@ class TransitionOffsets:
         object.__setattr__(self, "end", _offset_array(self.end, "end"))
         if self.start.shape != self.end.shape:
             raise ValueError(f"formation `start` {self.start.shape} and `end` {self.end.shape} differ in shape.")
-        if not (math.isfinite(self.rate) and self.rate > 0):
-            raise ValueError(f"transition `rate` λ must be positive; got {self.rate!r}.")
+        finite_number(self.rate, "rate", prefix="transition ")  # λ
 
     @property
     def n_followers(self) -> int:

@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
+from ..checks import finite_array, finite_number
+
 
 def _vec4(x, name: str) -> np.ndarray:
     a = np.asarray(x, dtype=float)
@@ -110,9 +112,8 @@ class TruncatedGaussianNoise(_Box):
     kind = "gaussian"
 
     def __post_init__(self) -> None:
-        m, s = _vec4(self.mean, "mean"), _vec4(self.std, "std")
-        if np.any(s < 0):
-            raise ValueError(f"noise `std` must be ≥ 0; got {s.tolist()}.")
+        m = _vec4(self.mean, "mean")
+        s = finite_array(_vec4(self.std, "std"), "std", strict=False, prefix="noise ")
         if not (math.isfinite(self.clip) and 0 < self.clip <= 10):
             raise ValueError(f"noise `clip` must be in (0, 10] standard deviations; got {self.clip!r}.")
         object.__setattr__(self, "mean", m)
@@ -147,9 +148,7 @@ class DiscNoise:
 
     def __post_init__(self) -> None:
         for name in ("position_radius", "velocity_radius"):
-            r = getattr(self, name)
-            if not (math.isfinite(r) and r >= 0):
-                raise ValueError(f"noise `{name}` must be ≥ 0 and finite; got {r!r}.")
+            finite_number(getattr(self, name), name, strict=False, prefix="noise ")
         object.__setattr__(self, "mean", _vec4(self.mean, "mean"))
 
     @property

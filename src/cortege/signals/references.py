@@ -23,6 +23,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from ..checks import finite_number
+
 
 @runtime_checkable
 class Reference(Protocol):
@@ -89,8 +91,7 @@ class Harmonic:
 
 def circle(radius: float = 2.0, angular_rate: float = 0.025, center=(0.0, 0.0), phase: float = 0.0) -> Harmonic:
     """``x_r = c_x + r cos(Ωt + φ), y_r = c_y + r sin(Ωt + φ)`` (Example 2.1(a): r = 2, Ω = 0.025)."""
-    if not radius > 0 or not np.isfinite(radius):
-        raise ValueError(f"circle `radius` must be positive and finite; got {radius!r}.")
+    finite_number(radius, "radius", prefix="circle ")
     return Harmonic(
         amplitude=(radius, radius),
         frequency=(angular_rate, angular_rate),

@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..checks import finite_number
+
 
 @dataclass(frozen=True)
 class SwitchedOffsets:
@@ -55,8 +57,7 @@ class SwitchedOffsets:
             raise ValueError(f"give one target index per piece: {times.size + 1} for {times.size} switches; got {len(order)}.")
         if any(i < 0 or i >= targets.shape[0] for i in order):
             raise ValueError(f"target indices must be in 0..{targets.shape[0] - 1}.")
-        if not (math.isfinite(self.rate) and self.rate > 0):
-            raise ValueError(f"switching rate λ must be positive; got {self.rate!r}.")
+        finite_number(self.rate, "rate", prefix="switching ")  # λ
         knots = [start]
         t_prev = 0.0
         for k, t in enumerate(times):
@@ -101,8 +102,8 @@ class SwitchedOffsets:
 # --------------------------------------------------------------------------- schedules
 def dwell_schedule(t_end: float, dwell: float, n_targets: int, *, start_target: int = 0) -> tuple[np.ndarray, tuple]:
     """Switch every ``dwell`` seconds, cycling through the targets: (times, order)."""
-    if not (dwell > 0 and t_end > 0):
-        raise ValueError("dwell time and horizon must be positive.")
+    finite_number(dwell, "dwell")
+    finite_number(t_end, "t_end")
     if n_targets < 2:
         raise ValueError("switching needs at least two targets.")
     times = np.arange(dwell, t_end, dwell)
@@ -116,8 +117,8 @@ def average_dwell_schedule(t_end: float, average_dwell: float, chatter: int, n_t
     """Random switching times satisfying ``N(t, T) ≤ N₀ + (T − t)/T_a``: candidates from a
     Poisson process ``intensity`` times faster than 1/T_a, kept only when the condition still
     holds; targets drawn at random (never repeating the current one)."""
-    if not (average_dwell > 0 and t_end > 0):
-        raise ValueError("average dwell time and horizon must be positive.")
+    finite_number(average_dwell, "average_dwell")
+    finite_number(t_end, "t_end")
     if chatter < 1:
         raise ValueError(f"the chatter bound N₀ must be at least 1; got {chatter}.")
     rng = np.random.default_rng(seed)

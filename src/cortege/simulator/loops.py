@@ -23,34 +23,33 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..checks import finite_array, finite_number
 from ..control import Saturation, feedback, robust_term, saturate_abs, saturate_norm
-from ..model import DEFAULT_V_MIN, effective_speed, planar_velocity
+from ..model import DEFAULT_V_MIN, inputs_from_u, planar_velocity, tracking_error, u_from_inputs, unicycle_rhs
 from ..signals.references import Reference
 
 #: Names of the outputs a tracking loop records, each with its trailing size.
 TRACKING_OUTPUTS = {"e": 4, "u": 2, "u_fb": 2, "inputs": 2}
 
 
-def realise(X: np.ndarray, vel: np.ndarray, u: np.ndarray, v_min: float, saturation: Saturation):
+def realise(X: np.ndarray, u: np.ndarray, v_min: float, saturation: Saturation):
     """Turn demanded planar accelerations u into the state derivative of (2.1).
 
-    Applies ‖u‖ ≤ u_max, the inverse of (2.5) (finite at v = 0 through ``v_min``), then
-    |a| ≤ a_max and |ω| ≤ ω_max.  Returns ``(dX, u_applied, inputs, counts)``; ``u_applied``
-    is the planar acceleration the robot really gets (equal to u without saturation).
+    Applies ‖u‖ ≤ u_max, the inverse of (2.5) (:func:`~cortege.model.inputs_from_u`, finite
+    at v = 0 through ``v_min``), then |a| ≤ a_max and |ω| ≤ ω_max, and (2.1)
+    (:func:`~cortege.model.unicycle_rhs`).  Returns ``(dX, u_applied, inputs, counts)``;
+    ``u_applied`` is the planar acceleration the robot really gets (2.5) (equal to u without
+    saturation).
     """
-    c = np.cos(X[..., 2])
-    s = np.sin(X[..., 2])
-    v = X[..., 3]
     u, clip_u = saturate_norm(u, saturation.u_max)
-    a = c * u[..., 0] + s * u[..., 1]
-    w = (c * u[..., 1] - s * u[..., 0]) / effective_speed(v, v_min)
-    a, clip_a = saturate_abs(a, saturation.a_max)
-    w, clip_w = saturate_abs(w, saturation.omega_max)
-    dX = np.concatenate((vel, w[..., None], a[..., None]), axis=-1)
+    inputs = inputs_from_u(X, u, v_min)
+    a, clip_a = saturate_abs(inputs[..., 0], saturation.a_max)
+    w, clip_w = saturate_abs(inputs[..., 1], saturation.omega_max)
     if saturation.active:
-        u = np.stack((c * a - v * s * w, s * a + v * c * w), axis=-1)
+        inputs = np.stack((a, w), axis=-1)
+        u = u_from_inputs(X, inputs)
     counts = {"u_max": clip_u, "a_max": clip_a, "omega_max": clip_w}
-    return dX, u, np.stack((a, w), axis=-1), counts
+    return unicycle_rhs(X, inputs), u, inputs, counts
 
 
 @dataclass(frozen=True)
@@ -73,10 +72,8 @@ class TrackingLoop:
         K = np.asarray(self.K, dtype=float)
         if K.shape[-2:] != (2, 4) or K.ndim not in (2, 3):
             raise ValueError(f"gain K must have shape (2, 4) or (robot, 2, 4); got {K.shape}.")
-        if not np.all(np.isfinite(K)):
-            raise ValueError("gain K must be finite.")
-        if not (np.isfinite(self.v_min) and self.v_min > 0):
-            raise ValueError(f"`v_min` must be positive; got {self.v_min!r}.")
+        finite_array(K, "K", None, prefix="gain ")
+        finite_number(self.v_min, "v_min")
         object.__setattr__(self, "K", K)
 
     output_sizes = TRACKING_OUTPUTS
@@ -89,18 +86,17 @@ class TrackingLoop:
     def error(self, X: np.ndarray, exo: tuple[np.ndarray, ...]) -> np.ndarray:
         """The tracking error (2.2) of every robot, shape (batch, robot, 4)."""
         ref_pos, ref_vel, _ = exo
-        return np.concatenate((X[..., :2] - ref_pos, planar_velocity(X) - ref_vel), axis=-1)
+        return tracking_error(X, ref_pos, ref_vel)
 
     def rhs(self, X: np.ndarray, exo: tuple[np.ndarray, ...], noise=None, delayed=None):
         ref_pos, ref_vel, ref_acc = exo
-        vel = planar_velocity(X)
-        e = np.concatenate((X[..., :2] - ref_pos, vel - ref_vel), axis=-1)
+        e = tracking_error(X, ref_pos, ref_vel)
         if delayed is not None:
             measured = delayed  # (4.10): the law sees e(t − τ(t)) (+ the noise held then)
         else:
             measured = e if noise is None else e + noise  # (2.20): u = K(e + δ) + a_r
         u_fb = feedback(self.K, measured)
-        dX, u, inputs, counts = realise(X, vel, u_fb + ref_acc, self.v_min, self.saturation)
+        dX, u, inputs, counts = realise(X, u_fb + ref_acc, self.v_min, self.saturation)
         return dX, {"e": e, "u": u, "u_fb": u_fb, "inputs": inputs, "counts": counts}
 
 
@@ -117,12 +113,9 @@ class OpenLoop:
         return (np.zeros(np.shape(times)),)
 
     def rhs(self, X: np.ndarray, exo, noise=None, delayed=None):
-        v = X[..., 3]
-        th = X[..., 2]
-        one = np.ones_like(v)
-        dX = np.stack((v * np.cos(th), v * np.sin(th), self.omega * one, self.a * one), axis=-1)
+        one = np.ones_like(X[..., 3])
         inputs = np.stack((self.a * one, self.omega * one), axis=-1)
-        return dX, {"inputs": inputs, "counts": {}}
+        return unicycle_rhs(X, inputs), {"inputs": inputs, "counts": {}}
 
 
 @dataclass(frozen=True)
@@ -160,18 +153,12 @@ class PlatoonLoop:
         n = K.shape[0]
         if K.shape != (n, 2, 4) or n < 2:
             raise ValueError(f"platoon gains K must have shape (robots ≥ 2, 2, 4); got {K.shape}.")
-        BtP = np.asarray(self.BtP, dtype=float)
-        if BtP.shape != (n, 2, 4):
-            raise ValueError(f"BᵀP must have shape ({n}, 2, 4); got {BtP.shape}.")
-        rho = np.asarray(self.rho, dtype=float)
-        layer = np.asarray(self.layer, dtype=float)
-        if rho.shape != (n,) or layer.shape != (n,) or np.any(rho < 0) or np.any(layer <= 0):
-            raise ValueError("rho must be ≥ 0 and layer > 0, one value per robot.")
+        finite_array(K, "K", None, prefix="platoon ")
+        BtP = finite_array(self.BtP, "BtP", None, shape=(n, 2, 4), prefix="platoon ")  # BᵀPⁱ
+        rho = finite_array(self.rho, "rho", strict=False, shape=(n,), prefix="platoon ")  # one per robot
+        layer = finite_array(self.layer, "layer", shape=(n,), prefix="platoon ")
         if self.offsets.n_followers != n - 1:
             raise ValueError(f"the formation has {self.offsets.n_followers} offsets for {n - 1} followers.")
-        for name, arr in (("K", K), ("BtP", BtP), ("rho", rho), ("layer", layer)):
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(f"platoon `{name}` must be finite.")
         mask = np.arange(n) > 0 if self.delay_mask is None else np.asarray(self.delay_mask, dtype=bool)
         if mask.shape != (n,):
             raise ValueError(f"delay_mask must have one entry per robot ({n}); got shape {mask.shape}.")
@@ -186,21 +173,21 @@ class PlatoonLoop:
         d, dd = self.offsets.evaluate(times)
         return pos, vel, acc, d
 
-    def errors(self, X: np.ndarray, vel: np.ndarray, ref_pos, ref_vel, d) -> np.ndarray:
+    @staticmethod
+    def errors(X: np.ndarray, ref_pos, ref_vel, d) -> np.ndarray:
         """Stacked errors of the leader (2.2) and the followers (3.4)–(3.5), shape (batch, n, 4)."""
-        p = X[..., :2]
-        lead = np.concatenate((p[..., :1, :] - ref_pos, vel[..., :1, :] - ref_vel), axis=-1)
+        lead = tracking_error(X[..., :1, :], ref_pos, ref_vel)
+        p, vel = X[..., :2], planar_velocity(X)
         foll = np.concatenate((p[..., 1:, :] - p[..., :-1, :] - d, vel[..., 1:, :] - vel[..., :-1, :]), axis=-1)
         return np.concatenate((lead, foll), axis=-2)
 
     def error(self, X: np.ndarray, exo: tuple[np.ndarray, ...]) -> np.ndarray:
         ref_pos, ref_vel, _, d = exo
-        return self.errors(X, planar_velocity(X), ref_pos, ref_vel, d)
+        return self.errors(X, ref_pos, ref_vel, d)
 
     def rhs(self, X: np.ndarray, exo: tuple[np.ndarray, ...], noise=None, delayed=None):
         ref_pos, ref_vel, ref_acc, d = exo
-        vel = planar_velocity(X)
-        e = self.errors(X, vel, ref_pos, ref_vel, d)
+        e = self.errors(X, ref_pos, ref_vel, d)
         measured = e if noise is None else e + noise  # (3.17): the law sees ẽ = e + δ
         if delayed is not None:  # (4.10): the delayed robots see ẽ(t − τ(t))
             measured = np.where(self.delay_mask[:, None], delayed, measured)
@@ -208,6 +195,6 @@ class PlatoonLoop:
         u_rob, outside = robust_term(feedback(self.BtP, measured), self.rho, self.layer)
         u = u_fb + u_rob
         u[..., 0, :] += ref_acc
-        dX, u, inputs, counts = realise(X, vel, u, self.v_min, self.saturation)
+        dX, u, inputs, counts = realise(X, u, self.v_min, self.saturation)
         counts["outside_layer"] = outside
         return dX, {"e": e, "u": u, "u_fb": u_fb, "u_robust": u_rob, "inputs": inputs, "counts": counts}

@@ -21,9 +21,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..checks import finite_array, finite_number
 from ..errors import SimulationDiverged
 
-from .history import TOO_FAR, DelayLine
+from .history import TOO_FAR, DelayLine, line_size
 
 #: default of ``simulate(progress=None)``; a context variable so callers (the CLI) can set it
 #: for everything a command runs without threading a flag through every function
@@ -134,10 +135,8 @@ def simulate(
     x0 = np.asarray(x0, dtype=float)
     if x0.ndim != 3 or x0.shape[-1] != 4:
         raise ValueError(f"`x0` must have shape (batch, robot, 4); got {x0.shape}.")
-    if not np.all(np.isfinite(x0)):
-        raise ValueError("All components of the initial state `x0` must be finite.")
-    if not (math.isfinite(dt) and dt > 0):
-        raise ValueError(f"`dt` must be positive and finite; got {dt!r}.")
+    finite_array(x0, "x0", None)  # every component of the initial state
+    finite_number(dt, "dt")
     n_steps = _steps(t_final, dt, "t_final")
     record_every = 1 if record_interval is None else _steps(record_interval, dt, "record_interval")
     if n_steps % record_every:
@@ -302,7 +301,7 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     if use_delay:
         exo0 = tuple(a[0] for a in loop.exogenous(np.array([0.0])))
         first = loop.error(X, exo0)
-        dsize = int(math.ceil(float(delay.h) / dt)) + 6
+        dsize = line_size(delay.h, dt)
         dbuf = np.empty((dsize, batch, n, 4))
         dinit = first.copy()
         nbuf = np.zeros((dsize, batch, n, 4))

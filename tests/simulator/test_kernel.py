@@ -7,8 +7,8 @@ import pytest
 
 from cortege.runs.tracking import certificate_for
 from cortege.scenario import load_scenario
-from cortege.simulate import TrackingLoop, simulate
-from cortege.simulate import kernel
+from cortege.simulator import TrackingLoop, simulate
+from cortege.simulator import kernel
 
 pytestmark = pytest.mark.skipif(not kernel.AVAILABLE, reason="numba (the 'fast' extra) is not installed")
 
@@ -132,3 +132,41 @@ def test_kernel_parallel_path_with_delay_and_noise():
     assert _rel(runs[1].state, runs[0].state) < 1e-12
     for name in runs[0].outputs:
         assert _rel(runs[1].outputs[name], runs[0].outputs[name]) < 1e-12, name
+
+
+def test_one_kernel_step_is_the_model_on_random_states():
+    """The kernel keeps its own inlined copies of cortege.model's formulas; hold them to the
+    numpy engine, whose loops call model.py (tracking_error, inputs_from_u, u_from_inputs,
+    unicycle_rhs), for one RK4 step from random states: any heading, negative speeds, speeds
+    below v_min and at rest, tracking and platoon loops, with and without saturation."""
+    from cortege.control import Saturation
+    from cortege.model import DEFAULT_V_MIN, inputs_from_u, tracking_error
+    from cortege.signals.formation import ConstantOffsets
+    from cortege.signals.references import circle
+    from cortege.simulator import PlatoonLoop
+
+    rng = np.random.default_rng(7)
+    x0 = np.concatenate((rng.normal(size=(6, 3, 2)), rng.uniform(-np.pi, np.pi, (6, 3, 1)),
+                         rng.uniform(-1.0, 1.0, (6, 3, 1))), axis=-1)
+    x0[0, :, 3] = [0.0, -0.0, 0.5 * DEFAULT_V_MIN]
+    x0[1, :, 3] = [-0.5 * DEFAULT_V_MIN, -2.0, DEFAULT_V_MIN]
+    K = np.hstack((-4.0 * np.eye(2), -3.0 * np.eye(2))) + 0.1 * rng.normal(size=(2, 4))
+    ref = circle(2.0, 0.25)
+    platoon_gains = dict(K=np.stack([K] * 3), BtP=np.concatenate((np.zeros((1, 2, 4)), rng.normal(size=(2, 2, 4)))),
+                         rho=np.array([0.0, 0.3, 0.2]), layer=np.array([1.0, 0.05, 0.5]))
+    for sat in (Saturation(), Saturation(u_max=0.3, a_max=0.2, omega_max=0.5)):
+        loops = (TrackingLoop(ref, K, saturation=sat),
+                 PlatoonLoop(ref, ConstantOffsets(rng.normal(size=(2, 2))), saturation=sat, **platoon_gains))
+        for loop in loops:
+            ref_run, fast = (simulate(loop, x0, dt=0.01, t_final=0.01, engine=e) for e in ("numpy", "numba"))
+            assert fast.engine == "numba"
+            assert _rel(fast.state, ref_run.state) < 1e-12
+            for name in ref_run.outputs:
+                assert _rel(fast.outputs[name], ref_run.outputs[name]) < 1e-12, name
+            for name in ref_run.counts:
+                np.testing.assert_array_equal(fast.counts[name], ref_run.counts[name])
+    # and directly: the kernel's recorded error and inputs at t = 0 are model.py's
+    pos, vel, _ = ref.evaluate(0.0)
+    fast = simulate(TrackingLoop(ref, K), x0, dt=0.01, t_final=0.01, engine="numba")
+    assert _rel(fast.outputs["e"][0], tracking_error(x0, pos, vel)) < 1e-12
+    assert _rel(fast.outputs["inputs"][0], inputs_from_u(x0, fast.outputs["u"][0], DEFAULT_V_MIN)) < 1e-12

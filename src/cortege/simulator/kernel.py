@@ -1,6 +1,6 @@
 """A fused, compiled RK4 step kernel (numba) for the tracking and platoon loops.
 
-The numpy path of :func:`cortege.simulate.simulate` pays a fixed cost per array operation
+The numpy path of :func:`cortege.simulator.simulate` pays a fixed cost per array operation
 per RK4 stage; at the thesis's sizes (1–3 robots) that overhead dominates.  This kernel
 does a whole block of steps in one compiled call: RK4 over the nonlinear unicycle (2.1),
 the errors (2.2)/(3.4)–(3.5), the laws (2.7)/(2.20)/(3.8)/(3.17)/(4.10), the boundary layer,
@@ -20,7 +20,7 @@ same stage, so stage s is also evaluated on a halo of 4 − s points below the c
 region per step.
 
 It performs the numpy path's floating-point operations in the same order, so the two agree
-to round-off (tests/simulate/test_kernel.py asserts 1e-12 relative on every shipped
+to round-off (tests/simulator/test_kernel.py asserts 1e-12 relative on every shipped
 scenario); the numpy path stays the reference.  numba is an optional extra
 (``pip install cortege[fast]``); compiled code is cached on disk (``cache=True``), so only
 the first run on a machine pays for compilation.  docs/performance.md has the measurements.

@@ -8,7 +8,7 @@ from cortege.design import TrackingSpec, design_tracking, gain_from_pair
 from cortege.errors import SimulationDiverged
 from cortege.model import A, B, DEFAULT_V_MIN, effective_speed
 from cortege.signals.references import Ramp, circle
-from cortege.simulate import OpenLoop, TrackingLoop, simulate
+from cortege.simulator import OpenLoop, TrackingLoop, simulate
 
 
 def _open_loop_exact(x0, omega, t):

@@ -1,4 +1,4 @@
-"""Run datasets (xarray), measured metrics, and atomic writing of results.
+"""Run datasets (xarray) and atomic writing of results: run.nc, summary.json, figures.
 
 Data layout of ``run.nc`` (NetCDF 3 through scipy, readable by every NetCDF tool):
 dimensions ``time``, ``batch``, ``robot``; variables ``x, y, theta, v`` (state),
@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from .analysis import verdict as V
-from .simulate import Trajectory
+from ._version import __version__
+from .errors import CortegeError
+from .simulator import Trajectory
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -68,106 +69,6 @@ def to_dataset(traj: Trajectory, ref_pos: np.ndarray | None = None, attrs: dict 
     ds.attrs.update({"dt": traj.dt, "n_steps": traj.n_steps, "record_every": traj.record_every})
     ds.attrs.update({k: v for k, v in (attrs or {}).items() if v is not None})
     return ds
-
-
-# --------------------------------------------------------------------------- metrics
-def tracking_metrics(ds: xr.Dataset, steady_state_fraction: float) -> dict:
-    """Measured quantities of a tracking run, per robot (worst case over the batch).
-
-    ``steady_state_*`` is the largest error over the last ``steady_state_fraction`` of
-    the horizon; ``final_*`` the error at the last recorded instant.
-    """
-    t = ds["time"].values
-    window = t >= t[-1] * (1.0 - steady_state_fraction)
-    ep = np.hypot(ds["ex"], ds["ey"])
-    ev = np.hypot(ds["evx"], ds["evy"])
-    per_robot = {
-        "max_u_norm": ds["u_norm"].max(("time", "batch")).values,
-        "max_feedback_norm": ds["u_fb_norm"].max(("time", "batch")).values,
-        "initial_error_norm": ds["e_norm"].isel(time=0).max("batch").values,
-        "final_error_norm": ds["e_norm"].isel(time=-1).max("batch").values,
-        "final_position_error": ep.isel(time=-1).max("batch").values,
-        "steady_state_position_error": ep.isel(time=window).max(("time", "batch")).values,
-        "steady_state_velocity_error": ev.isel(time=window).max(("time", "batch")).values,
-        "max_abs_position_error_component": np.maximum(abs(ds["ex"]), abs(ds["ey"])).max(("time", "batch")).values,
-        "max_abs_velocity_error_component": np.maximum(abs(ds["evx"]), abs(ds["evy"])).max(("time", "batch")).values,
-        "min_speed": ds["v"].min(("time", "batch")).values,
-    }
-    metrics = {k: v.tolist() for k, v in per_robot.items()}
-    n_steps = int(ds.attrs["n_steps"])
-    metrics["saturation"] = {
-        name.removeprefix("clipped_"): {
-            "steps_active": ds[name].sum("batch").values.tolist(),
-            "fraction_of_steps": (ds[name].sum("batch").values / (n_steps * ds.sizes["batch"])).tolist(),
-        }
-        for name in ds.data_vars
-        if name.startswith("clipped_")
-    }
-    metrics["steady_state_window_s"] = [float(t[window][0]), float(t[-1])]
-    return metrics
-
-
-QUANTILES = (0.5, 0.9, 0.99)
-
-
-def distribution(values: np.ndarray) -> dict:
-    """Max, mean and quantiles of a sample (e.g. one steady-state error per noise realisation)."""
-    v = np.asarray(values, dtype=float).ravel()
-    return {
-        "runs": int(v.size),
-        "max": float(v.max()),
-        "mean": float(v.mean()),
-        "min": float(v.min()),
-        "quantiles": {f"q{int(round(q * 100))}": float(np.quantile(v, q)) for q in QUANTILES},
-    }
-
-
-def noise_metrics(ds: xr.Dataset, certificate, noise, steady_state_fraction: float, robot: int = 0,
-                  reasons=()) -> tuple[dict, list]:
-    """Monte-Carlo check of a noisy run against a :class:`~cortege.design.noise.NoiseCertificate`.
-
-    Per batch member (one noise realisation each) the largest ‖e_p‖ (‖e_v‖ for a
-    velocity certificate) over the steady-state window; their distribution beside the
-    certified bound (2.33), the same certificate evaluated on the noise's support
-    (:meth:`~cortege.design.noise.NoiseCertificate.bound_for`), and their ratio.  Also
-    checks every recorded sample against Lemma 2.1's envelope over time.
-
-    Returns ``(metrics, rows)``: ``rows`` are the two :class:`cortege.analysis.verdict.BoundCheck` (the
-    steady state against the bound on the noise's support, every sample against the envelope),
-    not applicable for ``reasons``; the metrics' flags are those rows' comparisons.
-    """
-    t = ds["time"].values
-    window = t >= t[-1] * (1.0 - steady_state_fraction)
-    names = ("ex", "ey") if certificate.spec.target == "position" else ("evx", "evy")
-    err = np.hypot(ds[names[0]].values[:, :, robot], ds[names[1]].values[:, :, robot])  # (T, batch)
-    steady = err[window].max(axis=0)
-    dist = distribution(steady)
-    out = {"target": certificate.spec.target, "robot": robot + 1, "steady_state_window_s": [float(t[window][0]), float(t[-1])],
-           "steady_state_error": dist, "certified": certificate.certified}
-    if not certificate.certified:
-        out["reason"] = "the gain is not certified for this noise; there is no bound to check"
-        return out, []
-    e0 = np.stack([ds[n].isel(time=0, robot=robot).values for n in ("ex", "ey", "evx", "evy")], axis=-1)
-    env = certificate.envelope(e0, t, noise)  # (T, batch)
-    tight = certificate.bound_for(noise)
-    unit = " m" if certificate.spec.target == "position" else " m/s"
-    steady_row = V.check(f"steady-state ‖e_{names[0][1:]}‖ within (2.33) on the noise's support", robot + 1, steady,
-                         tight, reasons=reasons, unit=unit, rtol=0.0, atol=0.0)
-    env_row = V.check("error within Lemma 2.1's envelope", robot + 1, err, env, reasons=reasons, unit=unit)
-    out.update({
-        "bound": certificate.bound,
-        "bound_on_noise_support": tight,
-        "ratio_max_to_bound": dist["max"] / certificate.bound,
-        "ratio_max_to_bound_on_support": dist["max"] / tight,
-        "runs_above_bound_in_steady_state": int(np.sum(steady >= certificate.bound)),
-        "runs_above_support_bound_in_steady_state": steady_row.comparison.violations,
-        "samples_above_envelope": env_row.comparison.violations,
-        "max_error_to_envelope_ratio": env_row.comparison.ratio,
-        "bound_respected": steady_row.comparison.holds and env_row.comparison.holds,
-        "bound_status": "not applicable" if reasons else ("holds" if steady_row.comparison.holds and
-                                                           env_row.comparison.holds else "violated"),
-    })
-    return out, [steady_row, env_row]
 
 
 # --------------------------------------------------------------------------- writing
@@ -228,7 +129,6 @@ def write_dataset(path: str | Path, ds: xr.Dataset, missing: tuple[str, ...] = (
 
 def summary_header(scenario) -> dict:
     """The fields every run's ``summary.json`` opens with."""
-    from . import __version__
 
     return {"cortege_version": __version__, "scenario": scenario.name, "thesis": scenario.thesis,
             "description": scenario.description}
@@ -243,3 +143,19 @@ def write_run_files(out: str | Path, dataset: xr.Dataset, summary: dict, figures
         written += list(figures(out).values())
     written.append(write_json(out / "summary.json", summary))
     return written
+
+
+def check_output_folder(out: str | Path, name: str = "--out") -> None:
+    """Fail before any long work if the folder ``out`` cannot be written: one line naming the
+    option or argument (``name``) and the folder.  Nothing is created."""
+    out = Path(out)
+    probe = out.absolute()
+    while not probe.exists():  # the nearest folder that exists: nothing is created before the run ends
+        probe = probe.parent
+    if not probe.is_dir():
+        raise CortegeError(f"{name} {out}: {probe} is a file, not a folder; choose another {name}")
+    try:
+        with tempfile.NamedTemporaryFile(dir=probe, prefix=".cortege-probe-"):
+            pass
+    except OSError as exc:
+        raise CortegeError(f"{name} {out}: cannot write in {probe} ({exc.strerror or exc}); choose another {name}") from None

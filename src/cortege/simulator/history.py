@@ -24,25 +24,26 @@ import math
 
 import numpy as np
 
+from ..checks import finite_number
 
 #: the error raised when a read reaches past the buffer (shared with the compiled kernel)
 TOO_FAR = "delay line read further back than its bound h; raise the model's h."
 
 
+def line_size(h: float, dt: float) -> int:
+    """Samples a delay line of bound ``h`` keeps at step ``dt``: ``ceil(h/dt) + 6`` (the numpy
+    line and the compiled kernel's ring buffer alike)."""
+    return int(math.ceil(finite_number(h, "h", strict=False, prefix="delay bound ") / dt)) + 6
+
+
 class DelayLine:
     def __init__(self, first: np.ndarray, dt: float, h: float) -> None:
-        if not (math.isfinite(h) and h >= 0):
-            raise ValueError(f"delay bound h must be finite and ≥ 0; got {h!r}.")
         self.dt = float(dt)
-        self.size = int(math.ceil(h / dt)) + 6
+        self.size = line_size(h, dt)
         first = np.asarray(first, dtype=float)
         self.buffer = np.empty((self.size,) + first.shape)
         self.initial = first.copy()
         self.count = 0  # samples stored so far; sample k sits at k % size
-
-    @property
-    def memory_bytes(self) -> int:
-        return self.buffer.nbytes
 
     def push(self, k: int, value: np.ndarray) -> None:
         if k != self.count:

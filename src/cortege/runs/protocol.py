@@ -1,0 +1,161 @@
+"""The run protocol: what every run kind's result offers, and what a run kind registers.
+
+A run kind is one module of :mod:`cortege.runs` that defines a frozen result dataclass deriving
+from :class:`RunResult` and a :class:`RunKind` named ``KIND``; :mod:`cortege.runs` keys them on
+:attr:`cortege.scenario.Scenario.kind`.  Everything that renders or collects runs (the front door
+:func:`cortege.run`, the CLI, sweeps, ``cortege reproduce``) goes through this protocol and never
+asks which kind it holds.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from .. import plots
+from ..io import write_run_files
+
+
+class RunResult:
+    """The protocol of a run's result (a mixin for the run kinds' frozen dataclasses).
+
+    A run kind's result has the attributes ``scenario``, ``dataset`` (the xarray Dataset written
+    as ``run.nc``), ``trajectory``, ``verdict`` (:class:`cortege.analysis.verdict.Verdict`),
+    ``metrics`` and ``timings``, and implements :meth:`summary`, :meth:`figure_makers`,
+    :meth:`detail_lines` and :meth:`scalars`; the rest is shared here.
+    """
+
+    # ---- what each kind implements
+    def summary(self) -> dict:
+        """The dict written to ``summary.json``."""
+        raise NotImplementedError
+
+    def figure_makers(self, label: str = "") -> dict[str, Callable]:
+        """``{name: draw}``, each ``draw()`` returning one matplotlib Figure (``name.png``)."""
+        raise NotImplementedError
+
+    def detail_lines(self) -> list[str]:
+        """The run kind's numbers, as ``cortege run`` prints them after the verdict."""
+        raise NotImplementedError
+
+    def scalars(self) -> dict[str, float]:
+        """Scalar results (NaN where not applicable): ``certified``, ``bounds_applicable``,
+        ``envelope_respected`` (every bound that applies held), ``max_u_norm``,
+        ``simulated_error`` (worst steady-state ‖e_p‖) and, where the run has one, ``bound``."""
+        raise NotImplementedError
+
+    # ---- shared
+    def _verdict_scalars(self) -> dict[str, float]:
+        v = self.verdict
+        return {"certified": float(v.certified), "bounds_applicable": float(v.bounds_applicable),
+                "envelope_respected": math.nan if v.bounds_hold is None else float(v.bounds_hold),
+                "max_u_norm": float(max(self.metrics["max_u_norm"])),
+                "simulated_error": float(max(self.metrics["steady_state_position_error"]))}
+
+    def report_lines(self) -> list[str]:
+        """The verdict's headline and notes, the run kind's numbers, a count of the bound checks."""
+        v = self.verdict
+        lines = [v.headline()]
+        shown = v.notes[1:9] if not v.certified else v.notes[:8]
+        lines += [f"  note: {n}" for n in shown]
+        rest = len(v.notes) - len(shown) - (0 if v.certified else 1)
+        if rest > 0:
+            lines.append(f"  … {rest} more notes in summary.json (verdict.notes)")
+        lines += self.detail_lines()
+        if v.bounds:
+            counts: dict[str, int] = {}
+            for b in v.bounds:
+                counts[b.status] = counts.get(b.status, 0) + 1
+            order = ("holds", "vacuous", "not applicable", "violated")
+            text = ", ".join(f"{counts[k]} {k if k != 'violated' else 'VIOLATED'}" for k in order if k in counts)
+            lines.append(f"bound checks: {text} (verdict.bounds in summary.json)")
+        return lines
+
+    def figures(self, label: str = "", only=None) -> dict:
+        """The run's figures, drawn (``only``: just these names), as matplotlib Figures."""
+        makers = self.figure_makers(label)
+        unknown = sorted(set(only or ()) - set(makers))
+        if unknown:
+            raise ValueError(f"no figure {unknown[0]!r} in a {self.scenario.kind} run; choose from {', '.join(makers)}")
+        return {name: draw() for name, draw in makers.items() if only is None or name in only}
+
+    def plot(self, name: str | None = None):
+        """One figure by name (the file ``name.png`` that :meth:`write` writes), or all of them as
+        ``{name: Figure}`` when ``name`` is None."""
+        if name is None:
+            return self.figures()
+        return self.figures(only=(name,))[name]
+
+    def write_figures(self, out: str | Path, label: str = "", prefix: str = "", only=None) -> dict[str, Path]:
+        """Draw the figures and write each as ``out/<prefix><name>.png``, atomically."""
+        out = Path(out)
+        return {name: plots.save_figure(fig, out / f"{prefix}{name}.png")
+                for name, fig in self.figures(label, only).items()}
+
+    def write(self, out: str | Path, figures: bool = True) -> list[Path]:
+        """Write ``run.nc``, the figures and ``summary.json`` (last: it marks a complete run) into
+        ``out``, each atomically; returns the paths written."""
+        return write_run_files(out, self.dataset, self.summary(), self.write_figures if figures else None)
+
+    def to_pandas(self):
+        """The recorded run as a tidy ``pandas.DataFrame``: one row per time × batch member × robot,
+        a column per recorded variable (variables without a robot or batch axis, such as the
+        reference, repeated along it); per-run counters without a time axis are left out."""
+        ds = self.dataset
+        names = [n for n, var in ds.data_vars.items() if "time" in var.dims]
+        return ds[names].to_dataframe().reset_index()
+
+    def _repr_html_(self) -> str:
+        """Jupyter: the verdict, the key numbers and the figures (PNG, embedded)."""
+        v = self.verdict
+        colour = "#1a7f37" if v.certified and v.bounds_hold is not False else "#b42318"
+        parts = [f"<div class='cortege-run'><h4>{html.escape(self.scenario.name)} "
+                 f"<small>({html.escape(self.scenario.kind)} run)</small></h4>",
+                 f"<p style='color:{colour}'><b>{html.escape(v.headline())}</b></p>"]
+        if v.notes:
+            parts.append("<ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in v.notes) + "</ul>")
+        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{'—' if math.isnan(x) else f'{x:.4g}'}</td></tr>"
+                       for k, x in self.scalars().items())
+        parts.append(f"<table>{rows}</table>")
+        parts.append("<pre>" + html.escape("\n".join(self.detail_lines())) + "</pre>")
+        for name, fig in self.figures().items():
+            buf = io.BytesIO()
+            fig.savefig(buf, format="png", dpi=72)
+            data = base64.b64encode(buf.getvalue()).decode("ascii")
+            parts.append(f"<img alt='{html.escape(name)}' title='{html.escape(name)}' "
+                         f"src='data:image/png;base64,{data}'/>")
+        return "".join(parts) + "</div>"
+
+
+@dataclass(frozen=True)
+class RunKind:
+    """One run kind: how to run a scenario of that kind, how to certify it without simulating
+    (the run's verdict's certificates), and one sweep point's scalars.
+
+    run         : ``scenario -> RunResult``
+    certify     : ``scenario -> list[CertificateCheck]`` (may raise InfeasibleDesign / SolverFailure)
+    sweep_point : ``(scenario, simulate) -> {quantity: value}`` of :data:`cortege.sweep.QUANTITIES`
+    """
+
+    name: str
+    run: Callable
+    certify: Callable
+    sweep_point: Callable
+    description: str = ""
+
+
+def sweep_point_by_running(kind_certify: Callable, kind_run: Callable) -> Callable:
+    """The sweep point of a kind whose simulated scalars are its run's :meth:`RunResult.scalars`
+    (without simulation: whether every certificate holds)."""
+
+    def point(scenario, simulate: bool) -> dict:
+        if not simulate:
+            return {"certified": float(all(c.certified for c in kind_certify(scenario)))}
+        return kind_run(scenario).scalars()
+
+    return point

@@ -1,0 +1,120 @@
+"""[design] (the single robot, Theorems 2.1–2.3) and [followers] (every follower, Theorems 3.1–3.3).
+
+Both sections state one LMI design; the fields they share live once in
+:class:`_DesignCommon`.  A follower's design is checked by building the single-robot
+section it solves (:meth:`FollowersSpec.as_design`), so both report the same problems.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from ..control import gain_matrix as _gain_matrix
+from .numbers import Finite, Integer, Number, Positive, _Model
+
+
+class _DesignCommon(_Model):
+    """The fields [design] and [followers] share.  Each section narrows ``theorem`` to its own
+    Literal (declared here only so that it stays the first field, as the error order expects)."""
+
+    theorem: str
+    alpha: Positive
+    eta: Positive | None = None
+    mu1: Positive | None = None
+    mu2: Positive | None = None
+    gain: list[Finite] | list[list[Finite]] | None = None
+    solver: Literal["CLARABEL", "SCS"] = "CLARABEL"
+    margin: Annotated[Number, Field(gt=0, lt=0.1)] = 1e-6
+    # Theorem 2.3 / Remark 3.3 (noisy measurements)
+    b: Positive | None = None
+    b_range: tuple[Positive, Positive] | None = None
+    formulation: Literal["well-posed", "thesis"] = "well-posed"
+    eps0: Positive = 2e-9
+    weights: tuple[Finite, Finite, Finite] = (-1.0, -2.0, 1.0)
+
+
+class DesignSpec(_DesignCommon):
+    """Theorem 2.1 (alpha), 2.2 (alpha, eta, mu1, mu2) or 2.3 (alpha, b or b_range; needs [noise])."""
+
+    theorem: Literal["2.1", "2.2", "2.3"]
+    target: Literal["position", "velocity"] = "position"  # Theorem 2.3 or Remark 2.1
+
+    @model_validator(mode="after")
+    def _theorem_fields(self):
+        extra = [n for n in ("eta", "mu1", "mu2") if getattr(self, n) is not None]
+        noisy = [n for n in ("b", "b_range") if getattr(self, n) is not None]
+        if self.theorem == "2.2" and len(extra) != 3:
+            missing = [n for n in ("eta", "mu1", "mu2") if getattr(self, n) is None]
+            raise ValueError(f"theorem 2.2 needs eta, mu1 and mu2; missing {', '.join(missing)}")
+        if self.theorem in ("2.1", "2.3") and extra:
+            raise ValueError(
+                f"theorem {self.theorem} does not take {', '.join(extra)}; remove them or set theorem = \"2.2\""
+            )
+        if self.theorem != "2.3" and noisy:
+            raise ValueError(f"{', '.join(noisy)} belong to theorem 2.3 (noisy measurements); remove them or set theorem = \"2.3\"")
+        if self.theorem == "2.3":
+            if len(noisy) == 2:
+                raise ValueError("give b (one value) or b_range (a line search over b), not both")
+            if self.b_range is not None and not self.b_range[0] < self.b_range[1]:
+                raise ValueError(f"b_range must be [low, high] with low < high; got {list(self.b_range)}")
+            w = self.weights
+            if not (w[0] < 0 and w[1] < 0 and w[2] > 0):
+                raise ValueError(f"weights are (Ω_β1, Ω_β2, Ω_γ1) with Ω_β1, Ω_β2 < 0 < Ω_γ1; got {list(w)}")
+        if self.gain is not None:
+            self.gain_matrix()  # raises on a bad shape
+        return self
+
+    @property
+    def search_range(self) -> tuple[float, float] | None:
+        """The b range to search, or None when one b is given (theorem 2.3 only)."""
+        if self.theorem != "2.3" or self.b is not None:
+            return None
+        return self.b_range or (0.1, 10.0)
+
+    def gain_matrix(self) -> np.ndarray | None:
+        """The given K as a (2, 4) array (:func:`cortege.control.gain_matrix`), or None when K is to be synthesised."""
+        if self.gain is None:
+            return None
+        return _gain_matrix(self.gain)
+
+
+#: Theorem of [followers] → theorem of the single-robot design each follower solves.
+_SINGLE_ROBOT_THEOREM = {"3.1": "2.1", "3.2": "2.2", "3.3": "2.3"}
+
+
+class FollowersSpec(_DesignCommon):
+    """Design of every follower: Theorem 3.1 (alpha) or 3.2 (alpha, eta, mu1, mu2)."""
+
+    theorem: Literal["3.1", "3.2", "3.3"]
+    count: Annotated[Integer, Field(ge=1, le=10**6)] | None = None
+    robust_term: bool = True  # false: uⁱ = Kⁱeⁱ only, as in Chapter 4's (4.10)
+    boundary_layer: Positive | None = None
+    layer_gain: Positive | None = None
+    rho_rule: Literal["thesis", "certified"] | None = None
+
+    @model_validator(mode="after")
+    def _check(self):
+        self.as_design()  # the same checks as the single-robot theorem
+        if self.boundary_layer is not None and self.layer_gain is not None:
+            raise ValueError("give one of boundary_layer (ϑ) and layer_gain (ϑ = ρ/gain), not both")
+        if self.rho_rule == "thesis" and self.theorem != "3.2":
+            raise ValueError("rho_rule 'thesis' needs η (theorem 3.2); use rho_rule = \"certified\"")
+        return self
+
+    def as_design(self) -> DesignSpec:
+        """The single-robot design section each follower solves (3.1 → 2.1, 3.2 → 2.2, Remark 3.3 → 2.3)."""
+        shared = {name: getattr(self, name) for name in _DesignCommon.model_fields if name != "theorem"}
+        return DesignSpec(theorem=_SINGLE_ROBOT_THEOREM[self.theorem], **shared)
+
+    @property
+    def rule(self) -> str:
+        return self.rho_rule or ("thesis" if self.theorem == "3.2" else "certified")
+
+    @property
+    def layer(self) -> tuple[float | None, float | None]:
+        if self.boundary_layer is None and self.layer_gain is None:
+            return 0.01, None
+        return self.boundary_layer, self.layer_gain
