@@ -279,3 +279,23 @@ def test_an_uncertified_follower_gain_is_not_certified_and_the_run_is_written(tm
     assert r.report_lines()[0].startswith("NOT CERTIFIED: followers: Theorem 3.2")
     assert [b.status for b in r.verdict.bounds if b.robot == 2] == ["not applicable"] * 3
 
+
+# --------------------------------------------------------------------------- Lemma 4.1's rate
+def test_offsets_slower_than_xi_are_bounded_at_their_own_rate_never_a_faster_one():
+    """‖φ‖ ≤ εe^{−λt} bounds the forcing at the offsets' own λ or slower, never faster: with
+    ξ/2 < λ < ξ the envelope uses λ (it used ξ, claiming a decay the offsets do not have), and
+    with 2λ ≤ ξ Lemma 4.1 gives nothing, which is said, not papered over."""
+    from cortege.errors import InfeasibleDesign
+    from cortege.runs.delayed import certify_delayed
+
+    data = shipped("example-4.1")
+    data["formation"]["rate"] = 0.08  # ξ = 0.1
+    data["simulation"]["t_final"] = 60.0
+    sc = parse_scenario(data, "test")
+    assert certify_delayed(sc, tightest=False).constants[0].lam == 0.08
+    r = run(data)
+    follower = [b for b in r.verdict.bounds if b.robot == 2]
+    assert follower and all(b.status == "holds" for b in follower), [b.to_dict() for b in follower]
+    data["formation"]["rate"] = 0.04
+    with pytest.raises(InfeasibleDesign, match=r"rate λ = 0.04, but Lemma 4.1 .* needs 2λ > ξ = 0.1"):
+        certify_delayed(parse_scenario(data, "test"), tightest=False)

@@ -231,6 +231,12 @@ def certify_delayed(scenario: Scenario, *, tightest: bool | None = None) -> Dela
         raise InfeasibleDesign(f"Theorem 4.1 did not certify the followers' gain ({cert.status}); lower h, b or α")
     offsets = scenario.build_offsets()
     switch_times, eps, lam = pieces(offsets, n - 1)
+    if not np.any(eps > 0):
+        lam = max(lam, d.xi)  # no forcing (ε = 0): every λ bounds it; one with 2λ > ξ for Lemma 4.1
+    elif not 2 * lam > d.xi:
+        # ‖φ‖ ≤ εe^{−λt} bounds nothing faster: a λ above the offsets' own rate would be unsound
+        raise InfeasibleDesign(f"the offsets settle at rate λ = {lam:g}, but Lemma 4.1 (Theorems 4.2/4.3) needs "
+                               f"2λ > ξ = {d.xi:g}; raise the formation's `rate` above {d.xi / 2:g} or lower `delay.xi`")
     lam_min = float(np.linalg.eigvalsh(cert.P)[0])
     K_norm = float(np.linalg.norm(K, 2))
     rho = np.zeros(n)
@@ -243,7 +249,7 @@ def certify_delayed(scenario: Scenario, *, tightest: bool | None = None) -> Dela
     for i in range(1, n):
         rho[i] = r
         c = constants(cert.P, cert.varsigma1, cert.delta1, cert.delta2, h=delay.h, alpha=d.alpha, xi=d.xi, rho=r + kd,
-                      epsilon=float(eps[:, i - 1].max()), lam=max(lam, d.xi))
+                      epsilon=float(eps[:, i - 1].max()), lam=lam)
         consts.append(c)
         # (4.3) piece by piece is affine in V(0): W(t) = W(t; V0 = 0) + e^{−ξt} V0
         V0 = np.array([initial_functional(e0[m, i], cert, tau0) for m in range(len(e0))])
