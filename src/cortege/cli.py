@@ -95,24 +95,17 @@ def validate(scenario: Path) -> None:
 
 
 # --------------------------------------------------------------------------- design / certify
-def _print_certificate(cert, as_json: bool, extra: dict | None = None) -> None:
-    payload = cert.to_dict() | (extra or {})
+def _print_certificate(cert, as_json: bool, extra: dict | None = None, search=None) -> None:
+    """A certificate as JSON (``to_dict()`` with ``extra`` and the b search) or as its report lines."""
     if as_json:
-        _echo_json(payload)
+        _echo_json(cert.to_dict() | ({"b_search": search.to_dict()} if search is not None else {}) | (extra or {}))
         return
-    click.echo(cert.summary_line())
-    click.echo(f"K =\n{np.array2string(cert.K, precision=6, suppress_small=True)}")
-    click.echo(f"P =\n{np.array2string(cert.P, precision=6)}")
-    eig = cert.closed_loop_eigenvalues
-    click.echo(f"closed-loop eigenvalues: {', '.join(f'{z.real:.4g}{z.imag:+.4g}j' for z in eig)}")
-    for c in cert.verification.checks:
-        click.echo(
-            f"  [{'ok' if c.passed else 'FAIL'}] {c.equation}: λ_min = {c.min_eigenvalue:.4g} (needs ≥ {c.threshold:.2g})"
-        )
-    for k, v in cert.guarantees().items():
-        click.echo(f"  guarantee {k}: {v}")
-    for k, v in (extra or {}).items():
-        click.echo(f"  {k}: {v}")
+    lines = cert.report_lines()
+    if search is not None:
+        edge = " (at the edge of the range: the bound still falls there)" if search.at_edge else ""
+        lines.append(f"  b search over [{search.b_range[0]:g}, {search.b_range[1]:g}]: best b = {cert.spec.b:.6g}{edge}")
+    lines += [f"  {k}: {v}" for k, v in (extra or {}).items()]
+    click.echo("\n".join(lines))
 
 
 #: The options every design/certify/margin command shares, declared once.
@@ -218,25 +211,6 @@ def _noise_spec(alpha, b, delta_p, delta_v, position_interval, velocity_interval
     return NoiseSpec(alpha, b if b is not None else search[0], delta_p or 0.0, delta_v or 0.0, target), search
 
 
-def _print_noise(cert, as_json: bool, search=None, extra: dict | None = None) -> None:
-    payload = cert.to_dict() | ({"b_search": search.to_dict()} if search is not None else {}) | (extra or {})
-    if as_json:
-        _echo_json(payload)
-        return
-    click.echo(cert.summary_line())
-    click.echo(f"K =\n{np.array2string(cert.K, precision=6, suppress_small=True)}")
-    click.echo(f"β1 = {cert.beta1:.6g}, β2 = {cert.beta2:.6g}, γ1 = {cert.gamma1:.6g}"
-               + (f", ε0 = {cert.eps0:g} (R at {cert.cap_ratio():.3f} of the ε0 cap)" if cert.eps0 else ""))
-    for c in cert.verification.checks:
-        click.echo(f"  [{'ok' if c.passed else 'FAIL'}] {c.equation}: λ_min = {c.min_eigenvalue:.4g} (needs ≥ {c.threshold:.2g})")
-    click.echo(f"  bound (2.33): {cert.bound:.6g}" + ("" if cert.certified else " — NOT a guarantee"))
-    if search is not None:
-        edge = " (at the edge of the range: the bound still falls there)" if search.at_edge else ""
-        click.echo(f"  b search over [{search.b_range[0]:g}, {search.b_range[1]:g}]: best b = {cert.spec.b:.6g}{edge}")
-    for k, v in (extra or {}).items():
-        click.echo(f"  {k}: {v}")
-
-
 @design.command("noise")
 @click.option("--formulation", type=click.Choice(["well-posed", "thesis"]), default="well-posed", show_default=True,
               help="Minimise the bound itself (normalised), or Theorem 2.3's weighted objective as written.")
@@ -259,7 +233,7 @@ def design_noise_cmd(formulation, weights, eps0, alpha, b, delta_p, delta_v, pos
     else:
         search = search_b(spec, b_range=search_range, **kw)
         cert = search.best
-    _print_noise(cert, as_json, search)
+    _print_certificate(cert, as_json, search=search)
     if not cert.certified:
         sys.exit(1)
 
@@ -273,11 +247,13 @@ def _parse_gain(text: str) -> np.ndarray:
         values = [float(v) for v in text.replace(";", ",").split(",") if v.strip()]
     except ValueError:
         raise click.BadParameter(f"{text!r} is not a comma-separated list of numbers", param_hint="--gain") from None
-    try:
-        return gain_matrix(values if len(values) != 8 else np.reshape(values, (2, 4)), name="--gain")
-    except ValueError as exc:
+    if len(values) not in (2, 8):
         raise click.BadParameter(f"give 2 numbers 'k1,k2' (K = [k1·I, k2·I]) or 8 numbers (K row by row); got "
-                                 f"{len(values)} ({exc})", param_hint="--gain") from None
+                                 f"{len(values)}", param_hint="--gain")
+    try:
+        return gain_matrix(values if len(values) == 2 else np.reshape(values, (2, 4)), name="--gain")
+    except ValueError as exc:  # not finite
+        raise click.BadParameter(str(exc), param_hint="--gain") from None
 
 
 @main.group()
@@ -320,7 +296,7 @@ def certify_noise_cmd(gain, alpha, b, delta_p, delta_v, position_interval, veloc
     else:
         search = search_b(spec, b_range=search_range, K=K, **kw)
         cert = search.best
-    _print_noise(cert, as_json, search)
+    _print_certificate(cert, as_json, search=search)
     if not cert.certified:
         sys.exit(1)
 
@@ -350,15 +326,7 @@ def design_delay_cmd(tightest, rho, h, gain, alpha, xi, b, solver, as_json) -> N
     from .design.delay import DelaySpec, design_delay
 
     cert = design_delay(_parse_gain(gain), DelaySpec(alpha, xi, h, b, rho), tightest=tightest, solver=solver.upper())
-    if as_json:
-        _echo_json(cert.to_dict())
-    else:
-        click.echo(cert.summary_line())
-        click.echo(f"P =\n{np.array2string(cert.P, precision=6)}")
-        click.echo(f"ς1 = {cert.varsigma1:.6g}, δ1 = {cert.delta1:.6g}, δ2 = {cert.delta2:.6g}, λ_min(P) = "
-                   f"{np.linalg.eigvalsh(cert.P)[0]:.6g}")
-        for c in cert.verification.checks:
-            click.echo(f"  [{'ok' if c.passed else 'FAIL'}] {c.equation}: {c.min_eigenvalue:.4g} (needs ≥ {c.threshold:.2g})")
+    _print_certificate(cert, as_json)
     if not cert.certified:
         sys.exit(1)
 

@@ -34,6 +34,16 @@ class Certificate:
     def _verdict(self) -> str:  # the word of every summary_line()
         return "CERTIFIED" if self.certified else "NOT CERTIFIED"
 
+    def check_lines(self, label: str = "λ_min = ") -> list[str]:
+        """One line per re-checked inequality: ``[ok]`` or ``[FAIL]``, its equation, its smallest
+        eigenvalue (``label``) and the threshold it needs."""
+        return [f"  [{'ok' if c.passed else 'FAIL'}] {c.equation}: {label}{c.min_eigenvalue:.4g} "
+                f"(needs ≥ {c.threshold:.2g})" for c in self.verification.checks]
+
+    def report_lines(self) -> list[str]:
+        """The certificate as ``cortege design``/``certify`` print it (each theorem's own)."""
+        raise NotImplementedError
+
     def solve_dict(self) -> dict:
         """The shared part of ``to_dict()``: status, solver, solver_status, solve_time_s,
         margin (when kept) and certified, in that order."""

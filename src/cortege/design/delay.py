@@ -171,6 +171,11 @@ class DelayCertificate(Certificate):
                 f"{' tightest' if self.tightest else ''}: {self._verdict} — radius {self.radius:.4g}, rate {self.rate:g}, "
                 f"solver {self.solver} status {self.status}")
 
+    def report_lines(self) -> list[str]:
+        return [self.summary_line(), f"P =\n{np.array2string(self.P, precision=6)}",
+                f"ς1 = {self.varsigma1:.6g}, δ1 = {self.delta1:.6g}, δ2 = {self.delta2:.6g}, λ_min(P) = "
+                f"{np.linalg.eigvalsh(self.P)[0]:.6g}", *self.check_lines(label="")]
+
     def to_dict(self) -> dict:
         return {
             "theorem": "4.1", "origin": self.origin, "spec": self.spec.to_dict(), "K": self.K.tolist(),

@@ -232,6 +232,14 @@ class NoiseCertificate(Certificate):
                 f"solver {self.solver} status {self.status}, verification "
                 f"{'passed' if self.verification.passed else 'failed'}")
 
+    def report_lines(self) -> list[str]:
+        return [self.summary_line(),
+                f"K =\n{np.array2string(self.K, precision=6, suppress_small=True)}",
+                f"β1 = {self.beta1:.6g}, β2 = {self.beta2:.6g}, γ1 = {self.gamma1:.6g}"
+                + (f", ε0 = {self.eps0:g} (R at {self.cap_ratio():.3f} of the ε0 cap)" if self.eps0 else ""),
+                *self.check_lines(),
+                f"  bound (2.33): {self.bound:.6g}" + ("" if self.certified else " — NOT a guarantee")]
+
     def to_dict(self) -> dict:
         return {
             "theorem": "2.3",

@@ -198,6 +198,15 @@ class TrackingCertificate(Certificate):
             f"verification {'passed' if self.verification.passed else 'failed'}"
         )
 
+    def report_lines(self) -> list[str]:
+        eig = self.closed_loop_eigenvalues
+        return [self.summary_line(),
+                f"K =\n{np.array2string(self.K, precision=6, suppress_small=True)}",
+                f"P =\n{np.array2string(self.P, precision=6)}",
+                f"closed-loop eigenvalues: {', '.join(f'{z.real:.4g}{z.imag:+.4g}j' for z in eig)}",
+                *self.check_lines(),
+                *(f"  guarantee {k}: {v}" for k, v in self.guarantees().items())]
+
     def to_dict(self) -> dict:
         return {
             "theorem": self.theorem,
