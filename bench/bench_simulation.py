@@ -9,9 +9,11 @@ ratios between the engines measured in this same process (machines are shared an
 compare ratios, not absolute numbers), and the peak memory of each run (tracemalloc: numpy
 arrays, including the recorded samples).  Then the issue-6 targets: delay + noise on,
 a 3-robot 10⁵-step thesis example, a 10⁴-robot 10⁴-step platoon, a 10³-realisation Monte
-Carlo of Example 2.2, and the LMI solve times.
+Carlo of Example 2.2, and the LMI solve times.  ``--policies`` adds the spacing policies
+(issue 12): kernel and numpy rates of each at 10³ robots and 10⁴ robots in one chain, and
+10 batch members × 10³ robots (leader-predecessor's kernel splits threads on members only).
 
-    .venv/bin/python bench/bench_simulation.py [--sizes 10 100 1000 10000] [--budget 1.0] [--quick]
+    .venv/bin/python bench/bench_simulation.py [--sizes 10 100 1000 10000] [--budget 1.0] [--quick] [--policies]
 
 Never run as a timed test.
 """
@@ -32,21 +34,50 @@ from cortege.model import B
 from cortege.signals.noise import NoiseStream, UniformNoise
 from cortege.signals.references import Ramp
 from cortege.simulator import PlatoonLoop, kernel, simulate
+from cortege.spacing import SpacingPolicy
 
 DT = 0.01
 K = gain_from_pair(-1.6724, -0.7615)
+#: the policy cases' follower gain: kd² ≥ 4kp, as leader-predecessor needs
+K_POLICY = gain_from_pair(-1.0, -2.5)
+POLICIES = (SpacingPolicy(), SpacingPolicy("headway", headway=0.6), SpacingPolicy("cacc", headway=0.5),
+            SpacingPolicy("cacc", headway=0.5, comm_delay=0.1), SpacingPolicy("leader-predecessor", c1=0.5))
 
 
-def platoon(n: int, delay_mask=None) -> tuple[PlatoonLoop, np.ndarray]:
-    cert = certify_gain(K, TrackingSpec(0.04))
+def platoon(n: int, delay_mask=None, spacing: SpacingPolicy | None = None) -> tuple[PlatoonLoop, np.ndarray]:
+    """The benchmark's column; with ``spacing`` the policy case (gain K_POLICY, robust term off for
+    cacc) starting at the policy's equilibrium gap d + h·v."""
+    gain = K if spacing is None else K_POLICY
+    cert = certify_gain(gain, TrackingSpec(0.04))
     BtP = B.T @ cert.P
     offsets = ConstantOffsets(predecessor_offsets(column(n, 0.5, math.pi)))
-    loop = PlatoonLoop(reference=Ramp((0.4, 0.0)), offsets=offsets, K=np.stack([K] * n),
-                       BtP=np.stack([np.zeros((2, 4))] + [BtP] * (n - 1)), rho=np.array([0.0] + [0.05] * (n - 1)),
-                       layer=np.array([1.0] + [0.05] * (n - 1)), delay_mask=delay_mask)
-    pos = np.vstack((np.zeros(2), np.cumsum(offsets.offsets, axis=0)))
+    rho = 0.0 if spacing is not None and spacing.policy == "cacc" else 0.05
+    loop = PlatoonLoop(reference=Ramp((0.4, 0.0)), offsets=offsets, K=np.stack([gain] * n),
+                       BtP=np.stack([np.zeros((2, 4))] + [BtP] * (n - 1)), rho=np.array([0.0] + [rho] * (n - 1)),
+                       layer=np.array([1.0] + [0.05] * (n - 1)), delay_mask=delay_mask,
+                       spacing=spacing or SpacingPolicy())
+    h = loop.spacing.headway
+    pos = np.vstack((np.zeros(2), np.cumsum(offsets.offsets - [h * 0.4, 0.0], axis=0)))
     x0 = np.column_stack((pos, np.zeros(n), np.full(n, 0.4)))[None]
     return loop, x0
+
+
+def policy_cases(budget: float) -> None:
+    """Robot-steps/s of each spacing policy (kernel and numpy), in one process."""
+    print(f"\nspacing policies (gain {K_POLICY[0, 0]:g}, {K_POLICY[0, 2]:g}; kernel threads {kernel.threads()}):")
+    print(f"{'policy':>28} {'shape':>11} {'kernel rs/s':>12} {'numpy rs/s':>12} {'kernel/constant':>16}")
+    for batch, n in ((1, 1000), (1, 10000), (10, 1000)):
+        base = None
+        for sp in POLICIES:
+            loop, x0 = platoon(n, spacing=sp)
+            x0 = np.repeat(x0, batch, axis=0)
+            rk = measure(lambda s: run(loop, x0, s, "numba"), budget, 1024)[0] * n * batch if kernel.AVAILABLE \
+                else math.nan
+            rn = measure(lambda s: run(loop, x0, s, "numpy"), budget, 64)[0] * n * batch if n * batch <= 10000 \
+                else math.nan
+            base = rk if base is None else base
+            name = sp.policy + (f" θ={sp.comm_delay:g}" if sp.comm_delay else "")
+            print(f"{name:>28} {f'{batch}×{n}':>11} {rk:>12.3e} {rn:>12.3e} {rk / base:>16.2f}")
 
 
 def naive(loop: PlatoonLoop, x0: np.ndarray, steps: int) -> np.ndarray:
@@ -125,6 +156,7 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000, 10000])
     ap.add_argument("--budget", type=float, default=1.0, help="seconds per measurement")
     ap.add_argument("--quick", action="store_true", help="skip the large target runs")
+    ap.add_argument("--policies", action="store_true", help="also time every spacing policy")
     args = ap.parse_args()
     print(f"cortege simulation benchmark — numba kernel available: {kernel.AVAILABLE}, threads: {kernel.threads()}")
     if kernel.AVAILABLE:
@@ -141,6 +173,8 @@ def main() -> None:
         rv = measure(lambda s: naive(loop, x0, s), args.budget) if n <= 1000 else (math.nan, 0)
         print(f"{n:>6} {rk[0] * n:>12.3e} {rn[0] * n:>12.3e} {rv[0] * n:>12.3e} {rk[0] / rn[0]:>13.1f} "
               f"{rk[0] / rv[0]:>13.1f} {rn[0] / rv[0]:>12.1f}  ({rk[1]:.1f}, {rn[1]:.1f})")
+    if args.policies:
+        policy_cases(args.budget)
     if not kernel.AVAILABLE:
         return
     n = 1000

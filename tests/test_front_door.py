@@ -115,3 +115,22 @@ def test_the_namespace_is_curated_and_loads_lazily():
         assert name in cortege.__all__ and callable(getattr(cortege, name)), name
     with pytest.raises(AttributeError, match="no attribute 'runx'"):
         cortege.runx  # noqa: B018
+
+
+def test_a_shipped_name_is_found_beside_a_folder_of_that_name(tmp_path, monkeypatch):
+    """A notebook's first run writes out="example-2.1a"; the name still means the shipped scenario."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "example-2.1a").mkdir()
+    for name in ("example-2.1a", "example-2.1a.toml"):
+        assert cortege.load_scenario(name).name == "example-2.1a"
+    with pytest.raises(cortege.ScenarioError, match="empty string; give a file path, a shipped scenario's name"):
+        cortege.load_scenario("  ")
+
+
+def test_write_refuses_a_file_as_its_folder_naming_it(tmp_path):
+    result = cortege.run({**__import__("tomllib").loads(
+        (ROOT / "src/cortege/scenarios/example-2.1a.toml").read_text()), "simulation": {"dt": 0.5, "t_final": 10.0}})
+    (tmp_path / "taken").write_text("x")
+    with pytest.raises(cortege.CortegeError, match=r"out = .*taken.*is a file, not a folder"):
+        result.write(tmp_path / "taken")
+    assert (tmp_path / "taken").read_text() == "x"

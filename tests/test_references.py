@@ -1,7 +1,17 @@
 import numpy as np
 import pytest
 
-from cortege.signals.references import Custom, Harmonic, Ramp, Waypoints, circle, figure_eight
+from cortege.signals.references import (
+    BodyFrameUnavailable,
+    Custom,
+    Harmonic,
+    Ramp,
+    Sum,
+    Waypoints,
+    circle,
+    figure_eight,
+    heading_bounds,
+)
 
 T = np.linspace(0.0, 60.0, 241)
 
@@ -63,3 +73,62 @@ def test_bad_reference_parameters_are_rejected():
         circle(radius=-1)
     with pytest.raises(ValueError, match="amplitude"):
         Harmonic((1, 2, 3), (1, 1))
+
+
+# --------------------------------------------------------------------------- jerk and heading bounds
+JERKY = {
+    "circle": circle(),
+    "figure_eight": figure_eight(),
+    "harmonic": Harmonic((1, 2), (0.3, 0.7), (0.1, 0.2), (1, -1)),
+    "ramp": Ramp((0.4, -0.1)),
+    "waypoints": Waypoints([0.0, 10.0, 20.0, 30.0, 60.0], [[0, 0], [1, 2], [3, 2], [4, 0], [6, 1]]),
+    "sum": Sum((Ramp((0.3, 0.0)), Harmonic((0.5, 0.5), (0.2, 0.2), (0.0, 0.3)))),
+}
+
+
+@pytest.mark.parametrize("name", JERKY)
+def test_jerk_is_the_derivative_of_the_acceleration(name):
+    ref = JERKY[name]
+    t = np.linspace(0.5, 59.5, 119) + 0.123  # off the waypoint knots, where the spline's jerk jumps
+    jerk = ref.jerk(t)
+    assert jerk.shape == t.shape + (2,) and ref.jerk(1.0).shape == (2,)
+    np.testing.assert_allclose(jerk, _numeric_derivative(lambda s: ref.evaluate(s)[2], t), atol=1e-8)
+
+
+def _sampled_heading(ref, t):
+    _, v, a = ref.evaluate(t)
+    j = ref.jerk(t)
+    s2 = np.sum(v * v, -1)
+    rate = (v[:, 0] * a[:, 1] - v[:, 1] * a[:, 0]) / s2
+    acc = (v[:, 0] * j[:, 1] - v[:, 1] * j[:, 0]) / s2 - 2 * rate * np.sum(v * a, -1) / s2
+    return np.sqrt(s2).min(), np.abs(rate).max(), np.abs(acc).max(), np.sqrt(acc**2 + rate**4).max()
+
+
+@pytest.mark.parametrize("name, horizon", [("figure_eight", 2 * np.pi / 0.1), ("sum", 2 * np.pi / 0.2),
+                                           ("waypoints", 60.0), ("ellipse", 2 * np.pi / 0.3)])
+def test_heading_bounds_hold_on_a_dense_grid_within_their_margin(name, horizon):
+    ref = JERKY.get(name) or Harmonic((2.0, 0.5), (0.3, 0.3), (0.0, 1.0))
+    b = heading_bounds(ref)
+    speed, rate, acc, turn = _sampled_heading(ref, np.linspace(0.0, 3 * horizon if name != "waypoints" else horizon,
+                                                               1_000_001))
+    assert b.min_speed <= speed and b.rate >= rate and b.acceleration >= acc and b.turn >= turn, b
+    assert b.min_speed > 0.999 * speed and b.rate < 1.002 * rate and b.turn < 1.002 * turn, b
+    assert b.acceleration < 1.002 * max(acc, turn), b
+
+
+def test_heading_bounds_closed_forms_and_refusals():
+    b = heading_bounds(circle(radius=2.0, angular_rate=-0.025))
+    assert b.rate == pytest.approx(0.025, rel=1e-8) and b.turn == pytest.approx(0.025**2, rel=1e-8)
+    assert b.min_speed == pytest.approx(0.05, rel=1e-8) and b.acceleration < 1e-12 and "closed form" in b.method
+    b = heading_bounds(Ramp((0.4, 0.4)))
+    assert (b.rate, b.acceleration, b.turn, b.min_speed) == (0.0, 0.0, 0.0, pytest.approx(0.4 * np.sqrt(2)))
+    with pytest.raises(BodyFrameUnavailable, match="a Custom reference has no closed-form jerk"):
+        heading_bounds(Custom(lambda t: np.stack((t, t), -1)))
+    with pytest.raises(BodyFrameUnavailable, match="this one has Custom terms"):
+        heading_bounds(Sum((Ramp((1.0, 0.0)), Custom(lambda t: np.stack((t, t), -1)))))
+    with pytest.raises(BodyFrameUnavailable, match=r"the Harmonic reference (nearly )?stops"):
+        heading_bounds(Harmonic((1, 2), (0.3, 0.6), (0.1, 0.2)))  # x, y phases locked: it halts at θ + 0.1 = π
+    with pytest.raises(BodyFrameUnavailable, match="not in a ratio of small integers"):
+        heading_bounds(Harmonic((1, 1), (0.1, 0.1 * np.sqrt(2))))
+    with pytest.raises(ValueError, match="defined on"):
+        JERKY["waypoints"].jerk(61.0)

@@ -299,3 +299,15 @@ def test_offsets_slower_than_xi_are_bounded_at_their_own_rate_never_a_faster_one
     data["formation"]["rate"] = 0.04
     with pytest.raises(InfeasibleDesign, match=r"rate λ = 0.04, but Lemma 4.1 .* needs 2λ > ξ = 0.1"):
         certify_delayed(parse_scenario(data, "test"), tightest=False)
+    point = evaluate_point(data, {"formation.rate": 0.04}, simulate=False)  # a sweep keeps the reason
+    assert point["certified"] == 0.0 and "needs 2λ > ξ" in point["message"]
+
+
+def test_an_uncertified_noise_bound_is_not_applicable_not_violated():
+    data = shipped("example-2.2")
+    data["design"].update({"gain": [-1.6724, -0.7615], "b": 1.0})  # Theorem 2.3 does not certify it at b = 1
+    data["simulation"]["batch"] = 4
+    r = run(data)
+    assert not r.noise_certificate.certified
+    assert r.monte_carlo.status == "not applicable" and not r.monte_carlo.rows
+    assert r.monte_carlo.to_dict()["reason"].startswith("the gain is not certified for this noise")

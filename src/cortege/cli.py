@@ -87,7 +87,7 @@ def validate(scenario: Path) -> None:
     from .scenario import load_scenario
 
     sc = load_scenario(scenario)
-    kind = f"{sc.kind} run, " + (f"platoon of {sc.n_robots}" if sc.followers is not None else f"{sc.n_robots} robot(s)")
+    kind = f"platoon of {sc.n_robots}" if sc.followers is not None else f"{sc.n_robots} robot(s)"
     click.echo(
         f"{scenario}: valid — {kind}, {sc.simulation.n_steps} steps, "
         f"theorem {sc.design.theorem}, {'given' if sc.design.gain else 'synthesised'} gain"
@@ -154,6 +154,51 @@ def design_tracking_cmd(alpha, eta, mu1, mu2, solver, margin, as_json) -> None:
     cert = design_tracking(TrackingSpec(alpha, eta, mu1, mu2), solver=solver.upper(), margin=margin)
     _print_certificate(cert, as_json)
     if not cert.certified:
+        sys.exit(1)
+
+
+# --------------------------------------------------------------------------- string stability (spacing policies)
+@design.command("string")
+@click.option("--policy", type=click.Choice(["constant", "headway", "cacc", "leader-predecessor"]), required=True,
+              help="What each follower keeps to its predecessor (docs/spacing.md).")
+@click.option("--gain", "gain", default=None, help="'k1,k2' for K = [k1·I, k2·I], or 8 numbers; certify this K.")
+@click.option("--headway", type=float, default=None, help="Time headway h [s] (headway, cacc).")
+@click.option("--comm-delay", "comm_delay", type=float, default=None, help="Link delay θ [s] of cacc.")
+@click.option("--c1", type=float, default=None, help="Weight C1 of the leader's signals (leader-predecessor).")
+@click.option("--synthesise", is_flag=True, help="Design K by the LMI (decay α, γ = 1; Theorem 2.2 with --eta).")
+@click.option("--alpha", type=float, default=None, help="Decay rate α [1/s] (with --synthesise).")
+@click.option("--eta", type=float, default=None, help="Bound η on ‖u‖ [m/s²] (with --mu1 --mu2).")
+@click.option("--mu1", type=float, default=None, help="Position-error envelope μ₁ [m].")
+@click.option("--mu2", type=float, default=None, help="Velocity-error envelope μ₂ [m/s].")
+@_SOLVER
+@_JSON
+def design_string_cmd(policy, gain, headway, comm_delay, c1, synthesise, alpha, eta, mu1, mu2, solver, as_json) -> None:
+    """String stability of a spacing policy: the certified peak gain, ‖g‖₁ and minimum headway of
+    a given K (--gain), or a K synthesised by the LMI (--synthesise --alpha …)."""
+    from .analysis.spacing import certify_string
+    from .design.string import design_string
+    from .spacing import SpacingPolicy
+
+    if synthesise == (gain is not None):
+        raise click.UsageError("give --gain K to certify it, or --synthesise --alpha A to design one")
+    if synthesise and alpha is None:
+        raise click.UsageError("--synthesise needs --alpha (the decay rate)")
+    if not synthesise and any(x is not None for x in (alpha, eta, mu1, mu2)):
+        raise click.UsageError("--alpha, --eta, --mu1, --mu2 belong to --synthesise")
+    given = {k: v for k, v in (("headway", headway), ("comm_delay", comm_delay), ("c1", c1)) if v is not None}
+    spacing = SpacingPolicy(policy, **given)
+    design = None
+    if synthesise:
+        design = design_string(spacing, alpha, eta=eta, mu1=mu1, mu2=mu2, solver=solver.upper())
+        K = design.K
+    else:
+        K = _parse_gain(gain)
+    cert = certify_string(spacing, K)
+    if as_json:
+        _echo_json(cert.to_dict() | ({"design": design.to_dict()} if design is not None else {}))
+    else:
+        click.echo("\n".join((design.report_lines() if design is not None else []) + cert.report_lines()))
+    if not cert.string_stable or (design is not None and not design.certified):
         sys.exit(1)
 
 

@@ -98,3 +98,75 @@ def robust_term(BtPe: np.ndarray, rho: np.ndarray, layer: np.ndarray) -> tuple[n
     norm = np.sqrt(np.sum(BtPe * BtPe, axis=-1))
     outside = norm >= layer
     return -(rho / np.maximum(norm, layer))[..., None] * BtPe, outside
+
+
+# --------------------------------------------------------------------------- spacing policies
+# The followers' laws beyond the thesis's constant spacing (cortege.spacing.SpacingPolicy;
+# docs: the issue-12 conventions).  Per follower i, per axis: e_p = pᵢ − pᵢ₋₁ − dᵢ (+ h vᵢ),
+# e_v = vᵢ − vᵢ₋₁ (− ḋᵢ with feed-forward offsets), uᵢ the applied planar acceleration.
+
+
+def headway_error(e: np.ndarray, velocity: np.ndarray, h: float) -> np.ndarray:
+    """The constant-time-headway error: ``[e_p + h vᵢ; e_v]`` (the gap grows with the follower's
+    own speed).  e : shape (..., 4); velocity : shape (..., 2), the follower's planar velocity."""
+    return np.concatenate((e[..., :2] + h * velocity, e[..., 2:]), axis=-1)
+
+
+def cacc_rate(u: np.ndarray, K: np.ndarray, measured: np.ndarray, received: np.ndarray, h: float,
+              d_rate: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The CACC filter (Ploeg et al., IEEE T-ITS 2014): ``u̇ᵢ = (−uᵢ + K[e_p; ė_p] + uᵢ₋₁(t − θ)) / h``.
+
+    ``ė_p = e_v + h uᵢ − ḋᵢ`` is the headway error's rate written with the filter state uᵢ (the
+    applied acceleration), so there is no algebraic loop.
+    u : shape (..., 2), the filter states; K : (2, 4) or (robot, 2, 4); measured : (..., 4), the
+    headway error ``[e_p; e_v]`` as the law measures it; received : (..., 2), the predecessor's
+    communicated acceleration, θ late; d_rate : (..., 2), ḋᵢ when e_v does not already contain it
+    (None with feed-forward offsets).  Returns ``(u̇, K[e_p; ė_p])``.
+    """
+    rate = measured[..., 2:] + h * u
+    if d_rate is not None:
+        rate = rate - d_rate
+    fb = feedback(K, np.concatenate((measured[..., :2], rate), axis=-1))
+    return (-u + fb + received) / h, fb
+
+
+def scalar_gains(K: np.ndarray, name: str = "K") -> tuple[float, float]:
+    """``(k1, k2)`` of a gain ``K = [k1 I, k2 I]``; a ValueError for any other 2×4 matrix."""
+    K = np.asarray(K, dtype=float)
+    k1, k2 = K[0, 0], K[0, 2]
+    if not np.array_equal(K, np.hstack((k1 * np.eye(2), k2 * np.eye(2)))):
+        raise ValueError(f"`{name}` must have the form [k1 I, k2 I] for this law; got {K.tolist()}.")
+    return float(k1), float(k2)
+
+
+def leader_predecessor_gains(K: np.ndarray, c1: float, name: str = "K") -> tuple[np.ndarray, float]:
+    """The feedback of the leader–predecessor law (Swaroop & Hedrick 1996; Rajamani, *Vehicle
+    Dynamics and Control*, §7.x):
+
+        uᵢ = (1 − C1) uᵢ₋₁ + C1 u¹ + k1 e_p + (k2 + C1 q) e_v − C1 q (vᵢ − v¹),
+
+    ω_n² = kp = −k1, 2ζω_n = kd = −k2, q = (ζ + √(ζ² − 1)) ω_n = (kd + √(kd² − 4kp)) / 2.
+    Returns ``(K_lp, g)``: ``K_lp = [k1 I, (k2 + C1 q) I]`` acting on [e_p; e_v] and
+    ``g = −C1 q``, the weight of vᵢ − v¹.  Needs K = [k1 I, k2 I] with kp > 0 and kd² ≥ 4kp
+    (ζ ≥ 1); refuses any other K, naming it.  Its spacing-error transfer is
+    G(s) = ((1 − C1)s² + (kd − C1 q)s + kp) / (s² + kd s + kp).
+    """
+    k1, k2 = scalar_gains(K, name)
+    kp, kd = -k1, -k2
+    if not kp > 0.0 or kd * kd < 4.0 * kp:
+        raise ValueError(f"the leader-predecessor law needs kp = −k1 > 0 and kd² ≥ 4 kp (ζ ≥ 1, kd = −k2); "
+                         f"`{name}` has kp = {kp:g}, kd = {kd:g} (kd² − 4kp = {kd * kd - 4 * kp:.3g}).")
+    q = 0.5 * (kd + np.sqrt(kd * kd - 4.0 * kp))
+    return np.hstack((k1 * np.eye(2), (k2 + c1 * q) * np.eye(2))), float(-c1 * q)
+
+
+def leader_predecessor_chain(f: np.ndarray, c1: float) -> np.ndarray:
+    """Solve the chain ``u¹ = f¹``, ``uᵢ = (1 − C1) uᵢ₋₁ + fᵢ`` in increasing robot order.
+
+    f : shape (..., robot, 2), f¹ the leader's command and fᵢ everything else follower i adds
+    (its feedback, C1 u¹, feed-forward).  A first-order recursive filter along the robot axis
+    (scipy.signal.lfilter: ``yᵢ = fᵢ + (1 − C1) yᵢ₋₁`` exactly), vectorised over the batch.
+    """
+    from scipy.signal import lfilter
+
+    return lfilter([1.0], [1.0, -(1.0 - c1)], f, axis=-2)

@@ -30,6 +30,7 @@ def to_dataset(traj: Trajectory, ref_pos: np.ndarray | None = None, attrs: dict 
     """The recorded run as an ``xarray.Dataset`` with coordinates time, batch and robot.
 
     ref_pos : optional, shape (T, 2): the reference position at the recorded times.
+    A state with 6 components (a CACC platoon) adds ``u_filter_x, u_filter_y``, the filter states.
     """
     dims = ("time", "batch", "robot")
     coords = {
@@ -44,6 +45,12 @@ def to_dataset(traj: Trajectory, ref_pos: np.ndarray | None = None, attrs: dict 
         "theta": (dims, s[..., 2], {"units": "rad"}),
         "v": (dims, s[..., 3], {"units": "m/s"}),
     }
+    if s.shape[-1] == 6:  # a CACC platoon: the filter state uᵢ (state components 4, 5)
+        for k, axis in enumerate("xy"):
+            data[f"u_filter_{axis}"] = (dims, s[..., 4 + k], {
+                "units": "m/s2", "long_name": f"CACC filter state u_i, {axis} component (follower i commands u_i, "
+                                             "plus the offset's second derivative with body-frame offsets, before "
+                                             "saturation); robot 1, the leader: unused, 0"})
     out = traj.outputs
     if "e" in out:
         e = out["e"]

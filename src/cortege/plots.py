@@ -257,6 +257,20 @@ def amplification(amplitudes: np.ndarray, peak: float, title: str):
     return fig
 
 
+def chain_peaks(series: dict, title: str, ylabel: str):
+    """One curve per label: a per-robot peak (e.g. of ‖eⁱ(t)‖) against the robot's index along
+    the chain, on a log scale (robots 2 on; the leader's own transient is robot 1)."""
+    fig, ax = _figure(title)
+    for label, peaks in series.items():
+        peaks = np.asarray(peaks, dtype=float)
+        i = np.arange(1, peaks.size + 1)
+        ax.semilogy(i[1:], np.maximum(peaks[1:], 1e-16), lw=1.4, label=label)
+    ax.set_xlabel("robot i (1 = leader)")
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=8)
+    return fig
+
+
 def platoon_noise(ds: xr.Dataset, envelope_p: np.ndarray, claimed: float | None, title: str):
     """Per robot: the largest ‖e_p(t)‖ over all noise realisations against its certified
     envelope, and the bound Remark 3.3 states for every follower (log scale)."""

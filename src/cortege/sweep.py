@@ -45,7 +45,6 @@ import xarray as xr
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from . import plots
-from .analysis.verdict import CertificateCheck
 from .errors import CortegeError, InfeasibleDesign, ScenarioError, SolverFailure
 from .io import dumps, write_atomic, write_dataset
 from .runs import kind_of
@@ -222,15 +221,6 @@ def evaluate_point(base: dict, point: dict[str, float], simulate: bool = True) -
     except (CortegeError, ValueError) as exc:
         out["status"], out["message"] = type(exc).__name__, str(exc).splitlines()[0][:300]
     return out
-
-
-def certificate_checks(sc) -> list:
-    """The certificates a run of ``sc`` relies on, without simulating it (the run's verdict's
-    ``certificates``); an infeasible design is one uncertified entry."""
-    try:
-        return kind_of(sc).certify(sc)
-    except (InfeasibleDesign, SolverFailure) as exc:
-        return [CertificateCheck("design", False, str(exc).splitlines()[0][:300])]
 
 
 # --------------------------------------------------------------------------- running

@@ -165,7 +165,10 @@ class NoiseCheck:
 
     @property
     def status(self) -> str:
-        return "not applicable" if not self.applicable else ("holds" if self.holds else "violated")
+        """holds / violated, or "not applicable" (the run's reasons, or no certified bound at all)."""
+        if self.steady is None or not self.applicable:
+            return "not applicable"
+        return "holds" if self.holds else "violated"
 
     def to_dict(self) -> dict:
         out = {"target": self.target, "robot": self.robot, "steady_state_window_s": list(self.window),
@@ -309,6 +312,7 @@ def platoon_checks(ds: xr.Dataset, design, trajectory, scenario, member_index: n
         [V.formation_scale(offsets, scenario.followers.mu1)] * (design.n_robots - 1)
     steps = trajectory.n_steps * trajectory.batch
     outside = trajectory.counts.get("outside_layer")
+    policy = scenario.followers.spacing.policy
     robots = []
     upstream_ok, prev_input = True, None
     for i, lk in enumerate(design.links):
@@ -323,6 +327,9 @@ def platoon_checks(ds: xr.Dataset, design, trajectory, scenario, member_index: n
                        f"{prev_input.measured_max:.4g} exceeds ρ = {lk.rho:.4g}")
         accounted = noise_terms is not None and noise_terms[i] is not None
         why.append(V.noise_reason(scenario, accounted))
+        if i > 0 and policy != "constant":
+            why.append(f"Chapter 3's envelopes and input bounds assume constant spacing; under policy '{policy}' "
+                       "the followers are certified for string stability (and decay) only")
         steady = float(env_e[window, :, i].max())
         env_row = V.check("‖e(t)‖ within the certified envelope", lk.robot, e[..., i], env_e[..., i], reasons=why,
                           scale=scales[i], shown=steady, unit=" m")

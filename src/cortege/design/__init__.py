@@ -1,7 +1,7 @@
 """LMI designs, one module per family of theorems; each returns a self-verifying certificate.
 
 Theorem 2.1/2.2 → :mod:`.tracking`, 2.3/Remark 2.1 → :mod:`.noise`, Chapter 3 → :mod:`.platoon`,
-4.1 → :mod:`.delay`; every certificate derives from :class:`.certificate.Certificate`.
+4.1 → :mod:`.delay`, string-stable followers (issue 12) → :mod:`.string`; every certificate derives from :class:`.certificate.Certificate`.
 """
 
 from .certificate import Certificate
@@ -27,6 +27,14 @@ from .noise import (
     verify_noise,
 )
 from .platoon import ChainLink, PlatoonDesign, design_platoon
+from .string import (
+    FollowerLoop,
+    StringDesignCertificate,
+    certify_string_gain,
+    design_string,
+    follower_loop,
+    verify_string,
+)
 from .tracking import (
     TrackingCertificate,
     TrackingSpec,
@@ -78,4 +86,11 @@ __all__ = [
     "max_delay_bound",
     "radius",
     "verify_delay",
+    # string-stable followers (issue 12)
+    "FollowerLoop",
+    "StringDesignCertificate",
+    "certify_string_gain",
+    "design_string",
+    "follower_loop",
+    "verify_string",
 ]

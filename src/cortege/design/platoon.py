@@ -17,6 +17,11 @@ its own input, so ρ follows from the robots ahead (DESIGN.md, "ρ along a chain
 
 The boundary layer ϑᵢ is either absolute (``layer``) or ``ρᵢ/layer_gain`` (the layer's
 linear gain ρ/ϑ kept constant along the chain).
+
+Offsets with ``feedforward`` (:class:`cortege.signals.formation.BodyFrameOffsets`, turning with
+the reference) are followed with velocity error vᵢ − vᵢ₋₁ − ḋᵢ and d̈ᵢ added to uᵢ: each
+follower has the error dynamics of constant offsets (φ = 0), and its input bound — hence the
+next follower's ρ — grows by the feedforward's share, sup‖d̈ᵢ‖ (``acceleration_bound()``).
 """
 
 from __future__ import annotations
@@ -50,11 +55,13 @@ class ChainLink:
     certified_input_bound: float  # ‖KP^{-1/2}‖√(sup W) + ρ (+ ‖a_r‖)
     ultimate_level: float  # ρϑ/(2α)
     valid: bool  # certificate holds and the rule's hypothesis holds (sup W < 1 for 'thesis')
+    feedforward: float | None = None  # sup‖d̈ᵢ‖ of the offsets' feedforward, in every input bound; None without one
 
     def to_dict(self) -> dict:
         """JSON-ready; a bound that does not exist (an uncertified robot's) is None."""
         e_ult, ep_ult = error_from_level(np.array(self.ultimate_level), self.certificate.P)
         f = finite_or_none
+        extra = {} if self.feedforward is None else {"offset_feedforward_bound": self.feedforward}
         return {
             "robot": self.robot,
             "theorem": self.certificate.theorem,
@@ -69,6 +76,7 @@ class ChainLink:
             "ultimate_error_bound": f(float(e_ult)),
             "ultimate_position_error_bound": f(float(ep_ult)),
             "valid": self.valid,
+            **extra,
         }
 
 
@@ -154,7 +162,10 @@ def design_platoon(
         each keeps its own level bound (``member_levels``).
     robust : False when the followers apply uⁱ = Kⁱẽⁱ without the robust term
         (``robust_term = false``); the level bounds then use the only route that holds without it.
-    offsets : formation offsets (``evaluate(t) -> (d, ḋ)``) of the n−1 followers.
+    offsets : formation offsets (``evaluate(t) -> (d, ḋ)``) of the n−1 followers.  With
+        ``offsets.feedforward`` the followers feed ḋ, d̈ forward: no forcing in the level bounds,
+        and ``offsets.acceleration_bound()[i]`` added to follower i's input bounds (and so to the
+        next one's ρ).
     time : the grid, from 0, on which the level bounds W(t) are computed.
     Exactly one of ``layer`` (ϑ) and ``layer_gain`` (ϑᵢ = ρᵢ/gain) is given.
     """
@@ -183,7 +194,9 @@ def design_platoon(
     def ddot_of(i):
         return lambda t: offsets.evaluate(t)[1][..., i, :]
 
-    constant = math.isinf(getattr(offsets, "rate", 0.0))
+    feedforward = bool(getattr(offsets, "feedforward", False))
+    constant = feedforward or math.isinf(getattr(offsets, "rate", 0.0))  # φ = 0 in (3.7)
+    ff = np.asarray(offsets.acceleration_bound(), dtype=float) if feedforward else np.zeros(n - 1)
     links, levels, member_levels = [], [], []
     certs = [leader, *followers]
     rho = 0.0
@@ -209,8 +222,11 @@ def design_platoon(
             Wm = np.full((time.size, e0.shape[0]), np.inf)
             W = Wm[:, 0]
             sup, certified_fb = math.inf, math.inf
-        extra = reference_acceleration if i == 0 else (rho if robust else 0.0)  # ‖a_r‖, or the robust term's ρ
-        thesis_bound = None if cert.spec.eta is None else cert.spec.eta + (reference_acceleration if i == 0 else rho)
+        # ‖a_r‖, or the robust term's ρ and the offsets' feedforward sup‖d̈ᵢ‖
+        ff_i = 0.0 if i == 0 else float(ff[i - 1])
+        extra = reference_acceleration if i == 0 else (rho if robust else 0.0) + ff_i
+        thesis_bound = (None if cert.spec.eta is None
+                        else cert.spec.eta + (reference_acceleration if i == 0 else rho + ff_i))
         if rule == "thesis":
             fb, valid = cert.spec.eta + extra_noise, cert.certified and sup < 1.0
         else:
@@ -230,6 +246,7 @@ def design_platoon(
                 ultimate_level=(ultimate_level(cert.spec.alpha, rho, width, cert.P, nz, robust=robust or i == 0)
                                 if (i or nz) and cert.certified else (0.0 if cert.certified else math.inf)),
                 valid=valid,
+                feedforward=ff_i if feedforward and i > 0 else None,
             )
         )
         levels.append(W)

@@ -29,14 +29,19 @@ from ..analysis.dwell import DwellConstants, constants, initial_functional, leve
 from ..signals.formation import ConstantOffsets, TransitionOffsets
 from ..signals.references import Ramp
 from .platoon import member_initial_errors
-from .protocol import RunKind, RunResult
+from .protocol import RunKind, RunResult, run_dataset
 from .tracking import certificate_for
 from ..analysis.metrics import tracking_metrics
-from ..io import summary_header, to_dataset
+from ..io import summary_header
 from ..model import state_from_planar
 from ..scenario import Scenario
 from ..simulator import PlatoonLoop, Trajectory, simulate
 from ..signals.switching import SwitchedOffsets, check_schedule
+
+
+def radii(certificate: DelayCertificate, rho: np.ndarray, noise_input: float) -> list[float]:
+    """Theorem 4.1's radius (4.14) of every follower with its ρ (plus sup‖Kδ‖, the noise's share)."""
+    return [certificate.radius_for(r + noise_input) for r in rho[1:]]
 
 
 def pieces(offsets, n_followers: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -76,7 +81,7 @@ class DelayRunResult(RunResult):
 
     def radii(self) -> list[float]:
         """Theorem 4.1's radius (4.14) of every follower with its ρ (plus the noise's share)."""
-        return [self.certificate.radius_for(r + self.noise_input) for r in self.rho[1:]]
+        return radii(self.certificate, self.rho, self.noise_input)
 
     def summary(self) -> dict:
         s = self.scenario
@@ -188,7 +193,7 @@ class DelayCertification:
 
     def radii(self) -> list[float]:
         """Theorem 4.1's radius (4.14) of every follower with its ρ (plus the noise's share)."""
-        return [self.certificate.radius_for(r + self.noise_input) for r in self.rho[1:]]
+        return radii(self.certificate, self.rho, self.noise_input)
 
 
 def certify_delayed(scenario: Scenario, *, tightest: bool | None = None) -> DelayCertification:
@@ -235,7 +240,7 @@ def certify_delayed(scenario: Scenario, *, tightest: bool | None = None) -> Dela
         lam = max(lam, d.xi)  # no forcing (ε = 0): every λ bounds it; one with 2λ > ξ for Lemma 4.1
     elif not 2 * lam > d.xi:
         # ‖φ‖ ≤ εe^{−λt} bounds nothing faster: a λ above the offsets' own rate would be unsound
-        raise InfeasibleDesign(f"the offsets settle at rate λ = {lam:g}, but Lemma 4.1 (Theorems 4.2/4.3) needs "
+        raise InfeasibleDesign(f"the offsets settle at rate λ = {lam:g}, but Lemma 4.1 (the envelope under changing offsets) needs "
                                f"2λ > ξ = {d.xi:g}; raise the formation's `rate` above {d.xi / 2:g} or lower `delay.xi`")
     lam_min = float(np.linalg.eigvalsh(cert.P)[0])
     K_norm = float(np.linalg.norm(K, 2))
@@ -274,12 +279,7 @@ def run_delayed(scenario: Scenario, *, margins: bool = True) -> DelayRunResult:
                     divergence_bound=sim.divergence_bound, noise=scenario.noise_stream(), delay=delay,
                     engine=sim.engine)
     t2 = time.perf_counter()
-    ref_pos, _, _ = scenario.build_reference().evaluate(traj.time)
-    ds = to_dataset(traj, ref_pos, attrs={"scenario": scenario.name, "thesis": scenario.thesis})
-    dd, _ = offsets.evaluate(traj.time)
-    dd = np.concatenate((np.zeros((traj.time.size, 1, 2)), dd), axis=1)
-    for k, axis in enumerate("xy"):
-        ds[f"d{axis}"] = (("time", "robot"), dd[..., k], {"long_name": f"desired offset d_{axis}", "units": "m"})
+    ds = run_dataset(scenario, traj, offsets)
     ds["tau"] = (("time",), np.asarray(delay.evaluate(traj.time)), {"long_name": "measurement delay τ(t)", "units": "s"})
     metrics = tracking_metrics(ds, sim.steady_state_fraction)
     result_switching = None
@@ -391,13 +391,13 @@ def sweep_point(scenario: Scenario, simulate: bool) -> dict:
         dc = certify_delayed(scenario, tightest=False)
         res["certified"] = float(all(c.certified for c in dc.checks()))
         res["bound"] = dc.radii()[0] if res["certified"] else math.nan
-    except (InfeasibleDesign, SolverFailure):
-        res["certified"] = 0.0
+    except (InfeasibleDesign, SolverFailure) as exc:
+        res["certified"], res["message"] = 0.0, str(exc).splitlines()[0][:300]  # why it is not certified
     if simulate:
         g = simulated_growth(scenario, [scenario.delay.build()], t_final=min(scenario.simulation.t_final, 40.0))
         res["simulated_growth"] = float(g[0])
     return res
 
 
-KIND = RunKind("delayed", run_delayed, certify, sweep_point,
-               "a platoon whose followers measure late, uⁱ = Kⁱeⁱ(t − τ(t)) (Theorems 4.1–4.3)")
+#: A platoon whose followers measure late, uⁱ = Kⁱeⁱ(t − τ(t)) (Theorems 4.1–4.3).
+KIND = RunKind("delayed", run_delayed, certify, sweep_point)

@@ -23,37 +23,55 @@ from ..model import A, B, state_from_planar
 from ..signals.references import Harmonic, Ramp, Sum
 from ..analysis.checks import PlatoonChecks, PlatoonNoiseCheck, platoon_checks, platoon_noise_check
 from ..analysis.comparison import noise_terms
+from ..analysis.spacing import StringCertificate, certify_string
+from ..design.string import StringDesignCertificate, certify_string_gain
 from ..analysis.metrics import tracking_metrics
-from ..io import summary_header, to_dataset
+from ..io import summary_header
 from ..scenario import Scenario
+from ..scenario.design import SINGLE_ROBOT_THEOREM
 from ..simulator import PlatoonLoop, Trajectory, simulate
 from ..analysis.string_stability import acceleration_gain, effective_gain, peak_gain
 from ..analysis import verdict as V
-from .protocol import RunKind, RunResult, sweep_point_by_running
+from .protocol import RunKind, RunResult, run_dataset, sweep_point_by_running
 from .tracking import certificates_for
+
+#: Theorem of the single-robot design → the Chapter 3 theorem a follower's design is.
+CHAPTER_3_THEOREM = {single: chapter3 for chapter3, single in SINGLE_ROBOT_THEOREM.items()}
 
 #: RK4's stability interval on the negative real axis: dt·λ must stay below it.
 RK4_REAL_STABILITY = 2.785
 
 
-def initial_errors(scenario: Scenario, x0: np.ndarray) -> np.ndarray:
-    """e(0) of every robot, (2.2) for the leader and (3.4)–(3.5) for the followers.
+def initial_errors(scenario: Scenario, x0: np.ndarray, K: np.ndarray | None = None) -> np.ndarray:
+    """e(0) of every robot as its law measures it: (2.2) for the leader, (3.4)–(3.5) for the
+    followers under constant spacing, the policy's error (headway: + h·vⁱ; offsets in the
+    reference's axes: − ḋⁱ(0)) otherwise; K (2, 4): the followers' gain, which leader-predecessor
+    needs to build its law.
 
     x0 : shape (..., robot, 4), e.g. (robot, 4) or (batch, robot, 4); returns the same shape.
     """
-    ref_pos, ref_vel, _ = scenario.build_reference().evaluate(0.0)
-    d0 = scenario.build_offsets().evaluate(0.0)[0]
-    return PlatoonLoop.errors(np.asarray(x0, dtype=float), ref_pos, ref_vel, d0)
+    x0 = np.asarray(x0, dtype=float)
+    offsets = scenario.build_offsets()
+    spacing = scenario.followers.spacing.build()
+    if spacing.policy == "constant" and not getattr(offsets, "feedforward", False):
+        ref_pos, ref_vel, _ = scenario.build_reference().evaluate(0.0)
+        return PlatoonLoop.errors(x0, ref_pos, ref_vel, offsets.evaluate(0.0)[0])
+    n = scenario.n_robots
+    gain = np.zeros((2, 4)) if K is None else np.asarray(K, dtype=float)
+    loop = PlatoonLoop(reference=scenario.build_reference(), offsets=offsets, K=np.stack([gain] * n),
+                       BtP=np.zeros((n, 2, 4)), rho=np.zeros(n), layer=np.ones(n), spacing=spacing)
+    exo = tuple(a[0] for a in loop.exogenous(np.array([0.0])))
+    return loop.error(x0, exo)
 
 
-def member_initial_errors(scenario: Scenario, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def member_initial_errors(scenario: Scenario, x0: np.ndarray, K: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The distinct initial errors of a batch and which one each member has.
 
     x0 : shape (batch, robot, 4).  Returns ``(e0, index)``: e0 of shape (m, robot, 4) for the m
     distinct initial states (m = 1 when only the noise differs between members) and index of
     shape (batch,), ``e0[index[b]]`` being member b's.
     """
-    e0 = initial_errors(scenario, np.asarray(x0, dtype=float))
+    e0 = initial_errors(scenario, np.asarray(x0, dtype=float), K)
     unique, index = np.unique(e0.reshape(e0.shape[0], -1), axis=0, return_inverse=True)
     return unique.reshape((-1,) + e0.shape[1:]), np.asarray(index).reshape(-1)
 
@@ -64,7 +82,7 @@ def design_for(scenario: Scenario, leader: TrackingCertificate, follower: Tracki
 
     noise : per robot :class:`cortege.analysis.comparison.NoiseTerms` under measurement noise, or None.
     """
-    e0, _ = member_initial_errors(scenario, scenario.initial_states())
+    e0, _ = member_initial_errors(scenario, scenario.initial_states(), follower.K)
     sim = scenario.simulation
     t = np.arange(sim.n_records) * (sim.record_interval or sim.dt)
     layer, gain = scenario.followers.layer
@@ -96,6 +114,7 @@ def loop_for(scenario: Scenario, design: PlatoonDesign, reference=None, offsets=
         layer=design.layer,
         v_min=scenario.simulation.v_min,
         saturation=scenario.saturation.build(),
+        spacing=scenario.followers.spacing.build(),
     )
 
 
@@ -114,7 +133,11 @@ def string_stability(scenario: Scenario, leader: TrackingCertificate, follower: 
                      design: PlatoonDesign) -> dict:
     """Frequency-domain peak per follower of the law that runs and, if asked, the simulated
     amplification.  With the robust term the model is follower 2 inside its boundary layer,
-    u = (K − (ρ/ϑ)BᵀP)e; without it (``robust_term = false``) it is u = Ke."""
+    u = (K − (ρ/ϑ)BᵀP)e; without it (``robust_term = false``) it is u = Ke.  Under a spacing policy
+    other than constant it is that policy's certificate (:func:`cortege.analysis.spacing.certify_string`)."""
+    policy = scenario.followers.spacing.build()
+    if policy.policy != "constant":
+        return policy_string_stability(scenario, certify_string(policy, follower.K))
     lk = design.links[1]
     BtP = B.T @ follower.P
     bare = peak_gain(follower.K)
@@ -151,6 +174,29 @@ def string_stability(scenario: Scenario, leader: TrackingCertificate, follower: 
         result["simulation"] = simulated_amplification(scenario, leader, follower, own,
                                                        lk.rho if design.robust else 0.0, lk.layer)
     return result
+
+
+def policy_string_stability(scenario: Scenario, cert) -> dict:
+    """The ``string_stability`` section of a run whose followers keep a spacing policy: the
+    policy's certificate of one link (:class:`cortege.analysis.spacing.StringCertificate`: peak
+    gain, ‖g‖₁, minimum headway) for the followers' K."""
+    policy = cert.policy
+    analysis = {"peak_gain": cert.peak_gain, "peak_frequency_rad_s": cert.peak_frequency,
+                "string_stable": cert.string_stable, "impulse_l1": cert.impulse_l1,
+                "linf_string_stable": cert.linf_string_stable, "min_headway": cert.min_headway,
+                "model": f"spacing policy '{policy.policy}': {cert.transfer}", "policy": policy.to_dict(),
+                "grid_check": cert.grid_check}
+    if cert.string_stable:
+        verdict = "string stable" + ("" if cert.linf_string_stable else
+                                     f" (L2; not L∞: ‖g‖₁ = {cert.impulse_l1:.4g} > 1, a peak may grow slightly)")
+    else:
+        low = f" (minimum headway {cert.min_headway:.4g} s)" if cert.min_headway is not None else ""
+        verdict = f"STRING UNSTABLE: disturbances can grow by up to {cert.peak_gain:.4g}× per follower{low}"
+    out = {"analysis": analysis, "verdict": verdict}
+    if scenario.string_stability is not None:
+        out["simulation"] = {"skipped": "the simulated amplification experiment models constant spacing; "
+                                        "`cortege reproduce --only string` simulates columns under every policy"}
+    return out
 
 
 #: The [string_stability] run lasts until the disturbance has arrived and settled at the farthest
@@ -358,7 +404,7 @@ class PlatoonRunResult(RunResult):
         s = self.scenario
         d = self.design.to_dict()
         for r in d["robots"][1:]:
-            r["theorem"] = {"2.1": "3.1", "2.2": "3.2", "2.3": "3.3"}.get(r["theorem"], r["theorem"])
+            r["theorem"] = CHAPTER_3_THEOREM.get(r["theorem"], r["theorem"])
         stiff = layer_stiffness(self.design, s.simulation.dt)
         return {
             **summary_header(s),
@@ -465,12 +511,25 @@ class PlatoonCertification:
     noise_certificates: tuple | None  # (leader, follower) NoiseCertificate or None each; None without noise
     noise_terms: tuple | None  # per robot NoiseTerms (None for an uncertified robot); None without noise
     member_index: np.ndarray  # (batch,): which distinct initial state each batch member has
+    string: StringCertificate | None = None  # the followers' link under a spacing policy (None: constant)
+    policy_lmi: StringDesignCertificate | None = None  # decay α and γ = 1 of the policy's loop (headway, cacc)
 
     def checks(self) -> list:
         """The :class:`cortege.analysis.verdict.CertificateCheck` of every certificate the run relies on."""
-        fthm = {"2.1": "3.1", "2.2": "3.2", "2.3": "3.3"}[self.follower.theorem]
-        out = [V.certificate_check(f"leader: Theorem {self.leader.theorem}", self.leader),
-               V.certificate_check(f"followers: Theorem {fthm}", self.follower)]
+        fthm = CHAPTER_3_THEOREM[self.follower.theorem]
+        out = [V.certificate_check(f"leader: Theorem {self.leader.theorem}", self.leader)]
+        if self.string is not None:  # a spacing policy: Chapter 3's certificates are for constant spacing
+            name = self.string.policy.policy
+            out.append(V.CertificateCheck(
+                f"followers: string stability of policy '{name}'", self.string.string_stable,
+                "" if self.string.string_stable else
+                f"peak gain {self.string.peak_gain:.4g} > 1" + (f" (minimum headway {self.string.min_headway:.4g} s)"
+                                                                if self.string.min_headway is not None else "")))
+            if self.policy_lmi is not None:
+                out.append(V.certificate_check(f"followers: decay α = {self.policy_lmi.alpha:g} of policy '{name}' "
+                                               "(LMI, cortege.design.string)", self.policy_lmi))
+            return out
+        out.append(V.certificate_check(f"followers: Theorem {fthm}", self.follower))
         for who, nc in zip(("leader", "followers"), self.noise_certificates or ()):
             if nc is not None:
                 out.append(V.certificate_check(f"{who}: Theorem 2.3 noise bound", nc))
@@ -502,9 +561,15 @@ def certify_platoon(scenario: Scenario) -> PlatoonCertification:
         t_lead, t_foll = term(leader, n_lead), term(follower, n_foll)
         terms = [t_lead] + [t_foll] * (scenario.n_robots - 1)
     design = design_for(scenario, leader, follower, terms)
-    _, index = member_initial_errors(scenario, scenario.initial_states())
+    _, index = member_initial_errors(scenario, scenario.initial_states(), follower.K)
+    policy = scenario.followers.spacing.build()
+    string = lmi = None
+    if policy.policy != "constant":
+        string = certify_string(policy, follower.K)
+        if policy.policy in ("headway", "cacc"):
+            lmi = certify_string_gain(policy, follower.K, scenario.followers.alpha, solver=scenario.followers.solver)
     return PlatoonCertification(leader, follower, design, None if noise is None else (n_lead, n_foll),
-                                None if terms is None else tuple(terms), index)
+                                None if terms is None else tuple(terms), index, string, lmi)
 
 
 def run_platoon(scenario: Scenario) -> PlatoonRunResult:
@@ -517,18 +582,14 @@ def run_platoon(scenario: Scenario) -> PlatoonRunResult:
                     record_interval=sim.record_interval, divergence_bound=sim.divergence_bound,
                     noise=scenario.noise_stream(), engine=sim.engine)
     t2 = time.perf_counter()
-    ref_pos, _, _ = scenario.build_reference().evaluate(traj.time)
-    ds = to_dataset(traj, ref_pos, attrs={"scenario": scenario.name, "thesis": scenario.thesis})
-    d, _ = scenario.build_offsets().evaluate(traj.time)
-    d = np.concatenate((np.zeros((traj.time.size, 1, 2)), d), axis=1)  # the leader has no offset
-    for k, axis in enumerate("xy"):
-        ds[f"d{axis}"] = (("time", "robot"), d[..., k], {"long_name": f"desired offset d_{axis} to the predecessor", "units": "m"})
+    ds = run_dataset(scenario, traj, scenario.build_offsets())
     metrics = tracking_metrics(ds, sim.steady_state_fraction)
     reasons = V.run_reasons(traj, sim.v_min, ds["v"].values)
     checks = platoon_checks(ds, design, traj, scenario, pc.member_index, pc.noise_terms, reasons)
     verdict = V.Verdict.build(pc.checks(), checks.rows, reasons, scenario.advisories())
     t3 = time.perf_counter()
-    stability = string_stability(scenario, leader, follower, design)
+    stability = (policy_string_stability(scenario, pc.string) if pc.string is not None else
+                 string_stability(scenario, leader, follower, design))
     t4 = time.perf_counter()
     mc = None
     if pc.noise_certificates is not None:
@@ -546,6 +607,5 @@ def certify(scenario: Scenario) -> list:
     return certify_platoon(scenario).checks()
 
 
-KIND = RunKind("platoon", run_platoon, certify, sweep_point_by_running(certify, run_platoon),
-               "a leader tracking a reference and followers keeping offsets to their predecessors "
-               "(Theorems 3.1–3.2, Remark 3.3)")
+#: A leader tracking a reference and followers keeping offsets to their predecessors (Theorems 3.1–3.2, Remark 3.3).
+KIND = RunKind("platoon", run_platoon, certify, sweep_point_by_running(certify, run_platoon))

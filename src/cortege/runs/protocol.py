@@ -18,7 +18,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .. import plots
-from ..io import write_run_files
+import numpy as np
+
+from ..io import check_output_folder, to_dataset, write_run_files
 
 
 class RunResult:
@@ -100,6 +102,7 @@ class RunResult:
     def write(self, out: str | Path, figures: bool = True) -> list[Path]:
         """Write ``run.nc``, the figures and ``summary.json`` (last: it marks a complete run) into
         ``out``, each atomically; returns the paths written."""
+        check_output_folder(out, name="out =")
         return write_run_files(out, self.dataset, self.summary(), self.write_figures if figures else None)
 
     def to_pandas(self):
@@ -132,6 +135,21 @@ class RunResult:
         return "".join(parts) + "</div>"
 
 
+def run_dataset(scenario, trajectory, offsets=None):
+    """The recorded run as the Dataset of ``run.nc``: the trajectory, the reference at the recorded
+    times and, for a platoon (``offsets``), each robot's desired offset to its predecessor
+    (``dx``, ``dy``; 0 for the leader)."""
+    t = trajectory.time
+    ds = to_dataset(trajectory, scenario.build_reference().evaluate(t)[0],
+                    attrs={"scenario": scenario.name, "thesis": scenario.thesis})
+    if offsets is not None:
+        d = np.concatenate((np.zeros((t.size, 1, 2)), offsets.evaluate(t)[0]), axis=1)  # the leader has none
+        for k, axis in enumerate("xy"):
+            ds[f"d{axis}"] = (("time", "robot"), d[..., k],
+                              {"long_name": f"desired offset d_{axis} to the predecessor", "units": "m"})
+    return ds
+
+
 @dataclass(frozen=True)
 class RunKind:
     """One run kind: how to run a scenario of that kind, how to certify it without simulating
@@ -146,7 +164,6 @@ class RunKind:
     run: Callable
     certify: Callable
     sweep_point: Callable
-    description: str = ""
 
 
 def sweep_point_by_running(kind_certify: Callable, kind_run: Callable) -> Callable:

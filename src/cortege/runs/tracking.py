@@ -19,10 +19,10 @@ from ..analysis.checks import NoiseCheck, TrackingChecks, noise_check, tracking_
 from ..analysis.metrics import tracking_metrics
 from ..design import TrackingCertificate, TrackingSpec, certify_gain, design_tracking
 from ..design.noise import BSearch, NoiseCertificate, NoiseSpec, certify_noise_gain, design_noise, search_b
-from ..io import summary_header, to_dataset
+from ..io import summary_header
 from ..scenario import DesignSpec, Scenario
 from ..simulator import TrackingLoop, Trajectory, simulate
-from .protocol import RunKind, RunResult, sweep_point_by_running
+from .protocol import RunKind, RunResult, run_dataset, sweep_point_by_running
 
 
 def noise_certificate_for(design: DesignSpec, noise) -> tuple[NoiseCertificate, BSearch | None]:
@@ -199,8 +199,7 @@ def run_scenario(scenario: Scenario, certificate: TrackingCertificate | None = N
     t1 = time.perf_counter()
     traj = simulate_scenario(scenario, cert.K)
     t2 = time.perf_counter()
-    ref_pos, _, _ = scenario.build_reference().evaluate(traj.time)
-    ds = to_dataset(traj, ref_pos, attrs={"scenario": scenario.name, "thesis": scenario.thesis})
+    ds = run_dataset(scenario, traj)
     fraction = scenario.simulation.steady_state_fraction
     metrics = tracking_metrics(ds, fraction)
     reasons = V.run_reasons(traj, scenario.simulation.v_min, ds["v"].values)
@@ -230,5 +229,5 @@ def certify(scenario: Scenario) -> list:
     return certificate_checks(cert, ncert)
 
 
-KIND = RunKind("tracking", run_scenario, certify, sweep_point_by_running(certify, run_scenario),
-               "robots tracking a reference by (2.7) (Theorems 2.1–2.3)")
+#: Robots tracking a reference by (2.7) (Theorems 2.1–2.3).
+KIND = RunKind("tracking", run_scenario, certify, sweep_point_by_running(certify, run_scenario))

@@ -59,7 +59,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from ..errors import ScenarioError
-from .design import DesignSpec, FollowersSpec, _DesignCommon  # noqa: F401  (private bases: see below)
+from .design import DesignSpec, FollowersSpec, SpacingSpec, _DesignCommon  # noqa: F401  (private bases: see below)
 from .messages import format_validation_error
 from .numbers import (
     MAX_RECORDED_VALUES,
@@ -103,7 +103,7 @@ __all__ = [
     "RobotSpec", "SimulationSpec", "SaturationSpec",
     "UniformNoiseSpec", "GaussianNoiseSpec", "DiscNoiseSpec", "NoiseSection",
     "ConstantDelaySpec", "SinusoidalDelaySpec", "SawtoothDelaySpec", "RandomDelaySpec", "DelaySection",
-    "DesignSpec", "FollowersSpec", "ShapeSpec", "FormationSpec", "StringStabilitySpec",
+    "DesignSpec", "FollowersSpec", "SpacingSpec", "ShapeSpec", "FormationSpec", "StringStabilitySpec",
     "Scenario", "parse_scenario", "load_scenario", "shipped_path", "shipped_scenarios",
 ]
 
@@ -148,10 +148,14 @@ def load_scenario(source) -> Scenario:
     if not isinstance(source, (str, Path)):
         raise ScenarioError(f"a scenario is a file path, a shipped scenario's name, a TOML text, a dict or a "
                             f"Scenario; got {type(source).__name__}")
+    if isinstance(source, str) and not source.strip():
+        raise ScenarioError("the scenario is an empty string; give a file path, a shipped scenario's name "
+                            f"({', '.join(shipped_scenarios())}) or a TOML text")
     path = Path(source)
-    bare = isinstance(source, str) and "/" not in source and "\\" not in source and not source.endswith(".toml")
-    if not path.exists() and bare and shipped_path(source).is_file():
-        path = shipped_path(source)
+    bare = isinstance(source, str) and "/" not in source and "\\" not in source
+    shipped = shipped_path(source.removesuffix(".toml")) if bare else None
+    if not path.is_file() and shipped is not None and shipped.is_file():  # a folder of that name (a run's out) is not it
+        path = shipped
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:

@@ -13,6 +13,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from ..control import gain_matrix as _gain_matrix
+from ..spacing import SpacingPolicy
 from .numbers import Finite, Integer, Number, Positive, _Model
 
 
@@ -81,8 +82,31 @@ class DesignSpec(_DesignCommon):
         return _gain_matrix(self.gain)
 
 
+class SpacingSpec(_Model):
+    """``[followers] spacing``: what each follower keeps to its predecessor (:mod:`cortege.spacing`)."""
+
+    policy: Literal["constant", "headway", "cacc", "leader-predecessor"] = "constant"
+    headway: Number | None = None  # h [s]: headway, cacc
+    comm_delay: Number | None = None  # θ [s]: cacc
+    c1: Number | None = None  # C1: leader-predecessor
+
+    @model_validator(mode="after")
+    def _policy(self):
+        self.build()  # the one validation of a policy's parameters
+        return self
+
+    def build(self) -> SpacingPolicy:
+        given = {k: v for k, v in (("headway", self.headway), ("comm_delay", self.comm_delay), ("c1", self.c1))
+                 if v is not None}
+        needs = {"headway": ("headway",), "cacc": ("headway",), "leader-predecessor": ("c1",)}.get(self.policy, ())
+        missing = [n for n in needs if n not in given]
+        if missing:
+            raise ValueError(f"policy '{self.policy}' needs `{missing[0]}`")
+        return SpacingPolicy(self.policy, **given)
+
+
 #: Theorem of [followers] → theorem of the single-robot design each follower solves.
-_SINGLE_ROBOT_THEOREM = {"3.1": "2.1", "3.2": "2.2", "3.3": "2.3"}
+SINGLE_ROBOT_THEOREM = {"3.1": "2.1", "3.2": "2.2", "3.3": "2.3"}
 
 
 class FollowersSpec(_DesignCommon):
@@ -94,10 +118,14 @@ class FollowersSpec(_DesignCommon):
     boundary_layer: Positive | None = None
     layer_gain: Positive | None = None
     rho_rule: Literal["thesis", "certified"] | None = None
+    spacing: SpacingSpec = SpacingSpec()
 
     @model_validator(mode="after")
     def _check(self):
         self.as_design()  # the same checks as the single-robot theorem
+        if self.spacing.policy != "constant" and self.robust_term:
+            raise ValueError(f"the robust term (3.8) is designed for constant spacing; with spacing policy "
+                             f"'{self.spacing.policy}' set robust_term = false")
         if self.boundary_layer is not None and self.layer_gain is not None:
             raise ValueError("give one of boundary_layer (ϑ) and layer_gain (ϑ = ρ/gain), not both")
         if self.rho_rule == "thesis" and self.theorem != "3.2":
@@ -107,7 +135,7 @@ class FollowersSpec(_DesignCommon):
     def as_design(self) -> DesignSpec:
         """The single-robot design section each follower solves (3.1 → 2.1, 3.2 → 2.2, Remark 3.3 → 2.3)."""
         shared = {name: getattr(self, name) for name in _DesignCommon.model_fields if name != "theorem"}
-        return DesignSpec(theorem=_SINGLE_ROBOT_THEOREM[self.theorem], **shared)
+        return DesignSpec(theorem=SINGLE_ROBOT_THEOREM[self.theorem], **shared)
 
     @property
     def rule(self) -> str:

@@ -10,9 +10,17 @@ import math
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
-from ..signals.formation import SHAPES, ConstantOffsets, TransitionOffsets, predecessor_offsets, wedge
+from ..signals.formation import (
+    SHAPES,
+    BodyFrameOffsets,
+    ConstantOffsets,
+    TransitionOffsets,
+    predecessor_offsets,
+    wedge,
+)
+from ..signals.references import BodyFrameUnavailable
 from ..signals.switching import SwitchedOffsets, average_dwell_schedule, dwell_schedule
 from .numbers import Finite, Integer, Number, Pair, Positive, _Model
 
@@ -37,9 +45,16 @@ class FormationSpec(_Model):
     ``frame = "predecessor"``: rows are dⁱ = pᵢ − pᵢ₋₁ (the thesis's form);
     ``frame = "leader"``: rows are positions of robots 2..n relative to the leader.
     A shape table replaces the rows (``start = {shape = "column", spacing = 1.0}``).
+
+    ``axes = "world"``: rows (and a shape's ``heading``) are along the world's x and y (the
+    thesis's form); ``axes = "reference"``: along the reference's body axes (x along its velocity,
+    y to its left), so the formation turns with it, ``d(t) = R(ψ_r(t)) d_b(t)``
+    (:class:`cortege.signals.formation.BodyFrameOffsets`; not with switching ``targets``).
+    (``frame`` already says which robot a row is measured from, hence a key of its own.)
     """
 
     frame: Literal["predecessor", "leader"] = "predecessor"
+    axes: Literal["world", "reference"] = "world"
     start: list[Pair] | ShapeSpec
     end: list[Pair] | ShapeSpec | None = None
     rate: Positive | None = None
@@ -52,9 +67,22 @@ class FormationSpec(_Model):
     chatter: Annotated[Integer, Field(ge=1)] | None = None
     seed: Annotated[Integer, Field(ge=0)] = 0
 
+    @field_validator("frame", mode="before")
+    @classmethod
+    def _frame_is_not_axes(cls, value):
+        if value in ("world", "reference", "body"):
+            raise ValueError(f"`frame` says which robot a row is measured from (\"predecessor\" or \"leader\"); for "
+                             f"offsets along the {'world' if value == 'world' else 'reference'}'s axes write "
+                             f"axes = \"{'world' if value == 'world' else 'reference'}\"")
+        return value
+
     @model_validator(mode="after")
     def _rate(self):
         if self.targets is not None:
+            if self.axes == "reference":
+                raise ValueError("axes = \"reference\" cannot turn switching `targets` with the reference: "
+                                 "ḋ jumps at every switch, and the follower's velocity error with it; use one change "
+                                 "(`end` and `rate`) or constant offsets, or keep axes = \"world\"")
             if self.end is not None:
                 raise ValueError("give `end` (one formation change) or `targets` (switching), not both")
             if self.rate is None:
@@ -109,15 +137,27 @@ class FormationSpec(_Model):
                 return len(rows)
         return default
 
-    def build(self, n_followers: int, t_end: float | None = None):
+    def build(self, n_followers: int, t_end: float | None = None, reference=None, reference_kind: str = ""):
+        """The offsets object; ``reference`` (the built [reference], of ``reference_kind``, named in a
+        refusal) is needed with ``axes = "reference"``."""
         start = self._predecessor(self.start, n_followers)
         if self.targets is not None:
             targets = np.stack([self._predecessor(t, n_followers) for t in self.targets])
             times, order = self.schedule(t_end if t_end is not None else 1e4)
             return SwitchedOffsets(start, targets, times, order, self.rate)
         if self.end is None:
-            return ConstantOffsets(start)
-        return TransitionOffsets(start, self._predecessor(self.end, n_followers), self.rate)
+            offsets = ConstantOffsets(start)
+        else:
+            offsets = TransitionOffsets(start, self._predecessor(self.end, n_followers), self.rate)
+        if self.axes == "world":
+            return offsets
+        if reference is None:
+            raise ValueError("formation.axes = \"reference\" needs the reference to turn with; pass `reference`")
+        try:
+            return BodyFrameOffsets(offsets, reference)
+        except BodyFrameUnavailable as exc:
+            kind = f" (reference.kind = {reference_kind!r})" if reference_kind else ""
+            raise ValueError(f"formation.axes = \"reference\"{kind}: {exc}; or keep axes = \"world\"") from None
 
 
 class StringStabilitySpec(_Model):

@@ -61,6 +61,13 @@ class Scenario(_Model):
             raise ValueError("Theorem 4.1 certifies a given gain: set followers.gain (e.g. [-4, -3])")
         if self.delay.build().h >= self.simulation.t_final:
             raise ValueError("the delay bound h must be shorter than simulation.t_final")
+        if self.followers.spacing.policy != "constant":
+            raise ValueError(f"a [delay] run is Chapter 4's law (4.10) with constant spacing; spacing policy "
+                             f"'{self.followers.spacing.policy}' is not certified there: remove followers.spacing "
+                             "or the [delay] section")
+        if getattr(self.build_offsets(), "feedforward", False):
+            raise ValueError("a [delay] run needs offsets in the world's axes (Theorem 4.1's forcing bound); "
+                             "remove formation.axes = \"reference\"")
         return self
 
     @model_validator(mode="after")
@@ -121,7 +128,8 @@ class Scenario(_Model):
             raise ValueError(f"followers.count = {self.followers.count} but the formation has {n_f} offsets")
         if len(self.robots) not in (1, n_f + 1):
             raise ValueError(f"list only the leader, or all {n_f + 1} robots, under [[robots]]; got {len(self.robots)}")
-        self.formation.build(n_f, self.simulation.t_final)  # raises on inconsistent rows
+        # raises on inconsistent rows, and on a reference the offsets cannot turn with (axes = "reference")
+        self.formation.build(n_f, self.simulation.t_final, self.reference.build(), self.reference.kind)
         return self
 
     @property
@@ -142,9 +150,12 @@ class Scenario(_Model):
         return (n_f if n_f is not None else len(self.robots) - 1) + 1
 
     def build_offsets(self):
+        """The formation offsets (None without [formation]); with ``formation.axes = "reference"``
+        a :class:`cortege.signals.formation.BodyFrameOffsets` turning with the built reference."""
         if self.formation is None:
             return None
-        return self.formation.build(self.n_robots - 1, self.simulation.t_final)
+        return self.formation.build(self.n_robots - 1, self.simulation.t_final, self.build_reference(),
+                                    self.reference.kind)
 
     @model_validator(mode="after")
     def _sizes(self):
@@ -191,7 +202,26 @@ class Scenario(_Model):
                 f"saturation.u_max = {u_max:g} m/s² is below the reference's own acceleration (up to {bound:.4g} m/s²): "
                 f"the limit will be active and the certified bounds will not apply; raise u_max above {bound:.4g} "
                 "or remove it")
+        notes += self._headway_advisory()
         return tuple(notes)
+
+    def _headway_advisory(self) -> list[str]:
+        """A ``headway`` below its policy's minimum for the followers' given K (closed form,
+        :func:`cortege.analysis.spacing.min_headway`): the chain will not be string stable."""
+        f = self.followers
+        if f is None or f.spacing.policy != "headway" or f.gain is None:
+            return []
+        from ..analysis.spacing import min_headway  # the certifier, not a scenario rule: loaded when asked
+
+        try:
+            h_min = min_headway("headway", f.as_design().gain_matrix())
+        except ValueError:  # a general 2x4 K, or one no headway stabilises: the verdict says so
+            return []
+        h = f.spacing.headway
+        if h is None or h >= h_min:
+            return []
+        return [f"followers.spacing.headway = {h:g} s is below the minimum headway {h_min:.4g} s of this gain: the "
+                f"column will not be string stable; raise it to {h_min:.4g} s or more"]
 
     def _angles(self) -> list[tuple[str, float]]:
         """(field, value) of every angle the file sets, in radians as the schema says."""
@@ -214,6 +244,28 @@ class Scenario(_Model):
     def build_reference(self) -> refs.Reference:
         return self.reference.build()
 
+    def _formation_start(self, leader: np.ndarray) -> np.ndarray:
+        """Followers placed at the spacing policy's equilibrium behind ``leader`` (x, y, θ, v), so
+        that eⁱ(0) = 0: at dⁱ(0) from the predecessor with the leader's heading and speed; with a
+        headway h (policies ``headway``, ``cacc``) the gap is dⁱ(0) − h vⁱ (the gap grows with the
+        speed); with offsets in the reference's axes each follower also moves with ḋⁱ(0)."""
+        offsets = self.build_offsets()
+        d0, dd0 = offsets.evaluate(0.0)
+        spacing = self.followers.spacing.build()
+        h = spacing.headway if spacing.policy in ("headway", "cacc") else 0.0
+        feedforward = getattr(offsets, "feedforward", False)
+        if not feedforward and h == 0.0:  # every follower as the leader moves, at dⁱ(0) behind its predecessor
+            positions = leader[:2] + np.vstack((np.zeros(2), np.cumsum(d0, axis=0)))
+            return np.column_stack((positions, np.full(len(positions), leader[2]), np.full(len(positions), leader[3])))
+        lead_vel = leader[3] * np.array([math.cos(leader[2]), math.sin(leader[2])])
+        vel = lead_vel + np.vstack((np.zeros(2), np.cumsum(dd0 if feedforward else np.zeros_like(d0), axis=0)))
+        positions = leader[:2] + np.vstack((np.zeros(2), np.cumsum(d0 - h * vel[1:], axis=0)))
+        states = state_from_planar(positions, vel)
+        if not feedforward:  # the leader's own heading and speed, exactly
+            states[:, 2:] = leader[2:]
+        states[0] = leader
+        return states
+
     def initial_states(self) -> np.ndarray:
         """Initial states, shape (batch, robot, 4).
 
@@ -228,12 +280,7 @@ class Scenario(_Model):
             [[r.x, r.y, heading if r.theta is None else r.theta, speed if r.v is None else r.v] for r in self.robots]
         )
         if self.followers is not None and len(self.robots) == 1:
-            # Followers start in formation (dⁱ(0)) with the leader's heading and speed: eⁱ(0) = 0.
-            d0 = self.build_offsets().evaluate(0.0)[0]
-            positions = nominal[0, :2] + np.vstack((np.zeros(2), np.cumsum(d0, axis=0)))
-            nominal = np.column_stack(
-                (positions, np.full(len(positions), nominal[0, 2]), np.full(len(positions), nominal[0, 3]))
-            )
+            nominal = self._formation_start(nominal[0])
         sim = self.simulation
         x0 = np.broadcast_to(nominal, (sim.batch,) + nominal.shape).copy()
         if sim.batch > 1 and sim.initial_spread > 0:

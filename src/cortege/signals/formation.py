@@ -6,21 +6,30 @@ Assumption 3.1 each dⁱ is constant or the output of a stable autonomous linear
 exponentially at rate λ and the forcing ``φ = [−ḋ; 0]`` of (3.7) decays like e^{−λt}
 (DESIGN.md: the (3.6) typo has −d̈; the line above it has ė_p = e_v − ḋ).
 
-Offsets objects have ``evaluate(t) -> (d, ḋ)``, each of shape ``t.shape + (n−1, 2)``, and
-``rate`` (λ; ``inf`` for constant offsets).  Shapes are written as positions of every
-robot relative to the leader and turned into predecessor offsets by
-:func:`predecessor_offsets`.
+Offsets objects have ``evaluate(t) -> (d, ḋ)``, each of shape ``t.shape + (n−1, 2)``,
+``rate`` (λ; ``inf`` for constant offsets), ``final()`` and ``feedforward``.  Shapes are
+written as positions of every robot relative to the leader and turned into predecessor
+offsets by :func:`predecessor_offsets`.
+
+Beyond the thesis, :class:`BodyFrameOffsets` gives the offsets in the reference's body frame,
+``d(t) = R(ψ_r(t)) d_b(t)``, so a formation turns with the leader.  Those offsets never settle,
+so they do not satisfy Assumption 3.1; instead they have ``feedforward = True``: the followers'
+velocity error is ``vᵢ − vᵢ₋₁ − ḋᵢ`` and ``d̈ᵢ`` (``acceleration(t)``) is added to ``uᵢ``, which
+leaves each follower the error dynamics of constant offsets (φ = 0) at the price of
+``sup‖d̈ᵢ‖`` (``acceleration_bound()``) more input.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import expm
 
 from ..checks import finite_array, finite_number
+from .references import BodyFrameUnavailable, HeadingBounds, heading_bounds
+from .switching import SwitchedOffsets
 
 
 def _offset_array(d, name: str) -> np.ndarray:
@@ -44,11 +53,16 @@ class ConstantOffsets:
         return self.offsets.shape[0]
 
     rate = math.inf
+    feedforward = False
 
     def evaluate(self, t):
         t = np.asarray(t, dtype=float)
         d = np.broadcast_to(self.offsets, t.shape + self.offsets.shape).copy()
         return d, np.zeros_like(d)
+
+    def acceleration(self, t) -> np.ndarray:
+        """``d̈ = 0``, shape ``t.shape + (n, 2)``."""
+        return np.zeros(np.shape(t) + self.offsets.shape)
 
     def final(self) -> np.ndarray:
         return self.offsets
@@ -73,6 +87,8 @@ class TransitionOffsets:
             raise ValueError(f"formation `start` {self.start.shape} and `end` {self.end.shape} differ in shape.")
         finite_number(self.rate, "rate", prefix="transition ")  # λ
 
+    feedforward = False
+
     @property
     def n_followers(self) -> int:
         return self.start.shape[0]
@@ -82,6 +98,11 @@ class TransitionOffsets:
         decay = np.exp(-self.rate * t)
         delta = self.start - self.end
         return self.end + delta * decay, -self.rate * delta * decay
+
+    def acceleration(self, t) -> np.ndarray:
+        """``d̈ = λ²(d_A − d_B) e^{−λt}``, shape ``t.shape + (n, 2)``."""
+        t = np.asarray(t, dtype=float)[..., None, None]
+        return self.rate**2 * (self.start - self.end) * np.exp(-self.rate * t)
 
     def final(self) -> np.ndarray:
         return self.end
@@ -121,6 +142,8 @@ class LinearOffsets:
         object.__setattr__(self, "pi", Pi)
         object.__setattr__(self, "q0", q0)
 
+    feedforward = False
+
     @property
     def n_followers(self) -> int:
         return self.pi.shape[0]
@@ -137,8 +160,143 @@ class LinearOffsets:
         qdot = q @ self.gamma.T
         return np.einsum("fjk,...k->...fj", self.pi, q), np.einsum("fjk,...k->...fj", self.pi, qdot)
 
+    def acceleration(self, t) -> np.ndarray:
+        """``d̈ = Π Γ² q(t)``, shape ``t.shape + (n, 2)``."""
+        t = np.asarray(t, dtype=float)
+        q = (expm(self.gamma * t.reshape(-1, 1, 1)) @ self.q0).reshape(t.shape + self.q0.shape)
+        return np.einsum("fjk,...k->...fj", self.pi, q @ (self.gamma @ self.gamma).T)
+
     def final(self) -> np.ndarray:
         return self.evaluate(np.array(1e6 / max(self.rate, 1e-6)))[0]
+
+
+# --------------------------------------------------------------------------- turning with the reference
+def _rotate_rows(x: np.ndarray, c: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """``R(ψ) x`` row by row, R = [[c, −s], [s, c]]; x : (..., n, 2), c, s : (..., 1)."""
+    return np.stack((c * x[..., 0] - s * x[..., 1], s * x[..., 0] + c * x[..., 1]), axis=-1)
+
+
+def _quarter_turn(x: np.ndarray) -> np.ndarray:
+    """``J x`` with J = [[0, −1], [1, 0]] (so that Ṙ(ψ) = ψ̇ J R(ψ))."""
+    return np.stack((-x[..., 1], x[..., 0]), axis=-1)
+
+
+def _body_sups(body) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(sup‖d_b‖, sup‖ḋ_b‖, sup‖d̈_b‖)`` over t ≥ 0, each shape (n,), exact for these offsets.
+
+    A transition ``d_B + (d_A − d_B)e^{−λt}`` runs along the segment from d_A to d_B, whose
+    farthest point from 0 is an end; its derivatives are largest at t = 0."""
+    if isinstance(body, ConstantOffsets):
+        zero = np.zeros(body.n_followers)
+        return np.linalg.norm(body.offsets, axis=-1), zero, zero
+    gap = np.linalg.norm(body.start - body.end, axis=-1)
+    ends = np.maximum(np.linalg.norm(body.start, axis=-1), np.linalg.norm(body.end, axis=-1))
+    return ends, body.rate * gap, body.rate**2 * gap
+
+
+@dataclass(frozen=True)
+class BodyFrameOffsets:
+    """Offsets given in the reference's body frame: ``d(t) = R(ψ_r(t)) d_b(t)``.
+
+    body : :class:`ConstantOffsets` or :class:`TransitionOffsets`, the offsets along the
+        reference's axes (x forward along ṗ_r, y to its left).
+    reference : a reference with ``jerk(t)`` whose heading :func:`~cortege.signals.references.heading_bounds`
+        can bound (it never stops); refused otherwise with :class:`BodyFrameUnavailable`.
+
+    ψ_r = atan2(ẏ_r, ẋ_r), taken as cos ψ = ẋ_r/‖v‖, sin ψ = ẏ_r/‖v‖; with Ṙ = ψ̇JR (J the quarter turn)
+
+        ḋ = R (ḋ_b + ψ̇ J d_b),
+        d̈ = R (d̈_b + 2ψ̇ J ḋ_b + (ψ̈ J − ψ̇²) d_b),
+        ψ̇ = (ẋÿ − ẏẍ)/‖v‖²,   ψ̈ = (ẋy⃛ − ẏx⃛)/‖v‖² − 2ψ̇ (v·a)/‖v‖²,
+
+    all from the reference's closed forms (known a priori).  ``feedforward = True``: such d
+    never settle, so the followers use them as a feedforward (velocity error vᵢ − vᵢ₋₁ − ḋᵢ,
+    d̈ᵢ added to uᵢ) and keep the error dynamics of constant offsets; ``acceleration_bound()``
+    is what that costs in input.
+
+    Switching body offsets are refused: ḋ_b jumps at every switch, so the feedforward's
+    velocity error would jump by R Δḋ_b there, which none of cortege's bounds accounts for.
+    The general :class:`LinearOffsets` is refused too (no closed-form bound on its d, ḋ, d̈).
+    """
+
+    body: ConstantOffsets | TransitionOffsets
+    reference: object
+    heading: HeadingBounds = field(init=False, repr=False, compare=False)
+
+    feedforward = True
+
+    def __post_init__(self) -> None:
+        if isinstance(self.body, SwitchedOffsets):
+            raise BodyFrameUnavailable(
+                "switching offsets cannot turn with the reference: ḋ jumps at every switch, and the follower's "
+                "velocity error vᵢ − vᵢ₋₁ − ḋᵢ with it; give constant offsets or one transition (end and rate)")
+        if not isinstance(self.body, (ConstantOffsets, TransitionOffsets)):
+            raise TypeError(f"body-frame offsets must be ConstantOffsets or TransitionOffsets; got "
+                            f"{type(self.body).__name__}.")
+        object.__setattr__(self, "heading", heading_bounds(self.reference))
+
+    @property
+    def n_followers(self) -> int:
+        return self.body.n_followers
+
+    @property
+    def rate(self) -> float:
+        """λ of the body offsets' own convergence (the shape's, not d's: d keeps turning)."""
+        return self.body.rate
+
+    def _frame(self, t: np.ndarray, jerk: bool):
+        """cos ψ, sin ψ, ψ̇ (and ψ̈ with ``jerk``) at ``t``, each of shape ``t.shape + (1,)``."""
+        _, v, a = self.reference.evaluate(t)
+        s2 = np.sum(v * v, axis=-1)
+        speed = np.sqrt(s2)
+        rate = (v[..., 0] * a[..., 1] - v[..., 1] * a[..., 0]) / s2
+        out = [v[..., 0] / speed, v[..., 1] / speed, rate]
+        if jerk:
+            j = self.reference.jerk(t)
+            out.append((v[..., 0] * j[..., 1] - v[..., 1] * j[..., 0]) / s2 - 2.0 * rate * np.sum(v * a, axis=-1) / s2)
+        return [x[..., None] for x in out]
+
+    def evaluate(self, t):
+        """``(d, ḋ)``, each of shape ``t.shape + (n, 2)``, in the world frame."""
+        t = np.asarray(t, dtype=float)
+        c, s, rate = self._frame(t, jerk=False)
+        d_b, dd_b = self.body.evaluate(t)
+        d = _rotate_rows(d_b, c, s)
+        return d, _rotate_rows(dd_b, c, s) + rate[..., None] * _quarter_turn(d)
+
+    def acceleration(self, t) -> np.ndarray:
+        """``d̈``, shape ``t.shape + (n, 2)``, in the world frame (the feedforward added to uᵢ)."""
+        t = np.asarray(t, dtype=float)
+        c, s, rate, rate_dot = self._frame(t, jerk=True)
+        d_b, dd_b = self.body.evaluate(t)
+        d, dd = _rotate_rows(d_b, c, s), _rotate_rows(dd_b, c, s)  # R commutes with J
+        w, w_dot = rate[..., None], rate_dot[..., None]
+        return (_rotate_rows(self.body.acceleration(t), c, s) + 2.0 * w * _quarter_turn(dd)
+                + w_dot * _quarter_turn(d) - w * w * d)
+
+    def acceleration_bound(self) -> np.ndarray:
+        """An upper bound on ``sup_{t≥0} ‖d̈ᵢ(t)‖`` for every follower, shape (n,).
+
+        ``‖d̈‖ ≤ √(ψ̈² + ψ̇⁴)‖d_b‖ + 2|ψ̇|‖ḋ_b‖ + ‖d̈_b‖`` at every t (J d_b ⟂ d_b, and R keeps
+        lengths), so it is at most ``turn·sup‖d_b‖ + 2·rate·sup‖ḋ_b‖ + sup‖d̈_b‖`` with the
+        reference's :class:`HeadingBounds` (closed forms for a circle or a ramp; a grid over one
+        period with a Lipschitz margin from the next derivative for other periodic references,
+        see :func:`~cortege.signals.references.heading_bounds`) and the body offsets' own exact
+        suprema.  For constant body offsets it is ``turn·‖d_b‖``, within the grid's margin
+        (10⁻³ relative) of the true supremum.
+        """
+        d0, d1, d2 = _body_sups(self.body)
+        h = self.heading
+        return h.turn * d0 + 2.0 * h.rate * d1 + d2
+
+    def final(self) -> np.ndarray:
+        """The body offsets' final value, in the body frame: d itself keeps turning with the
+        reference, but its rows' lengths converge to these."""
+        return self.body.final()
+
+    def to_dict(self) -> dict:
+        return {"kind": "body_frame", "body": type(self.body).__name__, "heading": self.heading.to_dict(),
+                "acceleration_bound": self.acceleration_bound().tolist()}
 
 
 # --------------------------------------------------------------------------- shapes

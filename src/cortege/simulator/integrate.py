@@ -36,7 +36,8 @@ class Trajectory:
     """A simulated run.
 
     time    : shape (T,), recorded instants [s].
-    state   : shape (T, batch, robot, 4), ``(x, y, θ, v)``.
+    state   : shape (T, batch, robot, S), ``(x, y, θ, v)`` and, for a loop with ``state_size``
+              S = 6 (a CACC platoon), its filter states uᵢ in components 4, 5.
     outputs : name → shape (T, batch, robot, k) (e.g. ``e``, ``u``, ``u_fb``, ``inputs``).
     counts  : name → shape (batch, robot), steps at which a mask of the loop was set
               (saturation limits ``u_max``/``a_max``/``omega_max``, ``outside_layer``).
@@ -66,15 +67,23 @@ class Trajectory:
         return self.state.shape[2]
 
 
-def rk4_step(rhs, X: np.ndarray, dt: float, exo0, exoh, exo1, noise=None, delayed=None):
+def rk4_step(rhs, X: np.ndarray, dt: float, exo0, exoh, exo1, noise=None, delayed=None, received=None):
     """One classical RK4 step; returns ``(X_next, outputs at the start of the step)``.
 
     ``noise`` (shape (batch, robot, 4) or None) is the measurement noise held over the step;
     ``delayed`` (None, or the measured errors ``(start, middle, end)`` read from the delay
     line at ``t − τ(t)`` for the stage times) replaces the current measurement of the
-    robots a loop delays.
+    robots a loop delays; ``received`` (None, or the broadcasts ``(start, middle, end)`` read
+    at ``t − θ``) is handed to a loop with a link delay.
     """
     d0, dh, d1 = delayed if delayed is not None else (None, None, None)
+    if received is not None:
+        r0, rh, r1 = received
+        k1, out = rhs(X, exo0, noise, d0, r0)
+        k2, _ = rhs(X + (0.5 * dt) * k1, exoh, noise, dh, rh)
+        k3, _ = rhs(X + (0.5 * dt) * k2, exoh, noise, dh, rh)
+        k4, _ = rhs(X + dt * k3, exo1, noise, d1, r1)
+        return X + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), out
     k1, out = rhs(X, exo0, noise, d0)
     k2, _ = rhs(X + (0.5 * dt) * k1, exoh, noise, dh)
     k3, _ = rhs(X + (0.5 * dt) * k2, exoh, noise, dh)
@@ -109,8 +118,10 @@ def simulate(
     Parameters
     ----------
     loop : object with ``exogenous``, ``rhs`` and ``output_sizes`` (see :mod:`.loops`).
-    x0 : ndarray, shape (batch, robot, 4)
-        Initial states ``(x, y, θ, v)``; must be finite.
+    x0 : ndarray, shape (batch, robot, 4) or (batch, robot, S)
+        Initial states ``(x, y, θ, v)``; must be finite.  For a loop with ``state_size`` S > 4
+        either the full state or the first four components, completed by
+        ``loop.initial_state`` (a CACC platoon: filter states at their equilibrium).
     dt : float
         Step size [s], positive.
     t_final : float
@@ -133,9 +144,13 @@ def simulate(
         :data:`SHOW_PROGRESS` (the CLI turns it on for long runs on a terminal).
     """
     x0 = np.asarray(x0, dtype=float)
-    if x0.ndim != 3 or x0.shape[-1] != 4:
-        raise ValueError(f"`x0` must have shape (batch, robot, 4); got {x0.shape}.")
+    size = int(getattr(loop, "state_size", 4))
+    if x0.ndim != 3 or x0.shape[-1] not in (4, size):
+        full = "" if size == 4 else f" or (batch, robot, {size})"
+        raise ValueError(f"`x0` must have shape (batch, robot, 4){full}; got {x0.shape}.")
     finite_array(x0, "x0", None)  # every component of the initial state
+    if x0.shape[-1] != size:
+        x0 = np.asarray(loop.initial_state(x0), dtype=float)
     finite_number(dt, "dt")
     n_steps = _steps(t_final, dt, "t_final")
     record_every = 1 if record_interval is None else _steps(record_interval, dt, "record_interval")
@@ -201,6 +216,20 @@ def _simulate_numpy(loop, x0, dt, n_steps, record_every, divergence_bound, block
         m_ = line.read(s_)
         return m_ if held is None else m_ + held.read_held(s_)
 
+    theta = float(getattr(loop, "link_delay", 0.0))  # broadcasts received θ late (a CACC platoon)
+    link = None
+
+    def received_at(k: int, exo_k, noise_k, delayed_k):
+        """Push the broadcasts of step k into the link's delay line (its history before t = 0 is
+        the first sample); return them read at the stage times minus θ."""
+        nonlocal link
+        c = loop.communicated(X, exo_k, noise_k, delayed_k)
+        if link is None:
+            link = DelayLine(c, dt, theta)
+        link.push(k, c)
+        t_k = k * dt
+        return link.read(t_k - theta), link.read((t_k + 0.5 * dt) - theta), link.read((t_k + dt) - theta)
+
     if noise is not None:
         # keep a block of noise below ~32 MB whatever the batch and robot counts
         block = max(1, min(block, (1 << 22) // max(1, batch * robots * 4)))
@@ -222,7 +251,9 @@ def _simulate_numpy(loop, x0, dt, n_steps, record_every, divergence_bound, block
                 t_k = k * dt
                 dl = (delayed_at(taus[2 * j], t_k), delayed_at(taus[2 * j + 1], t_k + 0.5 * dt),
                       delayed_at(taus[2 * j + 2], t_k + dt))
-            X_next, out = rk4_step(rhs, X, dt, e0, eh, e1, None if delta is None else delta[j], dl)
+            nz = None if delta is None else delta[j]
+            rl = None if theta <= 0.0 else received_at(k, e0, nz, None if dl is None else dl[0])
+            X_next, out = rk4_step(rhs, X, dt, e0, eh, e1, nz, dl, rl)
             if k % record_every == 0:
                 record(k // record_every, X, out, k * dt)
             for name, mask in out["counts"].items():
@@ -246,7 +277,10 @@ def _simulate_numpy(loop, x0, dt, n_steps, record_every, divergence_bound, block
         if held is not None:
             held.push(n_steps, last_noise)
         d_end = delayed_at(np.asarray(delay.evaluate(n_steps * dt)), n_steps * dt)
-    _, out = rhs(X, exo_end, last_noise, d_end)
+    if theta > 0.0:
+        _, out = rhs(X, exo_end, last_noise, d_end, received_at(n_steps, exo_end, last_noise, d_end)[0])
+    else:
+        _, out = rhs(X, exo_end, last_noise, d_end)
     record(n_rec - 1, X, out, n_steps * dt)
     wall = _time.perf_counter() - start
     return Trajectory(
@@ -275,9 +309,24 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     from .loops import PlatoonLoop
 
     platoon = isinstance(loop, PlatoonLoop)
-    batch, n = x0.shape[:2]
+    batch, n, size = x0.shape
     n_rec = n_steps // record_every + 1
-    K = np.ascontiguousarray(np.broadcast_to(loop.K, (n, 2, 4)), dtype=float)
+    K = np.ascontiguousarray(np.broadcast_to(loop.law_K if platoon else loop.K, (n, 2, 4)), dtype=float)
+    spacing = loop.spacing if platoon else None
+    plain = not platoon or loop._plain
+    ff = platoon and loop.feedforward
+    theta = loop.link_delay if platoon else 0.0
+    use_comm = theta > 0.0
+    csize = line_size(theta, dt) if use_comm else 1
+    cbuf = np.zeros((csize, batch, n, 2)) if use_comm else np.zeros((1, 1, 1, 2))  # the link's ring buffer
+    ccount = np.zeros(1, dtype=np.int64)  # samples in it
+
+    def policy(x_all):
+        """The kernel's ``(sp, ff, link)`` with this block's feed-forward rows ``x_all``; None for what
+        the loop does not use (the thesis's loop: all three, today's code)."""
+        sp = None if plain else (kernel.POLICY_CODES[spacing.policy], float(spacing.headway), float(spacing.c1),
+                                 np.ascontiguousarray(loop.law_g, dtype=float), x_all)
+        return sp, (True if ff else None), ((cbuf, int(csize), float(theta), ccount) if use_comm else None)
     if platoon:
         pred = np.arange(n) - 1
         BtP, rho, layer = loop.BtP, loop.rho, loop.layer
@@ -289,7 +338,7 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     sat = loop.saturation
     lim = [float(x) if x is not None else 0.0 for x in (sat.u_max, sat.a_max, sat.omega_max)]
     names = list(loop.output_sizes)
-    state_rec = np.empty((n_rec, batch, n, 4))
+    state_rec = np.empty((n_rec, batch, n, size))
     rec_out = np.empty((n_rec, batch, n, 12))
     counts = np.zeros((4, batch, n), dtype=np.int64)
     variation = np.zeros((batch, n))
@@ -318,15 +367,19 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         d_const = np.zeros((1, n, 2))
         if platoon:
             d_const[0, 1:] = loop.offsets.offsets
+        x_const = None if plain else np.zeros((1, n, 8))  # [ḋ, d̈, V, F]: ḋ = 0, no feed-forward
 
     def exo_arrays(times):
         if constant_d:
             pos, vel, acc = loop.reference.evaluate(times)
-            return np.ascontiguousarray(np.concatenate([pos, vel, acc], axis=-1)), d_const
+            return np.ascontiguousarray(np.concatenate([pos, vel, acc], axis=-1)), d_const, x_const
         exo = loop.exogenous(times)
         ref = np.concatenate([exo[0], exo[1], exo[2]], axis=-1)  # (T, 6)
         d = np.concatenate((np.zeros((times.size, 1, 2)), exo[3]), axis=1)
-        return np.ascontiguousarray(ref), np.ascontiguousarray(d)
+        if plain:
+            return np.ascontiguousarray(ref), np.ascontiguousarray(d), None
+        x_all = np.concatenate((np.zeros((times.size, 1, 8)), exo[4]), axis=1)  # [ḋ, d̈, V, F], leader row 0
+        return np.ascontiguousarray(ref), np.ascontiguousarray(d), np.ascontiguousarray(x_all)
 
     def tau_arrays(times):
         if not use_delay:
@@ -339,24 +392,24 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     for k0 in range(0, n_steps, block):
         m = min(block, n_steps - k0)
         times = (k0 + 0.5 * np.arange(2 * m + 1)) * dt
-        ref, d = exo_arrays(times)
+        ref, d, x_all = exo_arrays(times)
         delta = np.ascontiguousarray(noise.block(k0, m)) if noise is not None else empty_noise
         kernel.run_block(X, k0, m, dt, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2], sat.active,
                          float(loop.v_min), delta, noise is not None, tau_arrays(times), use_delay, dmask, dbuf, dcount,
                          dsize, dinit, nbuf, record_every, state_rec, rec_out, counts, variation, prev_u, has_prev,
-                         platoon, float(divergence_bound), status, kernel.threads())
+                         platoon, float(divergence_bound), status, kernel.threads(), *policy(x_all))
         if status[0] == kernel.DIVERGED:
             raise _diverged(status[1] * dt, f"non-finite values or a magnitude > {divergence_bound:g}")
         if status[0] == kernel.DELAY_TOO_FAR:
             raise ValueError(TOO_FAR)
         bar.update(m)
     t_end = np.array([n_steps * dt])
-    ref, d = exo_arrays(t_end)
+    ref, d, x_all = exo_arrays(t_end)
     last = np.ascontiguousarray(noise.block(n_steps, 1)) if noise is not None else empty_noise
     rec = np.empty((batch, n, 17))
     kernel.final_outputs(X, dt, n_steps, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2],
                          sat.active, float(loop.v_min), last, noise is not None, tau_arrays(t_end), use_delay, dmask,
-                         dbuf, dcount, dsize, dinit, nbuf, rec)
+                         dbuf, dcount, dsize, dinit, nbuf, rec, *policy(x_all))
     if int(rec[..., 16].astype(np.int64).max()) & 16:
         raise ValueError(TOO_FAR)
     state_rec[-1] = X

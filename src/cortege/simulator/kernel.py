@@ -17,7 +17,20 @@ contiguous chunk per thread, and each thread runs a whole RK4 step and its bookk
 (counts, variation, recording) for its chunk: a follower needs its predecessor at the
 same stage, so stage s is also evaluated on a halo of 4 − s points below the chunk
 (identical values in per-stage buffers), and the state is double-buffered — one parallel
-region per step.
+region per step (below ``PARALLEL_FROM``, or with one thread, the step is called directly).
+
+Spacing policies (:class:`cortege.spacing.SpacingPolicy`, ``sp`` below): ``headway`` adds h·v to
+the position error; ``cacc`` carries the filter state uᵢ in state components 4, 5 and its broadcast
+in per-stage slots P[..., 4:6] (θ = 0) or a second ring buffer read with the same taps (θ > 0); a
+stage pass that would start at robot 2 starts at its leader instead, so the leader's broadcast is
+in the halo.  ``leader-predecessor`` solves uᵢ = (1 − C1)uᵢ₋₁ + … point by point in robot order
+within a batch member, so its chunks are whole batch members (one thread per member at most; a
+single member runs on one thread) and need no halo.  Feed-forward offsets (ḋ, d̈ and their sums
+along the chain) arrive as one exogenous array per block, like d.  What a loop does not use is
+passed as None (``sp`` for the thesis's loop, ``ff`` without feed-forward, ``link`` without a link
+delay): numba compiles each combination on its own with those branches folded away, so the
+thesis's loop runs today's code, bit for bit and as fast (runtime flags there cost 2× in the
+serial path).
 
 It performs the numpy path's floating-point operations in the same order, so the two agree
 to round-off (tests/simulator/test_kernel.py asserts 1e-12 relative on every shipped
@@ -42,6 +55,9 @@ except ImportError:  # pragma: no cover - exercised only without numba
 
 # status codes returned by the kernel
 OK, DIVERGED, DELAY_TOO_FAR = 0, 1, 2
+#: spacing policies as the kernel numbers them (``sp[0]``)
+POLICY_CODES = {"constant": 0, "headway": 1, "cacc": 2, "leader-predecessor": 3}
+HEADWAY, CACC, LEADER_PREDECESSOR = 1, 2, 3
 #: batch × robots from which a stage is spread over threads (below, thread start-up costs more)
 PARALLEL_FROM = 256
 
@@ -97,10 +113,26 @@ if AVAILABLE:
         P[b, i, 0], P[b, i, 1], P[b, i, 2], P[b, i, 3] = x, y, vx, vy
         return x, y, v, c, s_, vx, vy
 
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _filter_point(X, a, kprev, b, i):
+        """CACC: the stage value of follower i's filter state uᵢ (state components 4, 5)."""
+        if a == 0.0:
+            return X[b, i, 4], X[b, i, 5]
+        return X[b, i, 4] + a * kprev[b, i, 4], X[b, i, 5] + a * kprev[b, i, 5]
+
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _range_start(lo, back, n, cacc):
+        """First point of a stage pass: ``back`` halo points below lo and, for cacc, never robot 2
+        (its predecessor's broadcast is the leader's law, so the pass starts at the leader)."""
+        st = max(lo - back, 0)
+        if cacc and st % n == 1:
+            st -= 1
+        return st
+
     @njit(cache=True, error_model="numpy")
     def _stage_range(lo, hi, X, ak, kprev, P, kout, rec, t, jx, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
                      a_max, w_max, sat, v_min, noise, use_noise, j_noise, use_delay, dmask, taus, dbuf, dcount, dsize,
-                     dinit, nbuf, dt, d_row, full, push, combine, Xn, k1, k2, k3):
+                     dinit, nbuf, dt, d_row, full, push, combine, Xn, k1, k2, k3, sp, ff, link, ccount):
         """One RK4 stage for points q = b·n + i in [lo, hi), in order (a predecessor is the
         previous point, so its stage state in P is ready): the stage state X + ak·kprev, the
         errors (2.2)/(3.4)–(3.5), the law, dX into kout (``ak`` is the stage's
@@ -108,8 +140,33 @@ if AVAILABLE:
         (17 slots per point: dX, e, u, u_fb, u_rob, a, ω, then packed flags: u_max, a_max,
         omega_max clipped, outside the layer, delay read out of range); ``push`` (stage 1 with a
         delay) first stores the true error and the noise held now as the line's newest sample;
-        ``combine`` (stage 4) writes the RK4 update Xn = X + dt/6 (k1 + 2(k2 + k3) + k4)."""
+        ``combine`` (stage 4) writes the RK4 update Xn = X + dt/6 (k1 + 2(k2 + k3) + k4).
+        ``sp`` = (policy code, h, C1, g, x_all) — g the leader-predecessor weight of vᵢ − v¹ per
+        robot, x_all the feed-forward rows [ḋ, d̈, V, F] per robot (leader row zero) — or None for
+        the thesis's loop (constant spacing, no feed-forward); ``ff`` True with feed-forward
+        offsets, else None; ``link`` the CACC link delay line (ring buffer, its size, θ, count
+        array) or None; ``ccount`` its sample count.  The None arguments are compile-time
+        constants (each combination is its own specialisation, the branches on them folded
+        away: the thesis's loop is today's code, and runtime flags here cost 2× in the serial
+        path)."""
         n = X.shape[1]
+        if sp is None:  # the thesis's loop
+            code, hw, lp_c1, g, xr = 0, 0.0, 0.0, rho, d_all[0]  # g, xr never read
+        else:
+            code, hw, lp_c1, g, x_all = sp[0], sp[1], sp[2], sp[3], sp[4]
+            xr = x_all[d_row if x_all.shape[0] > 1 else 0]
+        if link is None:
+            cbuf, csize, theta = dbuf, 1, 0.0  # never read
+        else:
+            cbuf, csize, theta = link[0], link[1], link[2]
+        lp_a = 1.0 - lp_c1
+        cacc = code == CACC
+        headway = code == HEADWAY or cacc
+        lp = code == LEADER_PREDECESSOR
+        cslot = (ccount - 1) % csize
+        cmode, cs0, cs1, cs2, cs3, cg0, cg1, cg2, cg3 = 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0
+        if link is not None:  # θ is one constant: the link's taps are the same for every point
+            cmode, cs0, cs1, cs2, cs3, cg0, cg1, cg2, cg3 = _taps(ccount, csize, dt, t - theta)
         rp0, rp1, rv0, rv1, ra0, ra1 = ref[jx, 0], ref[jx, 1], ref[jx, 2], ref[jx, 3], ref[jx, 4], ref[jx, 5]
         d = d_all[d_row]
         slot = (dcount - 1) % dsize
@@ -118,6 +175,14 @@ if AVAILABLE:
         i = lo - b * n
         if i > 0 and pred[i] >= 0:  # the first point's predecessor (the neighbouring range has the same values)
             _stage_point(X, ak, kprev, P, b, i - 1)
+            if cacc:  # a follower (_range_start): its broadcast is its own filter state (+ d̈)
+                c0_, c1_ = _filter_point(X, ak, kprev, b, i - 1)
+                if ff is not None:
+                    c0_, c1_ = c0_ + xr[i - 1, 2], c1_ + xr[i - 1, 3]
+                P[b, i - 1, 4], P[b, i - 1, 5] = c0_, c1_
+                if link is not None:
+                    if full:
+                        cbuf[cslot, b, i - 1, 0], cbuf[cslot, b, i - 1, 1] = c0_, c1_
         tb = -1  # the batch member whose taps (one delay per member) are held below; weights g (w is ω)
         mode, s0, s1, s2, s3, g0, g1, g2, g3, hs = 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0
         for _ in range(lo, hi):
@@ -128,8 +193,24 @@ if AVAILABLE:
             else:
                 e0 = (x - P[b, p, 0]) - d[i, 0]
                 e1 = (y - P[b, p, 1]) - d[i, 1]
+                if headway:
+                    e0 = e0 + hw * vx
+                    e1 = e1 + hw * vy
                 e2 = vx - P[b, p, 2]
                 e3 = vy - P[b, p, 3]
+                if ff is not None:
+                    e2 = e2 - xr[i, 0]
+                    e3 = e3 - xr[i, 1]
+            uf0, uf1, cc0, cc1 = 0.0, 0.0, 0.0, 0.0
+            if cacc and p >= 0:  # the filter state, and the broadcast uᵢ (+ d̈ᵢ) for the successor
+                uf0, uf1 = _filter_point(X, ak, kprev, b, i)
+                cc0, cc1 = uf0, uf1
+                if ff is not None:
+                    cc0, cc1 = uf0 + xr[i, 2], uf1 + xr[i, 3]
+                P[b, i, 4], P[b, i, 5] = cc0, cc1
+                if link is not None:
+                    if full:
+                        cbuf[cslot, b, i, 0], cbuf[cslot, b, i, 1] = cc0, cc1
             m0, m1, m2, m3 = e0, e1, e2, e3
             bad = False
             if push:
@@ -168,8 +249,23 @@ if AVAILABLE:
                 m1 = e1 + noise[j_noise, b, i, 1]
                 m2 = e2 + noise[j_noise, b, i, 2]
                 m3 = e3 + noise[j_noise, b, i, 3]
-            fb0 = K[i, 0, 0] * m0 + K[i, 0, 1] * m1 + K[i, 0, 2] * m2 + K[i, 0, 3] * m3
-            fb1 = K[i, 1, 0] * m0 + K[i, 1, 1] * m1 + K[i, 1, 2] * m2 + K[i, 1, 3] * m3
+            q2, q3 = m2, m3
+            if cacc and p >= 0:  # ė_p = e_v + h uᵢ (− ḋᵢ): the filter's feedback acts on [e_p; ė_p]
+                q2 = m2 + hw * uf0
+                q3 = m3 + hw * uf1
+                if ff is None:
+                    q2 = q2 - xr[i, 0]
+                    q3 = q3 - xr[i, 1]
+            fb0 = K[i, 0, 0] * m0 + K[i, 0, 1] * m1 + K[i, 0, 2] * q2 + K[i, 0, 3] * q3
+            fb1 = K[i, 1, 0] * m0 + K[i, 1, 1] * m1 + K[i, 1, 2] * q2 + K[i, 1, 3] * q3
+            if lp and p >= 0:  # + g (vᵢ − v¹ (− Vᵢ)); the member's leader is its robot 0
+                rl0 = vx - P[b, 0, 2]
+                rl1 = vy - P[b, 0, 3]
+                if ff is not None:
+                    rl0 = rl0 - xr[i, 4]
+                    rl1 = rl1 - xr[i, 5]
+                fb0 = fb0 + g[i] * rl0
+                fb1 = fb1 + g[i] * rl1
             r0 = 0.0
             r1 = 0.0
             outside = False
@@ -182,9 +278,43 @@ if AVAILABLE:
                 r0, r1 = coef * w0, coef * w1
             u0 = fb0 + r0
             u1 = fb1 + r1
+            du0, du1 = 0.0, 0.0
             if p < 0:
                 u0 = u0 + ra0
                 u1 = u1 + ra1
+                if cacc or lp:  # the leader's broadcast command
+                    P[b, i, 4], P[b, i, 5] = u0, u1
+                    if link is not None:
+                        if full:
+                            cbuf[cslot, b, i, 0], cbuf[cslot, b, i, 1] = u0, u1
+            elif cacc:
+                u0, u1 = cc0, cc1  # the filter state (+ d̈ᵢ) is the applied acceleration
+                if link is None:
+                    rc0, rc1 = P[b, p, 4], P[b, p, 5]
+                elif cmode == 0:  # before t = 0: the first broadcast
+                    rc0, rc1 = cbuf[0, b, p, 0], cbuf[0, b, p, 1]
+                elif cmode == 1:
+                    rc0 = (((0.0 + cg0 * cbuf[cs0, b, p, 0]) + cg1 * cbuf[cs1, b, p, 0]) + cg2 * cbuf[cs2, b, p, 0]) \
+                        + cg3 * cbuf[cs3, b, p, 0]
+                    rc1 = (((0.0 + cg0 * cbuf[cs0, b, p, 1]) + cg1 * cbuf[cs1, b, p, 1]) + cg2 * cbuf[cs2, b, p, 1]) \
+                        + cg3 * cbuf[cs3, b, p, 1]
+                else:
+                    rc0, rc1 = 0.0, 0.0
+                    bad = True
+                du0 = ((-uf0 + fb0) + rc0) / hw
+                du1 = ((-uf1 + fb1) + rc1) / hw
+            elif lp:  # uᵢ = f + (1 − C1) uᵢ₋₁, f = (K_lp e + g(…) + robust) + C1 u¹ (+ F)
+                u0 = u0 + lp_c1 * P[b, 0, 4]
+                u1 = u1 + lp_c1 * P[b, 0, 5]
+                if ff is not None:
+                    u0 = u0 + xr[i, 6]
+                    u1 = u1 + xr[i, 7]
+                u0 = u0 + lp_a * P[b, p, 4]
+                u1 = u1 + lp_a * P[b, p, 5]
+                P[b, i, 4], P[b, i, 5] = u0, u1
+            elif ff is not None:
+                u0 = u0 + xr[i, 2]
+                u1 = u1 + xr[i, 3]
             cu = False
             if u_max > 0.0:
                 nu = math.sqrt(u0 * u0 + u1 * u1)
@@ -207,11 +337,16 @@ if AVAILABLE:
                 u0 = c * a - v * s_ * w
                 u1 = s_ * a + v * c * w
             kout[b, i, 0], kout[b, i, 1], kout[b, i, 2], kout[b, i, 3] = vx, vy, w, a
+            if cacc:
+                kout[b, i, 4], kout[b, i, 5] = du0, du1
             if combine:
                 Xn[b, i, 0] = X[b, i, 0] + dt6 * (k1[b, i, 0] + 2.0 * (k2[b, i, 0] + k3[b, i, 0]) + vx)
                 Xn[b, i, 1] = X[b, i, 1] + dt6 * (k1[b, i, 1] + 2.0 * (k2[b, i, 1] + k3[b, i, 1]) + vy)
                 Xn[b, i, 2] = X[b, i, 2] + dt6 * (k1[b, i, 2] + 2.0 * (k2[b, i, 2] + k3[b, i, 2]) + w)
                 Xn[b, i, 3] = X[b, i, 3] + dt6 * (k1[b, i, 3] + 2.0 * (k2[b, i, 3] + k3[b, i, 3]) + a)
+                if cacc:
+                    Xn[b, i, 4] = X[b, i, 4] + dt6 * (k1[b, i, 4] + 2.0 * (k2[b, i, 4] + k3[b, i, 4]) + du0)
+                    Xn[b, i, 5] = X[b, i, 5] + dt6 * (k1[b, i, 5] + 2.0 * (k2[b, i, 5] + k3[b, i, 5]) + du1)
             if full:  # outputs and flags are only needed at stage 1 (recording, counts)
                 rec[b, i, 0], rec[b, i, 1], rec[b, i, 2], rec[b, i, 3] = vx, vy, w, a
                 rec[b, i, 4], rec[b, i, 5], rec[b, i, 6], rec[b, i, 7] = e0, e1, e2, e3
@@ -231,28 +366,34 @@ if AVAILABLE:
     @njit(cache=True, error_model="numpy")
     def _rk4_chunk(lo, hi, X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer,
                    robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc, dsize,
-                   dinit, nbuf, dt, book, chunk, track_var, has_prev, idx, bound):
+                   dinit, nbuf, dt, book, chunk, track_var, has_prev, idx, bound, sp, ff, link, cc, halo):
         """A whole RK4 step for points [lo, hi), X → Xn, then the step's bookkeeping for them
         (:func:`_book_range`; its status into ``book[5][chunk]``).  A point needs its
         predecessor (the previous point) at the same stage, so stage s is also evaluated on a
         halo of 4 − s points below lo: identical values to those the neighbouring chunk computes
-        (each stage has its own buffers), so chunks run a whole step without synchronising."""
+        (each stage has its own buffers), so chunks run a whole step without synchronising.
+        ``halo`` = 0: the chunk is whole batch members (leader-predecessor), no halo."""
         d1 = 2 * j if d_all.shape[0] > 1 else 0
         d2 = 2 * j + 1 if d_all.shape[0] > 1 else 0
         d3 = 2 * j + 2 if d_all.shape[0] > 1 else 0
         h = 0.5 * dt
-        _stage_range(max(lo - 3, 0), hi, X, 0.0, k1, P1, k1, r1, t, 2 * j, pred, ref, d_all, K, BtP, rho, layer,
-                     robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc,
-                     dsize, dinit, nbuf, dt, d1, True, use_delay, False, Xn, k1, k2, k3)
-        _stage_range(max(lo - 2, 0), hi, X, h, k1, P2, k2, rs, t + h, 2 * j + 1, pred, ref, d_all, K, BtP, rho,
-                     layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus,
-                     dbuf, dc, dsize, dinit, nbuf, dt, d2, False, False, False, Xn, k1, k2, k3)
-        _stage_range(max(lo - 1, 0), hi, X, h, k2, P3, k3, rs, t + h, 2 * j + 1, pred, ref, d_all, K, BtP, rho,
-                     layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus,
-                     dbuf, dc, dsize, dinit, nbuf, dt, d2, False, False, False, Xn, k1, k2, k3)
-        _stage_range(lo, hi, X, dt, k3, P4, k4, rs, t + dt, 2 * j + 2, pred, ref, d_all, K, BtP, rho, layer, robust,
-                     u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus, dbuf, dc, dsize,
-                     dinit, nbuf, dt, d3, False, False, True, Xn, k1, k2, k3)
+        n = X.shape[1]
+        cacc = False if sp is None else sp[0] == CACC
+        b1 = 3 if halo > 0 else 0
+        b2 = 2 if halo > 0 else 0
+        b3 = 1 if halo > 0 else 0
+        _stage_range(_range_start(lo, b1, n, cacc), hi, X, 0.0, k1, P1, k1, r1, t, 2 * j, pred, ref, d_all, K, BtP,
+                     rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus,
+                     dbuf, dc, dsize, dinit, nbuf, dt, d1, True, use_delay, False, Xn, k1, k2, k3, sp, ff, link, cc)
+        _stage_range(_range_start(lo, b2, n, cacc), hi, X, h, k1, P2, k2, rs, t + h, 2 * j + 1, pred, ref, d_all, K,
+                     BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask,
+                     taus, dbuf, dc, dsize, dinit, nbuf, dt, d2, False, False, False, Xn, k1, k2, k3, sp, ff, link, cc)
+        _stage_range(_range_start(lo, b3, n, cacc), hi, X, h, k2, P3, k3, rs, t + h, 2 * j + 1, pred, ref, d_all, K,
+                     BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask,
+                     taus, dbuf, dc, dsize, dinit, nbuf, dt, d2, False, False, False, Xn, k1, k2, k3, sp, ff, link, cc)
+        _stage_range(_range_start(lo, 0, n, cacc), hi, X, dt, k3, P4, k4, rs, t + dt, 2 * j + 2, pred, ref, d_all, K,
+                     BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask,
+                     taus, dbuf, dc, dsize, dinit, nbuf, dt, d3, False, False, True, Xn, k1, k2, k3, sp, ff, link, cc)
         book[5][chunk] = _book_range(lo, hi, X, r1, book, track_var, has_prev, idx, bound)
 
     @njit(cache=True, error_model="numpy")
@@ -282,7 +423,7 @@ if AVAILABLE:
                 prev_u[b, i, 0] = r1[b, i, 8]
                 prev_u[b, i, 1] = r1[b, i, 9]
             if idx >= 0:
-                for c in range(4):
+                for c in range(X.shape[2]):
                     rec_state[idx, b, i, c] = X[b, i, c]
                     if not (abs(X[b, i, c]) <= bound):
                         status = DIVERGED
@@ -299,36 +440,48 @@ if AVAILABLE:
     @njit(cache=True, parallel=True, error_model="numpy")
     def _rk4_step(X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer, robust,
                   u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc, dsize, dinit,
-                  nbuf, dt, par, book, track_var, has_prev, idx, bound):
-        total = X.shape[0] * X.shape[1]
+                  nbuf, dt, par, book, track_var, has_prev, idx, bound, sp, ff, link, cc):
+        B, n = X.shape[0], X.shape[1]
+        total = B * n
+        members = False if sp is None else sp[0] == LEADER_PREDECESSOR  # whole batch members (the chain recurrence)
+        halo = 0 if members else 3
         if par > 1:
             for c in prange(par):
-                _rk4_chunk(total * c // par, total * (c + 1) // par, X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs,
+                if members:
+                    lo, hi = n * (B * c // par), n * (B * (c + 1) // par)
+                else:
+                    lo, hi = total * c // par, total * (c + 1) // par
+                _rk4_chunk(lo, hi, X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs,
                            t, j, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise,
                            use_noise, use_delay, dmask, taus, dbuf, dc, dsize, dinit, nbuf, dt, book, c, track_var,
-                           has_prev, idx, bound)
+                           has_prev, idx, bound, sp, ff, link, cc, halo)
         else:
             _rk4_chunk(0, total, X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho,
                        layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf,
-                       dc, dsize, dinit, nbuf, dt, book, 0, track_var, has_prev, idx, bound)
+                       dc, dsize, dinit, nbuf, dt, book, 0, track_var, has_prev, idx, bound, sp, ff, link, cc, halo)
 
     @njit(cache=True, error_model="numpy")
     def run_block(X, k0, m, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
                   noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf,
                   record_every, rec_state, rec_out, counts, variation, prev_u, has_prev, track_var, bound, status,
-                  n_threads):
+                  n_threads, sp, ff, link):
         """Advance X by m RK4 steps (steps k0 … k0+m−1); see the module docstring."""
         B, n = X.shape[0], X.shape[1]
         k1 = np.empty_like(X)
         k2 = np.empty_like(X)
         k3 = np.empty_like(X)
         k4 = np.empty_like(X)
-        P1, P2, P3, P4 = np.empty_like(X), np.empty_like(X), np.empty_like(X), np.empty_like(X)
+        code = 0 if sp is None else sp[0]
+        pw = 6 if code >= CACC else X.shape[2]  # x, y, v cos θ, v sin θ (+ the broadcast acceleration)
+        P1, P2, P3, P4 = (np.empty((B, n, pw)), np.empty((B, n, pw)), np.empty((B, n, pw)),
+                          np.empty((B, n, pw)))
         Xa = X.copy()  # double buffer: chunks read the old state while owners write the new one
         Xb = np.empty_like(X)
         r1 = np.empty((B, n, 17))
         rs = np.empty((B, n, 17))
         par = threads_for(B * n, n_threads)
+        if code == LEADER_PREDECESSOR:
+            par = min(par, B)  # whole batch members per chunk
         book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(par, dtype=np.int64))
         for j in range(m):
             k = k0 + j
@@ -336,10 +489,20 @@ if AVAILABLE:
             if use_delay:
                 dcount_arr[0] += 1  # sample k is written by the chunks' stage 1
             dc = dcount_arr[0]
+            cc = 0
+            if link is not None:
+                link[3][0] += 1  # sample k of the link is written by the chunks' stage 1
+                cc = link[3][0]
             idx = k // record_every if k % record_every == 0 else -1
-            _rk4_step(Xa, Xb, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer,
-                      robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc,
-                      dsize, dinit, nbuf, dt, par, book, track_var, has_prev[0], idx, bound)
+            if par > 1:
+                _rk4_step(Xa, Xb, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer,
+                          robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc,
+                          dsize, dinit, nbuf, dt, par, book, track_var, has_prev[0], idx, bound, sp, ff, link, cc)
+            else:
+                _rk4_chunk(0, B * n, Xa, Xb, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP,
+                           rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask,
+                           taus, dbuf, dc, dsize, dinit, nbuf, dt, book, 0, track_var, has_prev[0], idx, bound, sp,
+                           ff, link, cc, 0)
             if track_var:
                 has_prev[0] = True
             worst = OK  # a delayed read out of range outranks divergence, whichever chunk saw it
@@ -356,16 +519,23 @@ if AVAILABLE:
 
     @njit(cache=True, error_model="numpy")
     def final_outputs(X, dt, k, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
-                      noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf, rec):
-        """Outputs at the final instant (the last record), with the delay line pushed first:
+                      noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf, rec, sp, ff,
+                      link):
+        """Outputs at the final instant (the last record), with the delay lines pushed first:
         stage 1 of the step that would follow, for every point."""
-        total = X.shape[0] * X.shape[1]
+        B, n = X.shape[0], X.shape[1]
         if use_delay:
             dcount_arr[0] += 1
+        code = 0 if sp is None else sp[0]
+        cc = 0
+        if link is not None:
+            link[3][0] += 1
+            cc = link[3][0]
         k1 = np.empty_like(X)
-        _stage_range(0, total, X, 0.0, k1, np.empty_like(X), k1, rec, k * dt, 0, pred, ref, d_all, K, BtP, rho, layer,
+        P = np.empty((B, n, 6 if code >= CACC else X.shape[2]))
+        _stage_range(0, B * n, X, 0.0, k1, P, k1, rec, k * dt, 0, pred, ref, d_all, K, BtP, rho, layer,
                      robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, 0, use_delay, dmask, taus, dbuf,
-                     dcount_arr[0], dsize, dinit, nbuf, dt, 0, True, use_delay, False, X, k1, k1, k1)
+                     dcount_arr[0], dsize, dinit, nbuf, dt, 0, True, use_delay, False, X, k1, k1, k1, sp, ff, link, cc)
 
 
 def supports(loop) -> bool:
