@@ -365,3 +365,32 @@ def test_the_certificate_record():
     with pytest.raises(ValueError, match="string_stable"):
         StringCertificate(cert.policy, cert.K, 1.5, 1.0, 1.5, True, False, None, "x")
     assert cert.report_lines()[0].startswith("STRING STABLE")
+
+
+@pytest.mark.parametrize("theta", [0.1, 0.2])
+def test_cacc_min_headway_of_a_slow_gain_is_string_stable_by_an_independent_search(theta):
+    """The thesis's K peaks a hair above its DC value near ω = √k_p; an independent bounded search
+    on the closed form must not find a peak above 1 at the minimum headway the certifier returns."""
+    from scipy.optimize import minimize_scalar
+
+    from cortege.analysis.spacing import min_headway, scalar_transfer
+
+    K = [-0.0007, -0.0469]
+    h = min_headway("cacc", K, theta)
+    policy = SpacingPolicy("cacc", h, theta)
+    res = minimize_scalar(lambda w: -abs(scalar_transfer(policy, K, 1j * np.array(w))), bounds=(0.005, 0.1),
+                          method="bounded", options={"xatol": 1e-14})
+    assert -res.fun <= 1.0 + 1e-9
+    below = SpacingPolicy("cacc", 0.999 * h, theta)
+    res = minimize_scalar(lambda w: -abs(scalar_transfer(below, K, 1j * np.array(w))), bounds=(0.005, 0.1),
+                          method="bounded", options={"xatol": 1e-14})
+    assert -res.fun > 1.0 + 1e-9  # and the minimum is tight
+
+
+def test_leader_predecessor_is_linf_string_stable_only_with_c1_at_most_a_half():
+    """The link into robot 3 is −C1·s/(s + q′), ‖·‖₁ = 2C1: above 1 for C1 > 1/2."""
+    K = [-4.0, -4.5]
+    low = certify_string(SpacingPolicy("leader-predecessor", c1=0.4), K)
+    high = certify_string(SpacingPolicy("leader-predecessor", c1=0.8), K)
+    assert low.linf_string_stable and low.string_stable
+    assert high.string_stable and not high.linf_string_stable and high.impulse_l1 == pytest.approx(1.6)

@@ -289,16 +289,24 @@ def _certified_peak(gain, real: _Realisation, n_grid: int = 4000, n_band: int = 
         n_lin = min(int(math.ceil(w_b / step)) + 1, 400_000)
         linear = {"omega_max": w_b, "points": n_lin, "step": w_b / max(n_lin - 1, 1)}
         grid = np.unique(np.concatenate((grid, np.linspace(0.0, w_b, n_lin))))
+    # the loop's own frequencies (|λ| and Im λ of its modes): a resonance bump can be narrower than the
+    # log grid's step and barely above a near-flat gain (cacc with a slow K peaks 1e-8 above 1 at √k_p)
+    modes = np.unique(np.concatenate((mod, np.abs(np.linalg.eigvals(real.F).imag))))
+    modes = modes[(modes > 0) & np.isfinite(modes)]
+    grid = np.unique(np.concatenate((grid, modes)))
     values = gain(grid)
-    # the best local maxima of the grid, each refined on its bracket
+    # the best local maxima of the grid, each refined on its bracket, and every mode's frequency
     inner = np.nonzero((values[1:-1] >= values[:-2]) & (values[1:-1] >= values[2:]))[0] + 1
     cands = [0] + list(inner[np.argsort(values[inner])[::-1][:n_refine]])
+    cands += [int(np.searchsorted(grid, w)) for w in modes]
     best_w, best = 0.0, float(values[0])
     for k in cands:
         k = int(k)
         if values[k] > best:
             best_w, best = float(grid[k]), float(values[k])
         a, b = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+        if grid[k] in modes:  # a mode's frequency: refine over ±20 % around it
+            a, b = grid[k] / 1.2, grid[k] * 1.2
         if b > a:
             res = minimize_scalar(lambda w: -float(gain(np.array(w))), bounds=(a, b), method="bounded",
                                   options={"xatol": 1e-12 * b})
@@ -612,5 +620,11 @@ def certify_string(policy: SpacingPolicy, K) -> StringCertificate:
     if kk is not None and policy.policy in ("headway", "cacc"):
         hmin = min_headway(policy.policy, K, policy.comm_delay)
     peak, w_peak, l1 = float(peak), float(w_peak), float(l1)
+    if policy.policy == "leader-predecessor":
+        # the link into robot 3 is −C1·s/(s + q′) (docs/spacing.md): peak C1 (as ω → ∞), ‖·‖₁ = 2C1 —
+        # the chain is L∞ string stable only if that link is too (C1 ≤ 1/2)
+        check["first_link"] = {"transfer": "e_{p,2} -> e_{p,3}: -C1 s/(s + q')", "peak_gain": policy.c1,
+                               "impulse_l1": 2.0 * policy.c1}
+        l1 = max(l1, 2.0 * policy.c1)  # its peak C1 < 1 stays below the later links' peak of 1
     return StringCertificate(policy, K, peak, w_peak, l1, peak <= 1.0 + STRING_TOL, l1 <= 1.0 + STRING_TOL,
                              hmin, TRANSFERS[policy.policy], check)

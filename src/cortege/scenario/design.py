@@ -123,6 +123,14 @@ class FollowersSpec(_DesignCommon):
     @model_validator(mode="after")
     def _check(self):
         self.as_design()  # the same checks as the single-robot theorem
+        if self.spacing.policy == "leader-predecessor":
+            if self.gain is None:
+                raise ValueError("spacing policy 'leader-predecessor' needs a given gain (followers.gain = [k1, k2] "
+                                 "with k2² ≥ −4·k1, an overdamped follower): a synthesised K has no such form")
+            g = np.asarray(self.gain, dtype=float)
+            if g.shape != (2,) or not g[1] ** 2 >= -4.0 * g[0]:
+                raise ValueError(f"spacing policy 'leader-predecessor' needs followers.gain = [k1, k2] with "
+                                 f"k2² ≥ −4·k1 (kd² ≥ 4kp, an overdamped follower); got {self.gain}")
         if self.spacing.policy != "constant" and self.robust_term:
             raise ValueError(f"the robust term (3.8) is designed for constant spacing; with spacing policy "
                              f"'{self.spacing.policy}' set robust_term = false")
