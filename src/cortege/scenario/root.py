@@ -8,6 +8,7 @@ against the platoon and the design, the platoon's robot count, and the run's siz
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Annotated
 
@@ -206,22 +207,22 @@ class Scenario(_Model):
         return tuple(notes)
 
     def _headway_advisory(self) -> list[str]:
-        """A ``headway`` below its policy's minimum for the followers' given K (closed form,
-        :func:`cortege.analysis.spacing.min_headway`): the chain will not be string stable."""
+        """A ``headway`` (policies ``headway``, ``cacc``) below the minimum of the followers' given K:
+        the column will not be string stable.  The rule is the verdict's own — the policy's
+        certificate (:func:`_string_certificate`) — so the warning and the verdict never disagree."""
         f = self.followers
-        if f is None or f.spacing.policy != "headway" or f.gain is None:
+        if f is None or f.spacing.policy not in ("headway", "cacc") or f.gain is None:
             return []
-        from ..analysis.spacing import min_headway  # the certifier, not a scenario rule: loaded when asked
-
+        policy = f.spacing.build()
         try:
-            h_min = min_headway("headway", f.as_design().gain_matrix())
-        except ValueError:  # a general 2x4 K, or one no headway stabilises: the verdict says so
+            cert = _string_certificate(policy, tuple(np.asarray(f.as_design().gain_matrix()).ravel()))
+        except ValueError:  # a K no headway stabilises: the verdict says so
             return []
-        h = f.spacing.headway
-        if h is None or h >= h_min:
+        if cert.string_stable or cert.min_headway is None:
             return []
-        return [f"followers.spacing.headway = {h:g} s is below the minimum headway {h_min:.4g} s of this gain: the "
-                f"column will not be string stable; raise it to {h_min:.4g} s or more"]
+        return [f"followers.spacing.headway = {policy.headway:g} s is below the minimum headway {cert.min_headway:.4g} s "
+                f"of this gain{' and link delay' if policy.policy == 'cacc' else ''}: the column will not be string "
+                f"stable; raise it to {cert.min_headway:.4g} s or more"]
 
     def _angles(self) -> list[tuple[str, float]]:
         """(field, value) of every angle the file sets, in radians as the schema says."""
@@ -287,3 +288,11 @@ class Scenario(_Model):
             rng = np.random.default_rng(sim.seed)
             x0[1:, :, :2] += rng.normal(0.0, sim.initial_spread, size=x0[1:, :, :2].shape)
         return x0
+
+
+@functools.lru_cache(maxsize=32)
+def _string_certificate(policy, gain: tuple):
+    """The policy's string certificate of a given K (cached: validation, warnings and the run ask for it)."""
+    from ..analysis.spacing import certify_string  # the certifier, not a scenario rule: loaded when asked
+
+    return certify_string(policy, np.reshape(gain, (2, 4)))
