@@ -34,6 +34,7 @@ What a :class:`StringCertificate` guarantees:
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -628,3 +629,16 @@ def certify_string(policy: SpacingPolicy, K) -> StringCertificate:
         l1 = max(l1, 2.0 * policy.c1)  # its peak C1 < 1 stays below the later links' peak of 1
     return StringCertificate(policy, K, peak, w_peak, l1, peak <= 1.0 + STRING_TOL, l1 <= 1.0 + STRING_TOL,
                              hmin, TRANSFERS[policy.policy], check)
+
+
+@functools.lru_cache(maxsize=64)
+def _certified(policy: SpacingPolicy, gain: tuple) -> StringCertificate:
+    return certify_string(policy, np.reshape(gain, (2, 4)))
+
+
+def string_certificate(policy: SpacingPolicy, K) -> StringCertificate:
+    """:func:`certify_string`, computed once per (policy, K) in a process: a scenario's warning, its
+    run's certification and its summary all ask for the same certificate (for cacc with θ > 0 each
+    costs a bisection of the minimum headway).  The certificate is frozen; treat its ``grid_check``
+    as read-only (it is shared)."""
+    return _certified(policy, tuple(float(x) for x in gain_matrix(K, "K").ravel()))

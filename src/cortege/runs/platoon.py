@@ -23,7 +23,7 @@ from ..model import A, B, state_from_planar
 from ..signals.references import Harmonic, Ramp, Sum
 from ..analysis.checks import PlatoonChecks, PlatoonNoiseCheck, platoon_checks, platoon_noise_check
 from ..analysis.comparison import noise_terms
-from ..analysis.spacing import StringCertificate, certify_string
+from ..analysis.spacing import StringCertificate, string_certificate
 from ..design.string import StringDesignCertificate, certify_string_gain
 from ..analysis.metrics import tracking_metrics
 from ..io import summary_header
@@ -134,10 +134,10 @@ def string_stability(scenario: Scenario, leader: TrackingCertificate, follower: 
     """Frequency-domain peak per follower of the law that runs and, if asked, the simulated
     amplification.  With the robust term the model is follower 2 inside its boundary layer,
     u = (K − (ρ/ϑ)BᵀP)e; without it (``robust_term = false``) it is u = Ke.  Under a spacing policy
-    other than constant it is that policy's certificate (:func:`cortege.analysis.spacing.certify_string`)."""
+    other than constant it is that policy's certificate (:func:`cortege.analysis.spacing.string_certificate`)."""
     policy = scenario.followers.spacing.build()
     if policy.policy != "constant":
-        return policy_string_stability(scenario, certify_string(policy, follower.K))
+        return policy_string_stability(scenario, string_certificate(policy, follower.K))
     lk = design.links[1]
     BtP = B.T @ follower.P
     bare = peak_gain(follower.K)
@@ -565,7 +565,7 @@ def certify_platoon(scenario: Scenario) -> PlatoonCertification:
     policy = scenario.followers.spacing.build()
     string = lmi = None
     if policy.policy != "constant":
-        string = certify_string(policy, follower.K)
+        string = string_certificate(policy, follower.K)
         if policy.policy in ("headway", "cacc"):
             lmi = certify_string_gain(policy, follower.K, scenario.followers.alpha, solver=scenario.followers.solver)
     return PlatoonCertification(leader, follower, design, None if noise is None else (n_lead, n_foll),
@@ -588,8 +588,7 @@ def run_platoon(scenario: Scenario) -> PlatoonRunResult:
     checks = platoon_checks(ds, design, traj, scenario, pc.member_index, pc.noise_terms, reasons)
     verdict = V.Verdict.build(pc.checks(), checks.rows, reasons, scenario.advisories())
     t3 = time.perf_counter()
-    stability = (policy_string_stability(scenario, pc.string) if pc.string is not None else
-                 string_stability(scenario, leader, follower, design))
+    stability = string_stability(scenario, leader, follower, design)
     t4 = time.perf_counter()
     mc = None
     if pc.noise_certificates is not None:

@@ -13,6 +13,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from ..control import gain_matrix as _gain_matrix
+from ..control import leader_predecessor_gains
 from ..spacing import SpacingPolicy
 from .numbers import Finite, Integer, Number, Positive, _Model
 
@@ -127,10 +128,7 @@ class FollowersSpec(_DesignCommon):
             if self.gain is None:
                 raise ValueError("spacing policy 'leader-predecessor' needs a given gain (followers.gain = [k1, k2] "
                                  "with k2² ≥ −4·k1, an overdamped follower): a synthesised K has no such form")
-            g = np.asarray(self.gain, dtype=float)
-            if g.shape != (2,) or not g[1] ** 2 >= -4.0 * g[0]:
-                raise ValueError(f"spacing policy 'leader-predecessor' needs followers.gain = [k1, k2] with "
-                                 f"k2² ≥ −4·k1 (kd² ≥ 4kp, an overdamped follower); got {self.gain}")
+            leader_predecessor_gains(_gain_matrix(self.gain), self.spacing.c1, name="followers.gain")  # the law's rule
         if self.spacing.policy != "constant" and self.robust_term:
             raise ValueError(f"the robust term (3.8) is designed for constant spacing; with spacing policy "
                              f"'{self.spacing.policy}' set robust_term = false")

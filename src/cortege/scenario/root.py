@@ -8,7 +8,6 @@ against the platoon and the design, the platoon's robot count, and the run's siz
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Annotated
 
@@ -209,13 +208,15 @@ class Scenario(_Model):
     def _headway_advisory(self) -> list[str]:
         """A ``headway`` (policies ``headway``, ``cacc``) below the minimum of the followers' given K:
         the column will not be string stable.  The rule is the verdict's own — the policy's
-        certificate (:func:`_string_certificate`) — so the warning and the verdict never disagree."""
+        certificate (:func:`cortege.analysis.spacing.string_certificate`) — so the warning and the verdict never disagree."""
         f = self.followers
         if f is None or f.spacing.policy not in ("headway", "cacc") or f.gain is None:
             return []
+        from ..analysis.spacing import string_certificate  # the certifier, not a scenario rule: loaded when asked
+
         policy = f.spacing.build()
         try:
-            cert = _string_certificate(policy, tuple(np.asarray(f.as_design().gain_matrix()).ravel()))
+            cert = string_certificate(policy, f.as_design().gain_matrix())
         except ValueError:  # a K no headway stabilises: the verdict says so
             return []
         if cert.string_stable or cert.min_headway is None:
@@ -288,11 +289,3 @@ class Scenario(_Model):
             rng = np.random.default_rng(sim.seed)
             x0[1:, :, :2] += rng.normal(0.0, sim.initial_spread, size=x0[1:, :, :2].shape)
         return x0
-
-
-@functools.lru_cache(maxsize=32)
-def _string_certificate(policy, gain: tuple):
-    """The policy's string certificate of a given K (cached: validation, warnings and the run ask for it)."""
-    from ..analysis.spacing import certify_string  # the certifier, not a scenario rule: loaded when asked
-
-    return certify_string(policy, np.reshape(gain, (2, 4)))
