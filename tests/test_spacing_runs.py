@@ -44,6 +44,9 @@ def test_a_policy_run_is_certified_by_the_policy_and_says_what_chapter_3_does_no
     followers = [b for b in v.bounds if b.robot > 1]
     assert followers and all(b.status == "not applicable" and "assume constant spacing" in b.reason for b in followers)
     assert all(b.status == "holds" for b in v.bounds if b.robot == 1)
+    lines = columns["headway"].report_lines()
+    assert "followers: string stability of policy 'headway': CERTIFIED" in lines
+    assert not any("Theorem 3.1" in line or line.startswith("ρ rule") for line in lines)  # not what certifies it
 
 
 def test_a_headway_below_the_minimum_is_not_certified():

@@ -473,18 +473,24 @@ class PlatoonRunResult(RunResult):
         return makers
 
     def detail_lines(self) -> list[str]:
-        fthm = self.follower.summary_line().replace("Theorem 2.", "Theorem 3.")
-        lines = ["leader: " + self.leader.summary_line(), "followers: " + fthm]
-        rows = self.checks.robots
-        n = len(rows)
-        show = rows if n <= 8 else rows[:4] + rows[-2:]
-        lines.append(f"ρ rule: {self.design.rule}; robot  ρ  guaranteed‖u‖  measured‖u‖  input bound")
-        for r in show:
-            rho = "—" if not math.isfinite(r.rho) else f"{r.rho:.4g}"
-            bound = "—" if not math.isfinite(r.input_bound) else f"{r.input_bound:.4g}"
-            lines.append(f"  {r.robot:>4}  {rho}  {bound}  {r.input.comparison.measured_max:.4g}  {r.input.status}")
-        if n > len(show):
-            lines.append(f"  … {n - len(show)} more in summary.json")
+        lines = ["leader: " + self.leader.summary_line()]
+        policy = self.scenario.followers.spacing.policy
+        if policy != "constant":  # the verdict's follower certificates are the policy's, not Theorem 3.x's
+            lines += [f"followers: {c.name.removeprefix('followers: ')}: {'CERTIFIED' if c.certified else 'NOT CERTIFIED'}"
+                      + (f" — {c.reason}" if c.reason else "")
+                      for c in self.verdict.certificates if c.name.startswith("followers: ")]
+        else:
+            lines.append("followers: " + self.follower.summary_line().replace("Theorem 2.", "Theorem 3."))
+            rows = self.checks.robots
+            n = len(rows)
+            show = rows if n <= 8 else rows[:4] + rows[-2:]
+            lines.append(f"ρ rule: {self.design.rule}; robot  ρ  guaranteed‖u‖  measured‖u‖  input bound")
+            for r in show:
+                rho = "—" if not math.isfinite(r.rho) else f"{r.rho:.4g}"
+                bound = "—" if not math.isfinite(r.input_bound) else f"{r.input_bound:.4g}"
+                lines.append(f"  {r.robot:>4}  {rho}  {bound}  {r.input.comparison.measured_max:.4g}  {r.input.status}")
+            if n > len(show):
+                lines.append(f"  … {n - len(show)} more in summary.json")
         st = self.stability
         lines.append(f"string stability: {st['verdict']} (peak {st['analysis']['peak_gain']:.4g} at "
                      f"{st['analysis']['peak_frequency_rad_s']:.4g} rad/s; {st['analysis']['model']})")
