@@ -11,11 +11,13 @@ Both sinusoidal ones are :class:`Harmonic` (per-axis ``c + A cos(ωt + φ)``).  
 thesis: :class:`Waypoints` (a cubic spline through timed points; its derivatives are the
 spline's own, exact) and :class:`Custom` (a user's smooth position function; velocity
 and acceleration by the user or by 4th-order central differences), and :class:`Sum`
-of references (e.g. a ramp with a sinusoidal disturbance).
+of references (e.g. a ramp with a sinusoidal disturbance).  :class:`Move` is a
+point-to-point minimum-jerk motion, at rest before and after it; :class:`Team` stacks one
+reference per robot (arrays of shape ``t.shape + (n, 2)``).
 
 Offsets that turn with the reference (:class:`cortege.signals.formation.BodyFrameOffsets`)
 need its heading ψ_r = atan2(ẏ_r, ẋ_r) and two of its derivatives, so the references that
-have a closed-form jerk give it too (``jerk(t)``: Harmonic, Ramp, Waypoints and Sums of
+have a closed-form jerk give it too (``jerk(t)``: Harmonic, Ramp, Waypoints, Move and Sums of
 them), and :func:`heading_bounds` bounds the speed from below and ``|ψ̇_r|``, ``|ψ̈_r|`` from
 above over every t ≥ 0 where the reference is defined.
 """
@@ -278,6 +280,192 @@ class Sum:
         return None if any(b is None for b in bounds) else float(sum(bounds))
 
 
+def _position_pair(value, name: str, kind: str) -> np.ndarray:
+    """A finite (x, y) pair (no scalar broadcasting: a position is two numbers)."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{kind} `{name}` must be a finite pair (x, y); got {value!r}.") from None
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{kind} `{name}` must be a finite pair (x, y); got {value!r}.")
+    return arr
+
+
+#: max over τ ∈ [0, 1] of the minimum-jerk profile's s'(τ) = 30τ²(1 − τ)², at τ = 1/2.
+_MIN_JERK_PEAK_RATE = 1.875
+#: max over τ ∈ [0, 1] of |s''(τ)| = |60τ(1 − τ)(1 − 2τ)|, at τ = (3 ∓ √3)/6 (where s''' = 0).
+_MIN_JERK_PEAK_CURVATURE = 10.0 / math.sqrt(3.0)
+
+
+@dataclass(frozen=True)
+class Move:
+    """A point-to-point move along the straight segment from ``start`` to ``goal`` with the
+    minimum-jerk (quintic) profile, at rest before ``start_time`` and after ``start_time + duration``.
+
+    ``p(t) = start + (goal − start) · s(τ)``, ``s(τ) = 10τ³ − 15τ⁴ + 6τ⁵``,
+    ``τ = (t − t₀)/T`` clipped to [0, 1] (t₀ = ``start_time``, T = ``duration``).
+
+    Guaranteed:
+
+    * velocity ``d s'(τ)/T``, acceleration ``d s''(τ)/T²`` and jerk ``d s'''(τ)/T³`` are the exact
+      closed forms (d = goal − start, s' = 30τ²(1−τ)², s'' = 60τ(1−τ)(1−2τ),
+      s''' = 60(1 − 6τ + 6τ²)); velocity and acceleration are exactly zero outside the open
+      interval (t₀, t₀ + T), the jerk outside [t₀, t₀ + T);
+    * ``p(t) == start`` exactly for t ≤ t₀ and ``p(t) == goal`` exactly for t ≥ t₀ + T;
+    * the reference is C²: velocity and acceleration are 0 at both ends.  The jerk jumps there
+      (from 0 to 60d/T³ at t₀ and from 60d/T³ to 0 at t₀ + T); ``jerk(t)`` is right-continuous,
+      i.e. it is the motion's value at t₀ and 0 at t₀ + T;
+    * the speed is 0 at both ends (and before and after), so the heading atan2(ẏ_r, ẋ_r) is
+      undefined there: robots start at rest with a heading given by the user, and
+      :func:`heading_bounds` refuses a Move.  Between the ends the heading is constant
+      (the direction of goal − start);
+    * peak speed ``1.875 ‖d‖/T`` at t₀ + T/2 (:meth:`peak_speed`);
+    * :meth:`acceleration_bound` is exact: ``‖d‖ · (10/√3)/T²``.
+
+    ``goal == start`` is allowed: a robot that stays put (every derivative is 0).
+    """
+
+    start: np.ndarray
+    goal: np.ndarray
+    duration: float
+    start_time: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start", _position_pair(self.start, "start", "Move"))
+        object.__setattr__(self, "goal", _position_pair(self.goal, "goal", "Move"))
+        object.__setattr__(self, "duration", finite_number(self.duration, "duration", prefix="Move "))
+        object.__setattr__(self, "start_time", finite_number(self.start_time, "start_time", minimum=None,
+                                                             prefix="Move "))
+
+    @property
+    def end_time(self) -> float:
+        """``start_time + duration``: from here on the reference stays at ``goal``."""
+        return self.start_time + self.duration
+
+    def _phase(self, t):
+        """(t as an array, τ and σ = 1 − τ each computed from its own end and clipped to [0, 1]).
+
+        Computing σ = (t₀ + T − t)/T directly keeps full relative precision near the goal too."""
+        t = np.asarray(t, dtype=float)
+        tau = np.clip((t - self.start_time) / self.duration, 0.0, 1.0)
+        sigma = np.clip((self.end_time - t) / self.duration, 0.0, 1.0)
+        return t, tau, sigma
+
+    @staticmethod
+    def _s(x):
+        return x**3 * (10.0 + x * (-15.0 + 6.0 * x))
+
+    def evaluate(self, t):
+        t, tau, sigma = self._phase(t)
+        d, T = self.goal - self.start, self.duration
+        inside = (t > self.start_time) & (t < self.end_time)
+        # s(τ) = 1 − s(1 − τ): measure from the nearer end
+        first_half = (tau <= 0.5)[..., None]
+        pos = np.where(first_half, self.start + d * self._s(tau)[..., None], self.goal - d * self._s(sigma)[..., None])
+        pos = np.where((t >= self.end_time)[..., None], self.goal, pos)
+        pos = np.where((t <= self.start_time)[..., None], self.start, pos)
+        ds = 30.0 * (tau * sigma) ** 2                   # 30τ²(1 − τ)²
+        dds = 60.0 * tau * sigma * (sigma - tau)         # 60τ(1 − τ)(1 − 2τ)
+        vel = d * np.where(inside, ds, 0.0)[..., None] / T
+        acc = d * np.where(inside, dds, 0.0)[..., None] / T**2
+        return pos, vel, acc
+
+    def jerk(self, t) -> np.ndarray:
+        """``d s'''(τ)/T³`` on [t₀, t₀ + T) and 0 elsewhere (exact, right-continuous), shape ``t.shape + (2,)``."""
+        t, tau, sigma = self._phase(t)
+        moving = (t >= self.start_time) & (t < self.end_time)
+        ddds = 60.0 * (1.0 - 6.0 * tau * sigma)          # 60(1 − 6τ + 6τ²)
+        return (self.goal - self.start) * np.where(moving, ddds, 0.0)[..., None] / self.duration**3
+
+    def peak_speed(self) -> float:
+        """``max ‖ṗ_r‖ = 1.875 ‖goal − start‖/T``, reached at t₀ + T/2."""
+        return float(_MIN_JERK_PEAK_RATE * np.linalg.norm(self.goal - self.start) / self.duration)
+
+    def acceleration_bound(self) -> float:
+        """``max ‖p̈_r‖ = ‖goal − start‖ · (10/√3)/T²`` (exact; reached at τ = (3 ∓ √3)/6)."""
+        return float(np.linalg.norm(self.goal - self.start) * _MIN_JERK_PEAK_CURVATURE / self.duration**2)
+
+
+@dataclass(frozen=True)
+class Team:
+    """One reference per robot, stacked: robot i follows ``members[i]``.
+
+    ``evaluate(t)`` returns position, velocity and acceleration each of shape
+    ``t.shape + (n, 2)`` (the robot axis just before the coordinates), so that with a state of
+    shape ``(batch, n, 4)`` and t of shape ``(batch,)`` the per-robot tracking error
+    ``state[..., :2] − pos`` broadcasts.  Row i is exactly ``members[i].evaluate(t)``.
+    A Team is not itself a single-robot reference (its arrays have the extra robot axis), and
+    :func:`heading_bounds` refuses it: take the bounds of ``member(i)``.
+
+    ``jerk(t)`` stacks the members' jerks the same way (``TypeError`` naming the first member
+    without one); :meth:`acceleration_bound` is the largest of the members' bounds, or None
+    when any member has none.
+    """
+
+    #: its arrays carry a robot axis (the compiled kernel takes one shared reference)
+    per_robot = True
+
+    members: tuple
+
+    def __post_init__(self) -> None:
+        try:
+            members = tuple(self.members)
+        except TypeError:
+            raise TypeError(
+                f"a Team needs a list of references, one per robot; got {type(self.members).__name__}.") from None
+        if len(members) < 1:
+            raise ValueError("a Team reference needs at least one member (one reference per robot).")
+        for i, m in enumerate(members):
+            if not callable(getattr(m, "evaluate", None)):
+                raise TypeError(
+                    f"Team member {i} ({type(m).__name__}) is not a reference: it has no `evaluate(t)` method.")
+        object.__setattr__(self, "members", members)
+
+    def __len__(self) -> int:
+        return len(self.members)
+
+    @property
+    def n_robots(self) -> int:
+        """The number of members (robots)."""
+        return len(self.members)
+
+    def member(self, i: int):
+        """The reference of robot ``i`` (0-based; negative indices count from the end)."""
+        n = len(self.members)
+        if not isinstance(i, (int, np.integer)) or isinstance(i, bool) or not -n <= i < n:
+            raise IndexError(f"a Team of {n} robots has members 0 … {n - 1}; got {i!r}.")
+        return self.members[i]
+
+    def _stack(self, parts, t, what: str) -> np.ndarray:
+        want = np.shape(t) + (2,)
+        for i, p in enumerate(parts):
+            if np.shape(p) != want:
+                raise ValueError(
+                    f"Team member {i} ({type(self.members[i]).__name__}) returned {what} of shape "
+                    f"{np.shape(p)}; a member must give shape t.shape + (2,) = {want}.")
+        return np.stack([np.asarray(p, dtype=float) for p in parts], axis=-2)
+
+    def evaluate(self, t):
+        t = np.asarray(t, dtype=float)
+        parts = [m.evaluate(t) for m in self.members]
+        return tuple(self._stack([p[k] for p in parts], t, name)
+                     for k, name in enumerate(("a position", "a velocity", "an acceleration")))
+
+    def jerk(self, t) -> np.ndarray:
+        """The members' jerks, shape ``t.shape + (n, 2)``; ``TypeError`` naming the first member without one."""
+        for i, m in enumerate(self.members):
+            if not callable(getattr(m, "jerk", None)):
+                raise TypeError(f"Team member {i} ({type(m).__name__}) has no closed-form jerk.")
+        t = np.asarray(t, dtype=float)
+        return self._stack([m.jerk(t) for m in self.members], t, "a jerk")
+
+    def acceleration_bound(self) -> float | None:
+        """``max_i`` of the members' bounds on ‖a_r‖ (None when any member has none)."""
+        bounds = [m.acceleration_bound() if callable(getattr(m, "acceleration_bound", None)) else None
+                  for m in self.members]
+        return None if any(b is None for b in bounds) else float(max(bounds))
+
+
 # --------------------------------------------------------------------------- heading bounds
 class BodyFrameUnavailable(CortegeError, ValueError):
     """A reference whose heading cannot carry offsets in its body frame: it has no closed-form
@@ -389,6 +577,13 @@ def _heading_bounds(reference, rtol: float) -> HeadingBounds:
         raise BodyFrameUnavailable(
             f"a {kind} reference has no closed-form jerk, which the heading's second derivative "
             "ψ̈_r = (ẋy⃛ − ẏx⃛)/‖v‖² − 2ψ̇_r(v·a)/‖v‖² needs; use a Harmonic, Ramp, Waypoints or a Sum of them")
+    if isinstance(reference, Move):
+        raise BodyFrameUnavailable(
+            "a Move reference is at rest before its start_time and after start_time + duration (speed 0), where "
+            "its heading atan2(ẏ_r, ẋ_r) is undefined; give a reference that keeps moving")
+    if isinstance(reference, Team):
+        raise BodyFrameUnavailable(
+            "a Team holds one reference per robot, not one heading; take heading_bounds(team.member(i))")
     if isinstance(reference, Waypoints):
         return _waypoint_bounds(reference, rtol)
     flat = _harmonic_terms(reference)
