@@ -6,6 +6,7 @@ shape (2, 4), or per robot, shape (robot, 2, 4).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -170,3 +171,96 @@ def leader_predecessor_chain(f: np.ndarray, c1: float) -> np.ndarray:
     from scipy.signal import lfilter
 
     return lfilter([1.0], [1.0, -(1.0 - c1)], f, axis=-2)
+
+
+# --------------------------------------------------------------------------- adaptive robust gain
+#: The update laws of :class:`AdaptiveGain`.
+ADAPTIVE_LAWS = ("thesis", "sigma")
+
+
+@dataclass(frozen=True)
+class AdaptiveGain:
+    """An adaptive robust gain Θ̂ᵢ(t) in place of the fixed ρᵢ of (3.8) (the thesis's future work,
+    Section 5.2):
+
+        uⁱ = Kⁱẽⁱ − Θ̂ᵢ wᵢ / max(‖wᵢ‖, ϑᵢ),   wᵢ = BᵀPⁱẽⁱ  (ẽ the measured error),
+
+    with Θ̂ᵢ(0) = ``initial`` and the update :func:`adaptive_rate` of ``law``:
+
+    - ``"thesis"`` (as Section 5.2 writes it): dΘ̂/dt = γₐ‖w‖.  Θ̂ never decreases; under
+      measurement noise w never vanishes, so Θ̂ drifts up without bound (parameter drift).
+    - ``"sigma"``, the σ-modification (Ioannou & Kokotović 1983; Ioannou & Sun, *Robust Adaptive
+      Control*, 1996, §8.4): dΘ̂/dt = γₐ(‖w‖ − σΘ̂).  Bounded: Θ̂(t) ≤ max(Θ̂(0), sup‖w‖/σ)
+      (:meth:`bound`).
+
+    rate      : γₐ > 0, the adaptation gain (Θ̂ per unit ‖w‖ per second).
+    sigma     : σ > 0 (units of ‖w‖ per unit Θ̂; the leakage rate is γₐσ [1/s]), required by
+                ``"sigma"`` and refused by ``"thesis"``.
+    initial   : Θ̂(0) ≥ 0 [m/s², the unit of ρ].
+    theta_max : optional Θ_max > 0 ≥ ``initial``: a projection onto [0, Θ_max] for either law —
+                the rate is set to 0 where Θ̂ ≥ Θ_max and the rate is positive (a decreasing rate is
+                kept).  The lower end needs no projection: both rates are ≥ −γₐσΘ̂, so Θ̂ ≥ 0 stays.
+                (Integrated, the step that reaches Θ_max may pass it by up to γₐ·sup‖w‖·dt.)
+    """
+
+    law: str
+    rate: float = 1.0
+    sigma: float | None = None
+    initial: float = 0.0
+    theta_max: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.law not in ADAPTIVE_LAWS:
+            raise ValueError(f"adaptive `law` must be 'thesis' (dΘ̂/dt = γₐ‖w‖) or 'sigma' (dΘ̂/dt = γₐ(‖w‖ − σΘ̂)); "
+                             f"got {self.law!r}.")
+        object.__setattr__(self, "rate", finite_number(self.rate, "rate", prefix="adaptive "))
+        if self.law == "sigma":
+            if self.sigma is None:
+                raise ValueError("adaptive law 'sigma' needs `sigma` > 0 (dΘ̂/dt = γₐ(‖w‖ − σΘ̂)), e.g. sigma = 0.1; "
+                                 "or use law 'thesis'.")
+            object.__setattr__(self, "sigma", finite_number(self.sigma, "sigma", prefix="adaptive "))
+        elif self.sigma is not None:
+            raise ValueError("adaptive law 'thesis' (dΘ̂/dt = γₐ‖w‖) takes no `sigma`; remove sigma or use "
+                             "law 'sigma' (the σ-modification).")
+        object.__setattr__(self, "initial", finite_number(self.initial, "initial", strict=False, prefix="adaptive "))
+        if self.theta_max is not None:
+            tmax = finite_number(self.theta_max, "theta_max", prefix="adaptive ")
+            if self.initial > tmax:
+                raise ValueError(f"adaptive `initial` = {self.initial:g} is above `theta_max` = {tmax:g}: the "
+                                 "projection keeps Θ̂ in [0, theta_max]; lower initial or raise theta_max.")
+            object.__setattr__(self, "theta_max", tmax)
+
+    def bound(self, sup_w: float | None = None) -> float:
+        """The a-priori bound on Θ̂(t): law ``"sigma"`` max(Θ̂(0), sup‖w‖/σ) (needs ``sup_w``), law
+        ``"thesis"`` none (inf); either capped by ``theta_max`` when it is set."""
+        if self.law == "sigma":
+            if sup_w is None:
+                raise ValueError("the σ-law bound max(Θ̂(0), sup‖w‖/σ) needs `sup_w`, the largest ‖w‖ = ‖BᵀPẽ‖.")
+            b = max(self.initial, float(sup_w) / self.sigma)
+        else:
+            b = math.inf
+        return b if self.theta_max is None else min(b, self.theta_max)
+
+    def to_dict(self) -> dict:
+        return {"law": self.law, "rate": self.rate, "sigma": self.sigma, "initial": self.initial,
+                "theta_max": self.theta_max}
+
+
+def adaptive_rate(norm_w, theta_hat, gain: AdaptiveGain) -> np.ndarray:
+    """dΘ̂/dt of :class:`AdaptiveGain` (vectorised; ``norm_w`` = ‖BᵀPẽ‖ and ``theta_hat`` broadcast):
+
+    - law ``"thesis"`` (Section 5.2, as written): dΘ̂/dt = γₐ‖w‖;
+    - law ``"sigma"`` (σ-modification, Ioannou & Kokotović 1983; Ioannou & Sun 1996, §8.4):
+      dΘ̂/dt = γₐ(‖w‖ − σΘ̂);
+    - with ``theta_max``: the rate is set to 0 where Θ̂ ≥ Θ_max and the rate is positive
+      (projection onto [0, Θ_max]).
+    """
+    norm_w = np.asarray(norm_w, dtype=float)
+    theta_hat = np.asarray(theta_hat, dtype=float)
+    if gain.law == "sigma":
+        r = gain.rate * (norm_w - gain.sigma * theta_hat)
+    else:
+        r = gain.rate * np.broadcast_to(norm_w, np.broadcast_shapes(norm_w.shape, theta_hat.shape))
+    if gain.theta_max is not None:
+        r = np.where((theta_hat >= gain.theta_max) & (r > 0.0), 0.0, r)
+    return r

@@ -29,8 +29,11 @@ os.umask(_UMASK)
 def to_dataset(traj: Trajectory, ref_pos: np.ndarray | None = None, attrs: dict | None = None) -> xr.Dataset:
     """The recorded run as an ``xarray.Dataset`` with coordinates time, batch and robot.
 
-    ref_pos : optional, shape (T, 2): the reference position at the recorded times.
-    A state with 6 components (a CACC platoon) adds ``u_filter_x, u_filter_y``, the filter states.
+    ref_pos : optional, shape (T, 2), or (T, robot, 2) for a team (one reference per robot): the
+    reference position at the recorded times.
+    A state with 6 components (a CACC platoon) adds ``u_filter_x, u_filter_y``, the filter states;
+    with 5 (an adaptive robust gain) ``theta_hat``, the estimate Θ̂ᵢ.  A loop with a safety filter
+    adds ``ux_nominal, uy_nominal`` (the laws' u) and ``u_correction_norm`` (‖u_filtered − u‖).
     """
     dims = ("time", "batch", "robot")
     coords = {
@@ -51,6 +54,10 @@ def to_dataset(traj: Trajectory, ref_pos: np.ndarray | None = None, attrs: dict 
                 "units": "m/s2", "long_name": f"CACC filter state u_i, {axis} component (follower i commands u_i, "
                                              "plus the offset's second derivative with body-frame offsets, before "
                                              "saturation); robot 1, the leader: unused, 0"})
+    if s.shape[-1] == 5:  # an adaptive robust gain: Θ̂ᵢ (state component 4)
+        data["theta_hat"] = (dims, s[..., 4], {
+            "units": "m/s2", "long_name": "adaptive robust gain estimate Theta_hat_i (Section 5.2); robot 1, the "
+                                         "leader: unused"})
     out = traj.outputs
     if "e" in out:
         e = out["e"]
@@ -64,12 +71,22 @@ def to_dataset(traj: Trajectory, ref_pos: np.ndarray | None = None, attrs: dict 
         data["u_norm"] = (dims, np.linalg.norm(u, axis=-1), {"units": "m/s2", "long_name": "norm of u"})
     if "u_fb" in out:
         data["u_fb_norm"] = (dims, np.linalg.norm(out["u_fb"], axis=-1), {"units": "m/s2", "long_name": "norm of Ke"})
+    if "w_norm" in out:  # an adaptive robust gain: what Θ̂ integrates
+        data["w_norm"] = (dims, out["w_norm"][..., 0], {
+            "units": "m/s2", "long_name": "norm of B^T P e as measured (the adaptive gain's rate input)"})
+    if "u_nominal" in out:  # a safety filter: what the laws asked for, and how much the filter changed it
+        for k, axis in enumerate("xy"):
+            data[f"u{axis}_nominal"] = (dims, out["u_nominal"][..., k], {
+                "units": "m/s2", "long_name": f"the control law's u_{axis}, before the safety filter"})
+        data["u_correction_norm"] = (dims, np.linalg.norm(out["u_correction"], axis=-1), {
+            "units": "m/s2", "long_name": "norm of the safety filter's change of u (filtered - nominal)"})
     if "inputs" in out:
         data["a"] = (dims, out["inputs"][..., 0], {"units": "m/s2"})
         data["omega"] = (dims, out["inputs"][..., 1], {"units": "rad/s"})
     if ref_pos is not None:
-        data["x_ref"] = (("time",), ref_pos[:, 0], {"units": "m"})
-        data["y_ref"] = (("time",), ref_pos[:, 1], {"units": "m"})
+        ref_dims = ("time",) if ref_pos.ndim == 2 else ("time", "robot")  # a team: one reference per robot
+        data["x_ref"] = (ref_dims, ref_pos[..., 0], {"units": "m"})
+        data["y_ref"] = (ref_dims, ref_pos[..., 1], {"units": "m"})
     for name, counts in traj.counts.items():
         data[f"clipped_{name}"] = (("batch", "robot"), counts.astype(np.int32), {"long_name": f"steps with {name} active"})
     ds = xr.Dataset(data, coords=coords)

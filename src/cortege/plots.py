@@ -419,3 +419,83 @@ def sweep_map(ds: xr.Dataset, quantity: str | None = None):
             lines[-1] += "; " + item
     ax.set_title(ax.get_title() + "\n" + ";\n".join(lines), fontsize=8)
     return fig
+
+
+# --------------------------------------------------------------------------- safety
+def safety_paths(ds: xr.Dataset, obstacles, radius: float, title: str, epsilon: float = 1e-6):
+    """Every robot's path (batch member 0) with the obstacles (circles filled, walls as lines, each
+    grown by nothing: the robot discs of radius Dₛ/2 are drawn at the start and the end), and
+    the samples where the safety filter changed u marked."""
+    from matplotlib.patches import Circle as Disc
+
+    fig, ax = _figure(title)
+    x, y = _nominal(ds, "x"), _nominal(ds, "y")
+    changed = _nominal(ds, "u_correction_norm") > epsilon if "u_correction_norm" in ds else np.zeros_like(x, bool)
+    cmap = colormaps["viridis"]
+    n = x.shape[1]
+    for r in range(n):
+        colour = cmap(r / max(1, n - 1))
+        ax.plot(x[:, r], y[:, r], lw=1.0, color=colour)
+        for k in (0, -1):
+            ax.add_patch(Disc((x[k, r], y[k, r]), radius / 2, fill=k == -1, alpha=0.5 if k == -1 else 0.9,
+                              color=colour, lw=0.8))
+        ax.plot(x[changed[:, r], r], y[changed[:, r], r], ".", ms=1.5, alpha=0.4, color="C3")
+    ax.plot([], [], ".", color="C3", label="filter changed u")
+    lo = np.array([np.nanmin(x), np.nanmin(y)]) - radius
+    hi = np.array([np.nanmax(x), np.nanmax(y)]) + radius
+    for ob in obstacles:
+        d = ob.to_dict()
+        if d["kind"] == "circle":
+            ax.add_patch(Disc(tuple(d["center"]), d["radius"], color="0.35", alpha=0.8))
+            lo = np.minimum(lo, np.array(d["center"]) - d["radius"])
+            hi = np.maximum(hi, np.array(d["center"]) + d["radius"])
+        else:  # a wall: the boundary line across the view, hatched on the blocked side
+            p, m = np.array(d["point"]), np.array(d["normal"])
+            t = np.array([-1.0, 1.0]) * float(np.linalg.norm(hi - lo) + np.linalg.norm(p - (lo + hi) / 2))
+            line = p[None] + t[:, None] * np.array([-m[1], m[0]])[None]
+            ax.plot(line[:, 0], line[:, 1], color="0.2", lw=2)
+    ax.set_xlim(lo[0] - 0.5, hi[0] + 0.5)
+    ax.set_ylim(lo[1] - 0.5, hi[1] + 0.5)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=8, loc="best")
+    return fig
+
+
+def separation(ds: xr.Dataset, radius: float, title: str, without: float | None = None):
+    """The smallest distance between two robots minus Dₛ over time (worst batch member), with
+    zero (contact) marked; ``without``: the unfiltered run's minimum, drawn as a dotted line."""
+    from .analysis.safety import nearest_gaps
+
+    fig, ax = _figure(title)
+    t = ds["time"].values
+    gaps = nearest_gaps(ds["x"].values, ds["y"].values, radius)
+    ax.plot(t, gaps.min(axis=(1, 2)), lw=1.4, label="with the filter: min over pairs of ‖pᵢ − pⱼ‖ − Dₛ")
+    ax.axhline(0.0, color="C3", lw=1.0, label="contact (‖pᵢ − pⱼ‖ = Dₛ)")
+    if without is not None:
+        ax.axhline(without, color="C1", ls=":", lw=1.2, label=f"without the filter: min {without:.3g} m")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("[m]")
+    ax.legend(fontsize=8)
+    return fig
+
+
+# --------------------------------------------------------------------------- adaptive robust gain
+def adaptive_gain(ds: xr.Dataset, summary: dict, title: str):
+    """Θ̂ᵢ(t) of every follower (batch member 0), with the σ-law bound where there is one and the
+    predecessor's largest ‖u‖ (the ρ Theorem 3.1's fixed law needs) as dotted lines."""
+    fig, ax = _figure(title)
+    t = ds["time"].values
+    th = _nominal(ds, "theta_hat")
+    for i in range(1, th.shape[1]):
+        line, = ax.plot(t, th[:, i], lw=1.4, label=f"Θ̂ robot {i + 1}")
+        if summary.get("bound") and summary["bound"][i] is not None:
+            ax.axhline(summary["bound"][i], color=line.get_color(), ls="--", lw=0.8)
+        ax.axhline(summary["predecessor_u_max"][i], color=line.get_color(), ls=":", lw=0.8)
+    ax.plot([], [], "k--", lw=0.8, label="σ-law bound")
+    ax.plot([], [], "k:", lw=0.8, label="predecessor's max ‖u‖")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("Θ̂ [m/s²]")
+    ax.legend(fontsize=8)
+    return fig

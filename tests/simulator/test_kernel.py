@@ -1,5 +1,6 @@
 """The fused numba kernel against the numpy path (the reference): same results to round-off."""
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +36,8 @@ def _inputs(sc):
     else:
         noise = sc.noise.build() if sc.noise is not None else None
         cert = certificate_for(sc.design, noise)
-        loop = TrackingLoop(sc.build_reference(), cert.K, v_min=sim.v_min, saturation=sc.saturation.build())
+        loop = TrackingLoop(sc.build_reference(), cert.K, v_min=sim.v_min, saturation=sc.saturation.build(),
+                            safety=sc.build_safety())
     return loop, kw
 
 
@@ -54,6 +56,14 @@ def test_kernel_agrees_with_numpy_on_every_shipped_scenario(path):
     sc = sc.model_copy(update={"simulation": sim.model_copy(update={"t_final": horizon, "batch": min(sim.batch, 8)})})
     loop, kw = _inputs(sc)
     x0 = sc.initial_states()
+    if not kernel.supports(loop):  # a safety filter, a team or an adaptive gain: numpy only, said so
+        assert sc.safety is not None or sc.team or getattr(loop, "adaptive", None) is not None
+        with pytest.raises(ValueError, match="no safety filter"):
+            simulate(loop, x0, t_final=horizon, engine="numba", **kw)
+        loop = dataclasses.replace(loop, safety=None)  # the law the filter wraps still agrees
+        if not kernel.supports(loop):
+            pytest.skip("a team of trackers (one reference per robot) or an adaptive gain: not in the kernel "
+                        "(refusal checked above)")
     runs = [simulate(loop, x0, t_final=horizon, noise=sc.noise_stream(), engine=e, **kw) for e in ("numpy", "numba")]
     ref, fast = runs
     assert _rel(fast.state, ref.state) < 1e-12

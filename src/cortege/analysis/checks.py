@@ -285,6 +285,11 @@ class PlatoonChecks:
                 "saturation_active": self.saturation_active, "per_batch_member": self.per_batch_member}
 
 
+#: why a follower's Chapter 3 bounds do not apply with an adaptive robust gain
+ADAPTIVE_REASON = ("the followers' robust gain is adaptive (Θ̂ᵢ of Section 5.2): Theorems 3.1–3.2 certify a fixed ρ, "
+                   "and the thesis proposes the adaptive law without a proof")
+
+
 def platoon_checks(ds: xr.Dataset, design, trajectory, scenario, member_index: np.ndarray | None,
                    noise_terms: list | None, run: list[str]) -> PlatoonChecks:
     """Measured against guaranteed, robot by robot and batch member by batch member.
@@ -313,6 +318,7 @@ def platoon_checks(ds: xr.Dataset, design, trajectory, scenario, member_index: n
     steps = trajectory.n_steps * trajectory.batch
     outside = trajectory.counts.get("outside_layer")
     policy = scenario.followers.spacing.policy
+    adaptive = scenario.followers.robust_gain
     robots = []
     upstream_ok, prev_input = True, None
     for i, lk in enumerate(design.links):
@@ -330,6 +336,8 @@ def platoon_checks(ds: xr.Dataset, design, trajectory, scenario, member_index: n
         if i > 0 and policy != "constant":
             why.append(f"Chapter 3's envelopes and input bounds assume constant spacing; under policy '{policy}' "
                        "the followers are certified for string stability (and decay) only")
+        if i > 0 and adaptive is not None:
+            why.append(ADAPTIVE_REASON)
         steady = float(env_e[window, :, i].max())
         env_row = V.check("‖e(t)‖ within the certified envelope", lk.robot, e[..., i], env_e[..., i], reasons=why,
                           scale=scales[i], shown=steady, unit=" m")
@@ -530,3 +538,33 @@ def delayed_checks(ds: xr.Dataset, certification, trajectory, scenario, switchin
             radius_4_34=sw["radius_4_34"] if ok else None, vacuous_above=scale))
     return DelayedChecks(tuple(robots), any(int(c.sum()) > 0 for c in trajectory.counts.values()),
                          float(np.abs(ds["v"].values).min()), bool(np.unique(dc.member_index).size > 1))
+
+
+def restarted_envelope_rows(ds, certificate, report: SafetyReport, v_min: float, reasons=()) -> list:
+    """Theorem 2.1's envelope restarted after each robot's last intervention (a tracking team:
+    every robot's error dynamics are its own, so from t₀ on, with u the designed law again,
+    ``‖e(t)‖ ≤ √(e(t₀)ᵀPe(t₀)/λ_min(P))·e^{−α(t−t₀)/2}``), one :class:`~.verdict.BoundCheck` per
+    robot the filter changed; t₀ is the first recorded sample at or after ``bounds_apply_from_s``
+    (worst batch member).  ``reasons``: the run-wide reasons other than the filter's (saturation,
+    noise); a robot whose speed falls below ``v_min`` after t₀ gets that as its reason."""
+    if not certificate.certified:
+        return []
+    t = ds["time"].values
+    e = np.stack([ds[n].values for n in ("ex", "ey", "evx", "evy")], axis=-1)  # (T, batch, robot, 4)
+    speed = np.abs(ds["v"].values)
+    rows = []
+    for r in report.robots:
+        if r.last_s is None:
+            continue
+        k0 = int(np.searchsorted(t, r.bounds_apply_from_s - 1e-9 * max(1.0, r.bounds_apply_from_s)))
+        name = f"‖e(t)‖ within Theorem 2.1's envelope from t = {r.bounds_apply_from_s:g} s (after the filter's last change)"
+        if k0 >= t.size - 1:
+            continue  # nothing recorded after the last intervention
+        i = r.robot - 1
+        env = certificate.error_envelope(e[k0, :, i], t[k0:] - t[k0])  # (T', batch)
+        why = list(reasons)
+        slow = float(speed[k0:, :, i].min())
+        if slow < v_min:
+            why.append(f"speed fell to {slow:.3g} m/s after t₀, below the floor v_min = {v_min:g}")
+        rows.append(V.check(name, r.robot, np.linalg.norm(e[k0:, :, i], axis=-1), env, reasons=why, unit=" m"))
+    return rows

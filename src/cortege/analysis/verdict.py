@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .safety import intervention_reason
+
 #: Relative allowance of a comparison (round-off of a bound evaluated in float64).
 RTOL = 1e-9
 #: Absolute allowance [same unit as the bound]: a robot that starts exactly on its target has a
@@ -239,7 +241,8 @@ class Verdict:
 
 # --------------------------------------------------------------------------- run-wide rules
 def run_reasons(trajectory, v_min: float, speed) -> list[str]:
-    """Why no bound of this run applies: an input limit that was active, or the speed floor.
+    """Why no bound of this run applies: an input limit that was active, the speed floor, or a
+    safety filter that changed u (:func:`cortege.analysis.safety.intervention_reason`).
 
     ``trajectory.counts`` holds, per limit, the number of steps (per batch member and robot) it
     was active; ``speed`` the recorded speeds v (any shape; between recorded samples the floor
@@ -257,6 +260,9 @@ def run_reasons(trajectory, v_min: float, speed) -> list[str]:
     if min_speed < v_min:
         out.append(f"speed fell to {min_speed:.3g} m/s, below the floor v_min = {v_min:g} of the inverse "
                    "linearisation (2.5), which is then not exact")
+    filtered = intervention_reason(trajectory)
+    if filtered:
+        out.append(filtered)
     return out
 
 

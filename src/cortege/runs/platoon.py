@@ -26,13 +26,15 @@ from ..analysis.comparison import noise_terms
 from ..analysis.spacing import StringCertificate, string_certificate
 from ..design.string import StringDesignCertificate, certify_string_gain
 from ..analysis.metrics import tracking_metrics
+from ..analysis.adaptive import adaptive_summary
+from ..analysis.safety import SafetyReport
 from ..io import summary_header
 from ..scenario import Scenario
 from ..scenario.design import SINGLE_ROBOT_THEOREM
 from ..simulator import PlatoonLoop, Trajectory, simulate
 from ..analysis.string_stability import acceleration_gain, effective_gain, peak_gain
 from ..analysis import verdict as V
-from .protocol import RunKind, RunResult, run_dataset, sweep_point_by_running
+from .protocol import RunKind, RunResult, run_dataset, safety_report_for, simulate_loop, sweep_point_by_running
 from .tracking import certificates_for
 
 #: Theorem of the single-robot design → the Chapter 3 theorem a follower's design is.
@@ -115,6 +117,8 @@ def loop_for(scenario: Scenario, design: PlatoonDesign, reference=None, offsets=
         v_min=scenario.simulation.v_min,
         saturation=scenario.saturation.build(),
         spacing=scenario.followers.spacing.build(),
+        safety=scenario.build_safety(),
+        adaptive=None if scenario.followers.robust_gain is None else scenario.followers.robust_gain.build(),
     )
 
 
@@ -395,6 +399,8 @@ class PlatoonRunResult(RunResult):
     noise_terms: tuple | None = None  # per robot NoiseTerms
     monte_carlo: PlatoonNoiseCheck | None = None
     verdict: V.Verdict | None = None
+    safety: SafetyReport | None = None
+    adaptive: dict | None = None  # the adaptive robust gain's behaviour (analysis.adaptive.adaptive_summary)
 
     @property
     def certificate(self) -> TrackingCertificate:
@@ -431,6 +437,8 @@ class PlatoonRunResult(RunResult):
             },
             "timings_s": self.timings,
             **({"noise": self.noise_summary()} if s.noise is not None else {}),
+            **({"safety": self.safety.to_dict()} if self.safety is not None else {}),
+            **({"adaptive": self.adaptive} if self.adaptive is not None else {}),
         }
 
     def noise_summary(self) -> dict:
@@ -459,6 +467,9 @@ class PlatoonRunResult(RunResult):
             "error_bounds": lambda: plots.follower_errors(ds, env_p,
                                                           f"{tag}‖e_p‖ per robot against the certified bound"),
         }
+        if self.adaptive is not None:
+            makers["adaptive_gain"] = lambda: plots.adaptive_gain(
+                ds, self.adaptive, f"{tag}adaptive robust gain Θ̂ (law '{self.adaptive['law']}')")
         if self.monte_carlo is not None:
             foll = self.noise_certificates[1]
             claimed = foll.bound if foll is not None and foll.certified else None
@@ -491,6 +502,15 @@ class PlatoonRunResult(RunResult):
                 lines.append(f"  {r.robot:>4}  {rho}  {bound}  {r.input.comparison.measured_max:.4g}  {r.input.status}")
             if n > len(show):
                 lines.append(f"  … {n - len(show)} more in summary.json")
+        if self.adaptive is not None:
+            a = self.adaptive
+
+            def row(key, fmt):
+                return ", ".join(fmt(x) for x in a[key][1:])
+            lines.append(f"adaptive robust gain (law '{a['law']}'): Θ̂ at the end {row('theta_end', lambda x: f'{x:.4g}')}; "
+                         f"drift {row('drift', lambda x: f'{x:.3g}')} /s over the last {a['tail_fraction']:.0%}"
+                         + (f"; bounded ({a['bound_kind']}): {row('bounded', str)}" if a["bounded"] else "")
+                         + f"; ≥ predecessor's max ‖u‖: {row('covers_predecessor', str)}")
         st = self.stability
         lines.append(f"string stability: {st['verdict']} (peak {st['analysis']['peak_gain']:.4g} at "
                      f"{st['analysis']['peak_frequency_rad_s']:.4g} rad/s; {st['analysis']['model']})")
@@ -519,6 +539,7 @@ class PlatoonCertification:
     member_index: np.ndarray  # (batch,): which distinct initial state each batch member has
     string: StringCertificate | None = None  # the followers' link under a spacing policy (None: constant)
     policy_lmi: StringDesignCertificate | None = None  # decay α and γ = 1 of the policy's loop (headway, cacc)
+    adaptive: bool = False  # the followers' ρ is an adaptive estimate Θ̂ (no certificate)
 
     def checks(self) -> list:
         """The :class:`cortege.analysis.verdict.CertificateCheck` of every certificate the run relies on."""
@@ -536,6 +557,10 @@ class PlatoonCertification:
                                                "(LMI, cortege.design.string)", self.policy_lmi))
             return out
         out.append(V.certificate_check(f"followers: Theorem {fthm}", self.follower))
+        if self.adaptive:
+            out.append(V.CertificateCheck("followers: adaptive robust gain (Section 5.2)", False,
+                                          "no certificate: the thesis proposes the law as future work, without a "
+                                          "proof, and cortege proves none"))
         for who, nc in zip(("leader", "followers"), self.noise_certificates or ()):
             if nc is not None:
                 out.append(V.certificate_check(f"{who}: Theorem 2.3 noise bound", nc))
@@ -575,7 +600,8 @@ def certify_platoon(scenario: Scenario) -> PlatoonCertification:
         if policy.policy in ("headway", "cacc"):
             lmi = certify_string_gain(policy, follower.K, scenario.followers.alpha, solver=scenario.followers.solver)
     return PlatoonCertification(leader, follower, design, None if noise is None else (n_lead, n_foll),
-                                None if terms is None else tuple(terms), index, string, lmi)
+                                None if terms is None else tuple(terms), index, string, lmi,
+                                adaptive=scenario.followers.robust_gain is not None)
 
 
 def run_platoon(scenario: Scenario) -> PlatoonRunResult:
@@ -584,11 +610,11 @@ def run_platoon(scenario: Scenario) -> PlatoonRunResult:
     leader, follower, design = pc.leader, pc.follower, pc.design
     t1 = time.perf_counter()
     sim = scenario.simulation
-    traj = simulate(loop_for(scenario, design), scenario.initial_states(), dt=sim.dt, t_final=sim.t_final,
-                    record_interval=sim.record_interval, divergence_bound=sim.divergence_bound,
-                    noise=scenario.noise_stream(), engine=sim.engine)
+    loop = loop_for(scenario, design)
+    traj = simulate_loop(scenario, loop)
     t2 = time.perf_counter()
     ds = run_dataset(scenario, traj, scenario.build_offsets())
+    safety = safety_report_for(scenario, loop, traj, ds, scenario.build_offsets())
     metrics = tracking_metrics(ds, sim.steady_state_fraction)
     reasons = V.run_reasons(traj, sim.v_min, ds["v"].values)
     checks = platoon_checks(ds, design, traj, scenario, pc.member_index, pc.noise_terms, reasons)
@@ -603,8 +629,12 @@ def run_platoon(scenario: Scenario) -> PlatoonRunResult:
         mc = platoon_noise_check(ds, design, sim.steady_state_fraction, claimed)
     timings = {"design": t1 - t0, "lmi_solve": leader.solve_time + follower.solve_time, "simulate": t2 - t1,
                "analyse": t3 - t2, "string_stability": t4 - t3}
+    adaptive = None
+    if loop.adaptive is not None:
+        adaptive = adaptive_summary(ds["theta_hat"].values, ds["time"].values, ds["u_norm"].values, loop.adaptive,
+                                    ds["w_norm"].values)
     return PlatoonRunResult(scenario, leader, follower, design, traj, ds, metrics, checks, stability, timings,
-                            pc.noise_certificates, pc.noise_terms, mc, verdict)
+                            pc.noise_certificates, pc.noise_terms, mc, verdict, safety, adaptive)
 
 
 def certify(scenario: Scenario) -> list:

@@ -69,6 +69,7 @@ class RunResult:
         if rest > 0:
             lines.append(f"  … {rest} more notes in summary.json (verdict.notes)")
         lines += self.detail_lines()
+        lines += self.safety_lines()
         if v.bounds:
             counts: dict[str, int] = {}
             for b in v.bounds:
@@ -78,9 +79,52 @@ class RunResult:
             lines.append(f"bound checks: {text} (verdict.bounds in summary.json)")
         return lines
 
+    def _safety_figure_makers(self, label: str = "") -> dict:
+        """With a safety filter: the paths with obstacles and interventions, and the separation."""
+        r = getattr(self, "safety", None)
+        if r is None:
+            return {}
+        ds, tag = self.dataset, f"{label}: " if label else ""
+        obstacles = tuple(o.build() for o in self.scenario.obstacles)
+        w = r.without_filter or {}
+        return {
+            "safety_paths": lambda: plots.safety_paths(ds, obstacles, r.radius, f"{tag}paths, obstacles and where the "
+                                                                              "safety filter acted"),
+            "separation": lambda: plots.separation(ds, r.radius, f"{tag}closest pair against Dₛ = {r.radius:g} m",
+                                                   w.get("min_separation_m")),
+        }
+
+    def safety_lines(self) -> list[str]:
+        """What the safety filter did (no lines without one): separation with and without it,
+        interventions, infeasible steps, deadlocks and its cost."""
+        r = getattr(self, "safety", None)
+        if r is None:
+            return []
+
+        def sep(gap, clear):
+            text = f"min distance − Dₛ = {gap:.4g} m" + ("" if gap >= 0 else " (COLLISION)")
+            if clear is not None:
+                text += f", min obstacle clearance = {clear:.4g} m" + ("" if clear >= 0 else " (COLLISION)")
+            return text
+
+        lines = [f"safety filter ({r.mode}, Dₛ = {r.radius:g} m, cutoff {r.cutoff:.3g} m): "
+                 f"{sep(r.min_separation, r.min_clearance)}; changed u on {100 * r.intervention_rate:.3g} % of "
+                 f"robot-steps; infeasible {r.infeasible_steps}, safe stops {r.safe_stops}; deadlocks: "
+                 f"{', '.join(f'robot {k}' for k in r.deadlocks) or 'none'}; "
+                 f"{1e3 * r.step_time_p50:.3g} ms/step (p99 {1e3 * r.step_time_p99:.3g} ms)"]
+        w = r.without_filter
+        if w is not None:
+            if "diverged" in w:
+                lines.append(f"  without the filter: {w['diverged']}")
+            else:
+                lines.append(f"  without the filter: {sep(w['min_separation_m'], w['min_obstacle_clearance_m'])}; "
+                             f"RMS ‖e_p‖ {w['rms_position_error']:.4g} m (with: {r.error_rms:.4g} m), final "
+                             f"{w['final_position_error']:.4g} m (with: {r.error_final:.4g} m)")
+        return lines
+
     def figures(self, label: str = "", only=None) -> dict:
         """The run's figures, drawn (``only``: just these names), as matplotlib Figures."""
-        makers = self.figure_makers(label)
+        makers = {**self.figure_makers(label), **self._safety_figure_makers(label)}
         unknown = sorted(set(only or ()) - set(makers))
         if unknown:
             raise ValueError(f"no figure {unknown[0]!r} in a {self.scenario.kind} run; choose from {', '.join(makers)}")
@@ -148,6 +192,43 @@ def run_dataset(scenario, trajectory, offsets=None):
             ds[f"d{axis}"] = (("time", "robot"), d[..., k],
                               {"long_name": f"desired offset d_{axis} to the predecessor", "units": "m"})
     return ds
+
+
+def simulate_loop(scenario, loop, noise=True):
+    """Integrate ``loop`` from the scenario's initial states on its grid, engine and (with
+    ``noise``) its measurement noise stream."""
+    from ..simulator import simulate
+
+    sim = scenario.simulation
+    return simulate(loop, scenario.initial_states(), dt=sim.dt, t_final=sim.t_final,
+                    record_interval=sim.record_interval, divergence_bound=sim.divergence_bound,
+                    noise=scenario.noise_stream() if noise else None, engine=sim.engine)
+
+
+def safety_report_for(scenario, loop, trajectory, dataset, offsets=None):
+    """The :class:`cortege.analysis.safety.SafetyReport` of a run whose loop has a safety filter
+    (None without one).  With ``safety.compare`` the same loop is run once more without the filter
+    (same initial states and noise seed), for the with/without columns; a run that diverges
+    without the filter is reported as such."""
+    import dataclasses
+
+    from ..analysis.safety import safety_report
+    from ..errors import SimulationDiverged
+
+    if getattr(loop, "safety", None) is None:
+        return None
+    without = None
+    if scenario.safety.compare:
+        try:
+            bare = simulate_loop(scenario, dataclasses.replace(loop, safety=None))
+            without = run_dataset(scenario, bare, offsets)
+        except SimulationDiverged as exc:
+            without = str(exc)
+    report = safety_report(dataset, trajectory, loop.safety, None if isinstance(without, str) else without,
+                           radius=scenario.safety.radius)
+    if isinstance(without, str):
+        report = dataclasses.replace(report, without_filter={"diverged": without})
+    return report
 
 
 @dataclass(frozen=True)

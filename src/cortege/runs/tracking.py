@@ -17,12 +17,14 @@ from .. import plots
 from ..analysis import verdict as V
 from ..analysis.checks import NoiseCheck, TrackingChecks, noise_check, tracking_checks
 from ..analysis.metrics import tracking_metrics
+from ..analysis.checks import restarted_envelope_rows
+from ..analysis.safety import SafetyReport, intervention_reason
 from ..design import TrackingCertificate, TrackingSpec, certify_gain, design_tracking
 from ..design.noise import BSearch, NoiseCertificate, NoiseSpec, certify_noise_gain, design_noise, search_b
 from ..io import summary_header
 from ..scenario import DesignSpec, Scenario
 from ..simulator import TrackingLoop, Trajectory, simulate
-from .protocol import RunKind, RunResult, run_dataset, sweep_point_by_running
+from .protocol import RunKind, RunResult, run_dataset, safety_report_for, simulate_loop, sweep_point_by_running
 
 
 def noise_certificate_for(design: DesignSpec, noise) -> tuple[NoiseCertificate, BSearch | None]:
@@ -70,19 +72,15 @@ def certificate_for(design: DesignSpec, noise=None) -> TrackingCertificate:
     return certify_gain(K, spec, solver=design.solver, margin=design.margin)
 
 
+def loop_for(scenario: Scenario, K: np.ndarray) -> TrackingLoop:
+    """The tracking loop of ``scenario`` with gain K: its (shared or per-robot) reference, limits
+    and, with [safety], a new safety filter."""
+    return TrackingLoop(scenario.build_reference(), K, v_min=scenario.simulation.v_min,
+                        saturation=scenario.saturation.build(), safety=scenario.build_safety())
+
+
 def simulate_scenario(scenario: Scenario, K: np.ndarray) -> Trajectory:
-    sim = scenario.simulation
-    loop = TrackingLoop(scenario.build_reference(), K, v_min=sim.v_min, saturation=scenario.saturation.build())
-    return simulate(
-        loop,
-        scenario.initial_states(),
-        dt=sim.dt,
-        t_final=sim.t_final,
-        record_interval=sim.record_interval,
-        divergence_bound=sim.divergence_bound,
-        noise=scenario.noise_stream(),
-        engine=sim.engine,
-    )
+    return simulate_loop(scenario, loop_for(scenario, K))
 
 
 @dataclass(frozen=True)
@@ -100,6 +98,7 @@ class TrackingRunResult(RunResult):
     b_search: BSearch | None = None
     monte_carlo: NoiseCheck | None = None
     verdict: V.Verdict | None = None
+    safety: SafetyReport | None = None
 
     def envelope(self) -> np.ndarray | None:
         """Theorem 2.1's bound on ‖e(t)‖ for the nominal robot 1, shape (T,), or None
@@ -130,6 +129,7 @@ class TrackingRunResult(RunResult):
             },
             "timings_s": self.timings,
             **({"noise": self.noise_summary()} if self.scenario.noise is not None else {}),
+            **({"safety": self.safety.to_dict()} if self.safety is not None else {}),
         }
 
     def noise_summary(self) -> dict:
@@ -197,14 +197,20 @@ def run_scenario(scenario: Scenario, certificate: TrackingCertificate | None = N
     else:
         cert, ncert, search = certificates_for(scenario.design, noise)
     t1 = time.perf_counter()
-    traj = simulate_scenario(scenario, cert.K)
+    loop = loop_for(scenario, cert.K)
+    traj = simulate_loop(scenario, loop)
     t2 = time.perf_counter()
     ds = run_dataset(scenario, traj)
+    safety = safety_report_for(scenario, loop, traj, ds)
     fraction = scenario.simulation.steady_state_fraction
     metrics = tracking_metrics(ds, fraction)
     reasons = V.run_reasons(traj, scenario.simulation.v_min, ds["v"].values)
     checks = tracking_checks(ds, scenario, cert, reasons, noise, ncert)
     rows = checks.rows
+    if safety is not None and noise is None:  # the bounds again after each robot's last intervention
+        filt = intervention_reason(traj)
+        rows += restarted_envelope_rows(ds, cert, safety, scenario.simulation.v_min,
+                                        [r for r in reasons if r != filt and not r.startswith("speed fell")])
     mc = None
     if ncert is not None:
         mc = noise_check(ds, ncert, noise, fraction, reasons=reasons)
@@ -212,7 +218,7 @@ def run_scenario(scenario: Scenario, certificate: TrackingCertificate | None = N
     verdict = V.Verdict.build(certificate_checks(cert, ncert), rows, reasons, scenario.advisories())
     t3 = time.perf_counter()
     timings = {"design": t1 - t0, "lmi_solve": cert.solve_time, "simulate": t2 - t1, "analyse": t3 - t2}
-    return TrackingRunResult(scenario, cert, traj, ds, metrics, checks, timings, ncert, search, mc, verdict)
+    return TrackingRunResult(scenario, cert, traj, ds, metrics, checks, timings, ncert, search, mc, verdict, safety)
 
 
 def certificate_checks(cert: TrackingCertificate, ncert: NoiseCertificate | None = None) -> list:

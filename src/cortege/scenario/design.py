@@ -12,6 +12,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
+from ..control import AdaptiveGain
 from ..control import gain_matrix as _gain_matrix
 from ..control import leader_predecessor_gains
 from ..spacing import SpacingPolicy
@@ -106,6 +107,29 @@ class SpacingSpec(_Model):
         return SpacingPolicy(self.policy, **given)
 
 
+class AdaptiveSpec(_Model):
+    """``[followers] robust_gain = { kind = "adaptive", law = ..., ... }``: the followers' robust
+    gain ρᵢ replaced by the estimate Θ̂ᵢ(t) (Section 5.2's future work; :class:`cortege.control.AdaptiveGain`):
+    law "thesis" dΘ̂/dt = γₐ‖w‖ (drifts up under noise), law "sigma" dΘ̂/dt = γₐ(‖w‖ − σΘ̂)
+    (bounded), ``rate`` γₐ, ``initial`` Θ̂(0), ``theta_max`` an optional projection onto [0, Θ_max]."""
+
+    kind: Literal["adaptive"]
+    law: Literal["thesis", "sigma"]
+    rate: Positive = 1.0
+    sigma: Positive | None = None
+    initial: Annotated[Number, Field(ge=0, allow_inf_nan=False)] = 0.0
+    theta_max: Positive | None = None
+
+    @model_validator(mode="after")
+    def _law(self):
+        self.build()  # the one validation of the law's parameters
+        return self
+
+    def build(self) -> AdaptiveGain:
+        return AdaptiveGain(self.law, rate=self.rate, sigma=self.sigma, initial=self.initial,
+                            theta_max=self.theta_max)
+
+
 #: Theorem of [followers] → theorem of the single-robot design each follower solves.
 SINGLE_ROBOT_THEOREM = {"3.1": "2.1", "3.2": "2.2", "3.3": "2.3"}
 
@@ -120,10 +144,20 @@ class FollowersSpec(_DesignCommon):
     layer_gain: Positive | None = None
     rho_rule: Literal["thesis", "certified"] | None = None
     spacing: SpacingSpec = SpacingSpec()
+    #: None: the fixed ρᵢ of (3.8); an AdaptiveSpec: the adaptive gain Θ̂ᵢ(t) in its place
+    robust_gain: AdaptiveSpec | None = None
 
     @model_validator(mode="after")
     def _check(self):
         self.as_design()  # the same checks as the single-robot theorem
+        if self.robust_gain is not None:
+            if self.spacing.policy != "constant":
+                raise ValueError(f"robust_gain (the adaptive gain of the robust term (3.8)) needs constant spacing; "
+                                 f"with spacing policy '{self.spacing.policy}' remove followers.robust_gain "
+                                 f"(or use spacing policy 'constant')")
+            if not self.robust_term:
+                raise ValueError("robust_gain is the robust term's adaptive gain and robust_term = false removes the "
+                                 "term; remove followers.robust_gain or set robust_term = true")
         if self.spacing.policy == "leader-predecessor":
             if self.gain is None:
                 raise ValueError("spacing policy 'leader-predecessor' needs a given gain (followers.gain = [k1, k2] "

@@ -20,14 +20,24 @@ from pydantic import BaseModel, ValidationError
 
 from .numbers import _NOT_A_NUMBER
 from .root import Scenario
+from .safety import _OBSTACLE_KINDS
 from .sections import _DELAY_KINDS, _NOISE_KINDS, _REFERENCE_KINDS
+
+#: section name → its kinds (the tag pydantic puts after the section in a location)
+_KINDS = {"reference": _REFERENCE_KINDS, "noise": _NOISE_KINDS, "delay": _DELAY_KINDS, "obstacles": _OBSTACLE_KINDS}
+
+
+def _section_of(loc: tuple, i: int) -> str:
+    """The last named (non-index) part of ``loc`` before position i ('' when none)."""
+    names = [p for p in loc[:i] if isinstance(p, str)]
+    return names[-1] if names else ""
 
 
 def _fields_at(loc: tuple, data: Any) -> list[str]:
     """Valid keys of the model reached by following ``loc`` through ``Scenario``."""
     model: Any = Scenario
     node = data
-    for part in loc:
+    for i, part in enumerate(loc):
         if isinstance(part, int):
             node = node[part] if isinstance(node, list) and part < len(node) else None
             continue
@@ -35,8 +45,9 @@ def _fields_at(loc: tuple, data: Any) -> list[str]:
             return []
         field = model.model_fields.get(part)
         if field is None:
-            if part in _REFERENCE_KINDS or part in _NOISE_KINDS or part in _DELAY_KINDS:
-                model = _REFERENCE_KINDS.get(part) or _NOISE_KINDS.get(part) or _DELAY_KINDS[part]
+            kinds = _KINDS.get(_section_of(loc, i), {})
+            if part in kinds:
+                model = kinds[part]
                 continue
             return []
         node = node.get(part) if isinstance(node, dict) else None
@@ -46,12 +57,8 @@ def _fields_at(loc: tuple, data: Any) -> list[str]:
             for sub in (cand, *getattr(cand, "__args__", ())):
                 if isinstance(sub, type) and issubclass(sub, BaseModel):
                     model = sub
-        if part == "reference" and isinstance(node, dict) and node.get("kind") in _REFERENCE_KINDS:
-            model = _REFERENCE_KINDS[node["kind"]]
-        if part == "noise" and isinstance(node, dict) and node.get("kind") in _NOISE_KINDS:
-            model = _NOISE_KINDS[node["kind"]]
-        if part == "delay" and isinstance(node, dict) and node.get("kind") in _DELAY_KINDS:
-            model = _DELAY_KINDS[node["kind"]]
+        if part in _KINDS and isinstance(node, dict) and node.get("kind") in _KINDS[part]:
+            model = _KINDS[part][node["kind"]]
     return list(model.model_fields) if model is not None else []
 
 
@@ -81,9 +88,7 @@ def _format_error(err: dict, data: dict) -> str:
             shown += f"[{part}]"
         elif _is_branch(part):
             continue
-        elif not (i == 1 and ((loc[0] == "reference" and part in _REFERENCE_KINDS)
-                              or (loc[0] == "noise" and part in _NOISE_KINDS)
-                              or (loc[0] == "delay" and part in _DELAY_KINDS))):
+        elif not (i > 0 and part in _KINDS.get(_section_of(loc, i), {})):  # the kind's tag, not a key
             shown += ("." if shown else "") + str(part)
     if err["type"] == "extra_forbidden":
         key = str(loc[-1])
@@ -94,7 +99,7 @@ def _format_error(err: dict, data: dict) -> str:
     if err["type"] == "missing":
         return f"{shown}: required field is missing"
     if err["type"] == "union_tag_invalid":
-        kinds = {"noise": _NOISE_KINDS, "delay": _DELAY_KINDS}.get(loc[0] if loc else "", _REFERENCE_KINDS)
+        kinds = _KINDS.get(_section_of(loc, len(loc)), _REFERENCE_KINDS)
         return f"{shown}: unknown kind {err.get('input', {}).get('kind')!r}; use one of {', '.join(kinds)}"
     if err["type"] in _NOT_A_NUMBER:
         return f"{shown}: {err['msg']}"  # the message already quotes the value

@@ -20,6 +20,7 @@ from ..signals.noise import NoiseStream
 from .design import DesignSpec, FollowersSpec
 from .numbers import MAX_RECORDED_VALUES, _Model
 from .platoon import FormationSpec, ShapeSpec, StringStabilitySpec
+from .safety import ObstacleSpec, SafetySpec, default_cutoff
 from .sections import (
     CircleRef,
     DelaySection,
@@ -40,7 +41,7 @@ class Scenario(_Model):
     name: Annotated[str, Field(min_length=1, max_length=80, pattern=r"^[A-Za-z0-9_.\-]+$")]
     description: str = ""
     thesis: str | None = None
-    reference: ReferenceSpec
+    reference: ReferenceSpec | None = None
     robots: list[RobotSpec] = Field(min_length=1)
     design: DesignSpec
     simulation: SimulationSpec
@@ -50,6 +51,28 @@ class Scenario(_Model):
     string_stability: StringStabilitySpec | None = None
     noise: NoiseSection | None = None
     delay: DelaySection | None = None
+    safety: SafetySpec | None = None
+    obstacles: list[ObstacleSpec] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _references(self):
+        own = [r.reference is not None for r in self.robots]
+        if self.reference is None and not all(own):
+            raise ValueError(f"robots[{own.index(False)}] has no reference: give a [reference] section (shared by every "
+                             "robot) or a `reference` table for every robot")
+        if any(own) and self.followers is not None:
+            raise ValueError("robots[k].reference makes a team of independent trackers, but a platoon's followers follow "
+                             "their predecessors: remove the robots' references (the leader tracks [reference])")
+        return self
+
+    def reference_specs(self) -> list:
+        """The reference section each robot tracks: its own, else the shared [reference]."""
+        return [r.reference if r.reference is not None else self.reference for r in self.robots]
+
+    @property
+    def team(self) -> bool:
+        """True when the robots carry their own references (a team of independent trackers)."""
+        return any(r.reference is not None for r in self.robots)
 
     @model_validator(mode="after")
     def _delayed(self):
@@ -165,11 +188,49 @@ class Scenario(_Model):
                 f"the recorded samples would need {values * 8 / 2**30:.1f} GiB; raise simulation.record_interval, "
                 "or lower simulation.batch or the number of robots"
             )
-        if isinstance(self.reference, WaypointsRef) and self.simulation.t_final > self.reference.times[-1]:
-            raise ValueError(
-                f"simulation.t_final ({self.simulation.t_final:g}) is past the last waypoint time "
-                f"({self.reference.times[-1]:g}); add waypoints or shorten t_final"
-            )
+        for spec in self.reference_specs():
+            if isinstance(spec, WaypointsRef) and self.simulation.t_final > spec.times[-1]:
+                raise ValueError(
+                    f"simulation.t_final ({self.simulation.t_final:g}) is past the last waypoint time "
+                    f"({spec.times[-1]:g}); add waypoints or shorten t_final"
+                )
+        return self
+
+    @model_validator(mode="after")
+    def _safe(self):
+        if self.obstacles and self.safety is None:
+            raise ValueError("[[obstacles]] need a [safety] section (radius = Dₛ, the smallest distance between robot "
+                             "centres): without the filter nothing keeps the robots away from them")
+        if self.simulation.engine == "numba" and (self.safety is not None or self.team):
+            raise ValueError("simulation.engine = \"numba\": the compiled kernel has no safety filter and takes one "
+                             "shared reference; use engine = \"auto\" (the numpy engine runs it)")
+        if self.safety is None:
+            return self
+        if self.delay is not None:
+            raise ValueError("[safety] is not available in a [delay] run (Chapter 4's law measures late, the filter "
+                             "acts now): remove one of the two sections")
+        a, u_max = self.safety.acceleration, self.saturation.u_max
+        if a is None and u_max is None:
+            raise ValueError("safety.acceleration is missing: the braking acceleration [m/s²] every robot can count on "
+                             "(the barrier assumes it); set it, or set saturation.u_max (its default)")
+        if a is not None and u_max is not None and a > u_max:
+            raise ValueError(f"safety.acceleration ({a:g} m/s²) exceeds saturation.u_max ({u_max:g}): the filter would "
+                             f"count on braking the robots cannot do; set it to {u_max:g} or less")
+        from ..safety import clearance
+        from ..safety.neighbours import pairs_within
+
+        p = self.initial_states()[0, :, :2]
+        i, j = pairs_within(p, self.safety.radius)
+        if len(i):
+            k = int(np.argmin(np.linalg.norm(p[i] - p[j], axis=-1)))
+            raise ValueError(f"robots {i[k] + 1} and {j[k] + 1} start {np.linalg.norm(p[i[k]] - p[j[k]]):.4g} m apart, "
+                             f"closer than safety.radius = {self.safety.radius:g} m; move them apart or lower the radius")
+        if self.obstacles:
+            gap = clearance(p, tuple(o.build() for o in self.obstacles), self.safety.radius / 2)
+            if float(gap.min()) < 0:
+                k = int(np.argmin(gap))
+                raise ValueError(f"robot {k + 1} starts inside an obstacle (its disc of radius safety.radius/2 overlaps "
+                                 f"it by {-float(gap[k]):.4g} m); move the robot or the obstacle")
         return self
 
     # -- advisories ------------------------------------------------------------------
@@ -186,9 +247,7 @@ class Scenario(_Model):
         notes = [f"{name} = {value:g} rad looks like degrees (angles are in radians: {value:g}° = "
                  f"{math.radians(value):.4g})" for name, value in self._angles() if abs(value) > 2 * math.pi]
         ref, sim = self.build_reference(), self.simulation
-        start = max(0.0, self.reference.times[0]) if isinstance(self.reference, WaypointsRef) else 0.0
-        t = np.linspace(start, sim.t_final, min(sim.n_steps, 10_000) + 1)
-        speed = float(np.max(np.linalg.norm(ref.evaluate(t)[1], axis=-1)))
+        speed = self.reference_top_speed()
         for section, spec in (("design", self.design), ("followers", self.followers)):
             if spec is not None and spec.mu2 is not None and speed > spec.mu2 * (1 + 1e-9):  # not on round-off
                 notes.append(
@@ -204,6 +263,13 @@ class Scenario(_Model):
                 "or remove it")
         notes += self._headway_advisory()
         return tuple(notes)
+
+    def reference_top_speed(self) -> float:
+        """The references' largest speed on [0, t_final], sampled (at most 10⁴ + 1 instants)."""
+        sim = self.simulation
+        starts = [max(0.0, spec.times[0]) for spec in self.reference_specs() if isinstance(spec, WaypointsRef)]
+        t = np.linspace(max(starts, default=0.0), sim.t_final, min(sim.n_steps, 10_000) + 1)
+        return float(np.max(np.linalg.norm(self.build_reference().evaluate(t)[1], axis=-1)))
 
     def _headway_advisory(self) -> list[str]:
         """A ``headway`` (policies ``headway``, ``cacc``) below the minimum of the followers' given K:
@@ -228,10 +294,13 @@ class Scenario(_Model):
     def _angles(self) -> list[tuple[str, float]]:
         """(field, value) of every angle the file sets, in radians as the schema says."""
         out = [(f"robots[{i}].theta", r.theta) for i, r in enumerate(self.robots) if r.theta is not None]
-        if isinstance(self.reference, CircleRef):
-            out.append(("reference.phase", self.reference.phase))
-        if isinstance(self.reference, HarmonicRef):
-            out += [(f"reference.phase[{i}]", p) for i, p in enumerate(self.reference.phase)]
+        specs = [("reference", self.reference)] + [(f"robots[{i}].reference", r.reference)
+                                                   for i, r in enumerate(self.robots) if r.reference is not None]
+        for where, spec in specs:
+            if isinstance(spec, CircleRef):
+                out.append((f"{where}.phase", spec.phase))
+            if isinstance(spec, HarmonicRef):
+                out += [(f"{where}.phase[{i}]", p) for i, p in enumerate(spec.phase)]
         if isinstance(self.delay, SinusoidalDelaySpec):
             out.append(("delay.phase", self.delay.phase))
         if self.formation is not None:
@@ -244,7 +313,25 @@ class Scenario(_Model):
 
     # -- built objects ---------------------------------------------------------------
     def build_reference(self) -> refs.Reference:
-        return self.reference.build()
+        """The shared reference, or for a team (robots with their own) a
+        :class:`cortege.signals.references.Team` of one reference per robot."""
+        if not self.team:
+            return self.reference.build()
+        return refs.Team(tuple(spec.build() for spec in self.reference_specs()))
+
+    def build_safety(self):
+        """A new :class:`cortege.safety.SafetyFilter` for one run (its counters start at zero), or
+        None without [safety].  The cutoff defaults to :func:`.safety.default_cutoff` at the
+        references' top speed."""
+        if self.safety is None:
+            return None
+        from ..safety import SafetyFilter
+
+        s = self.safety
+        a = s.acceleration if s.acceleration is not None else self.saturation.u_max
+        cutoff = s.cutoff if s.cutoff is not None else default_cutoff(s.radius, a, s.gain, self.reference_top_speed())
+        return SafetyFilter(radius=s.filter_radius, acceleration=a, gain=s.gain, mode=s.mode, cutoff=cutoff,
+                            obstacles=tuple(o.build() for o in self.obstacles), bias=s.bias)
 
     def _formation_start(self, leader: np.ndarray) -> np.ndarray:
         """Followers placed at the spacing policy's equilibrium behind ``leader`` (x, y, θ, v), so
@@ -277,10 +364,14 @@ class Scenario(_Model):
         """
         ref = self.build_reference()
         pos0, vel0, _ = ref.evaluate(0.0)
-        _, _, heading, speed = state_from_planar(pos0, vel0).tolist()  # the reference's heading and speed
-        nominal = np.array(
-            [[r.x, r.y, heading if r.theta is None else r.theta, speed if r.v is None else r.v] for r in self.robots]
-        )
+        start = np.broadcast_to(state_from_planar(pos0, vel0), (len(self.robots), 4)).copy()  # heading and speed
+        members = ref.members if self.team else (ref,) * len(self.robots)
+        for k, member in enumerate(members):  # at rest: face where the move goes
+            if start[k, 3] == 0.0 and isinstance(member, refs.Move) and np.any(member.goal != member.start):
+                d = member.goal - member.start
+                start[k, 2] = math.atan2(d[1], d[0])
+        nominal = np.array([[r.x, r.y, start[k, 2] if r.theta is None else r.theta,
+                             start[k, 3] if r.v is None else r.v] for k, r in enumerate(self.robots)])
         if self.followers is not None and len(self.robots) == 1:
             nominal = self._formation_start(nominal[0])
         sim = self.simulation

@@ -1,5 +1,5 @@
 """The plain sections of a scenario: [reference], [[robots]], [simulation], [saturation],
-[noise] and [delay].
+[noise] and [delay] ([safety] and [[obstacles]]: :mod:`.safety`).
 
 Each section that stands for a signal has ``build()``, which returns the object of
 :mod:`cortege.signals` (or :class:`cortege.control.Saturation`) the simulator uses.
@@ -90,8 +90,22 @@ class WaypointsRef(_Model):
         return refs.Waypoints(self.times, self.points, self.bc_type)
 
 
+class MoveRef(_Model):
+    """From ``start`` to ``goal`` in ``duration`` seconds from ``start_time`` (minimum-jerk profile),
+    at rest before and after (:class:`cortege.signals.references.Move`)."""
+
+    kind: Literal["move"]
+    start: Pair
+    goal: Pair
+    duration: Positive
+    start_time: Annotated[Number, Field(ge=0, allow_inf_nan=False)] = 0.0
+
+    def build(self) -> refs.Reference:
+        return refs.Move(self.start, self.goal, self.duration, self.start_time)
+
+
 ReferenceSpec = Annotated[
-    Union[CircleRef, FigureEightRef, RampRef, HarmonicRef, WaypointsRef], Field(discriminator="kind")
+    Union[CircleRef, FigureEightRef, RampRef, HarmonicRef, WaypointsRef, MoveRef], Field(discriminator="kind")
 ]
 _REFERENCE_KINDS = {
     "circle": CircleRef,
@@ -99,17 +113,24 @@ _REFERENCE_KINDS = {
     "ramp": RampRef,
     "harmonic": HarmonicRef,
     "waypoints": WaypointsRef,
+    "move": MoveRef,
 }
 
 
 # --------------------------------------------------------------------------- [[robots]]
 class RobotSpec(_Model):
-    """Initial state of one robot; ``theta``/``v`` default to the reference's at t = 0."""
+    """Initial state of one robot; ``theta``/``v`` default to its reference's at t = 0 (a reference
+    at rest there, such as a ``move``: the direction it will move in, and v = 0).
+
+    ``reference`` (optional, any reference kind, inline): the robot tracks its own reference — a
+    team of independent trackers (Chapter 2's law each), coupled only through a [safety] filter.
+    """
 
     x: Finite
     y: Finite
     theta: Finite | None = None
     v: Finite | None = None
+    reference: ReferenceSpec | None = None
 
 
 # --------------------------------------------------------------------------- [simulation], [saturation]

@@ -43,6 +43,9 @@ class Trajectory:
               (saturation limits ``u_max``/``a_max``/``omega_max``, ``outside_layer``).
     variation : name → shape (batch, robot), total variation ``Σ‖y_k − y_{k−1}‖`` of each
               output in ``loop.varying`` at step resolution (measures chattering).
+    first_set, last_set : name → shape (batch, robot), the first and last step index at which a
+              count's mask was set (−1: never); the numpy engine only (the safety filter's
+              interventions are dated from them at step resolution).
     engine  : the engine that ran ("numpy" or "numba").
     """
 
@@ -54,6 +57,8 @@ class Trajectory:
     n_steps: int
     record_every: int
     variation: dict[str, np.ndarray] = field(default_factory=dict)
+    first_set: dict[str, np.ndarray] = field(default_factory=dict)
+    last_set: dict[str, np.ndarray] = field(default_factory=dict)
     wall_time: float = field(default=0.0, compare=False)
     #: which engine ran: "numpy" (the reference) or "numba" (the compiled kernel)
     engine: str = field(default="numpy", compare=False)
@@ -164,7 +169,8 @@ def simulate(
 
     if engine == "numba" and not kernel.supports(loop):
         raise ValueError("the numba engine needs numba installed (pip install 'cortege[fast]') and a tracking or "
-                         "platoon loop; use engine='numpy'.")
+                         "platoon loop with one shared reference, no safety filter and a fixed robust gain; use "
+                         "engine='numpy' (or 'auto').")
     from tqdm import tqdm
 
     show = SHOW_PROGRESS.get() if progress is None else progress
@@ -187,6 +193,9 @@ def _simulate_numpy(loop, x0, dt, n_steps, record_every, divergence_bound, block
     state_rec = np.empty((n_rec,) + x0.shape)
     out_rec = {k: np.empty((n_rec, batch, robots, m)) for k, m in loop.output_sizes.items()}
     counts: dict[str, np.ndarray] = {}
+    first_set: dict[str, np.ndarray] = {}
+    last_set: dict[str, np.ndarray] = {}
+    dated = getattr(loop, "safety", None) is not None  # date the masks only where a run reads the dates
     varying = tuple(getattr(loop, "varying", ()))
     variation = {k: np.zeros((batch, robots)) for k in varying}
     previous: dict[str, np.ndarray] = {}
@@ -261,6 +270,11 @@ def _simulate_numpy(loop, x0, dt, n_steps, record_every, divergence_bound, block
                     counts[name] += mask
                 else:
                     counts[name] = mask.astype(np.int64)
+                    first_set[name] = np.full(mask.shape, -1, dtype=np.int64)
+                    last_set[name] = np.full(mask.shape, -1, dtype=np.int64)
+                if dated:
+                    first_set[name] = np.where(mask & (first_set[name] < 0), k, first_set[name])
+                    last_set[name] = np.where(mask, k, last_set[name])
             for name in varying:
                 y = out[name]
                 if name in previous:
@@ -289,6 +303,8 @@ def _simulate_numpy(loop, x0, dt, n_steps, record_every, divergence_bound, block
         outputs=out_rec,
         counts=counts,
         variation=variation,
+        first_set=first_set if dated else {},
+        last_set=last_set if dated else {},
         dt=dt,
         n_steps=n_steps,
         record_every=record_every,

@@ -539,10 +539,13 @@ if AVAILABLE:
 
 
 def supports(loop) -> bool:
-    """Whether the kernel implements this loop (the tracking and platoon loops)."""
+    """Whether the kernel implements this loop (the tracking and platoon loops, without a safety
+    filter, without an adaptive robust gain (the numpy engine runs those) and with a reference
+    shared by every robot)."""
     from .loops import PlatoonLoop, TrackingLoop
 
-    return AVAILABLE and isinstance(loop, (TrackingLoop, PlatoonLoop))
+    return (AVAILABLE and isinstance(loop, (TrackingLoop, PlatoonLoop)) and getattr(loop, "safety", None) is None
+            and getattr(loop, "adaptive", None) is None and not getattr(loop.reference, "per_robot", False))
 
 
 def threads() -> int:

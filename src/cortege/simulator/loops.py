@@ -14,10 +14,11 @@ A loop provides
     (saturation limits active, the robust term outside its boundary layer).
 
 Optionally a loop declares ``state_size`` S (default 4, ``(x, y, θ, v)``; a CACC platoon has
-6, its filter states appended) with ``initial_state(x0)`` turning a (batch, robot, 4) start
-into a full one, and a link delay ``link_delay`` θ > 0 with ``communicated(X, exo, noise,
-delayed)`` (what every robot broadcasts, shape (batch, robot, 2)): the simulator keeps it in a
-delay line and hands ``received`` (the broadcasts at t − θ) to ``rhs``.
+6, its filter states appended; a platoon with an adaptive robust gain 5, Θ̂ appended) with
+``initial_state(x0)`` turning a (batch, robot, 4) start into a full one, and a link delay
+``link_delay`` θ > 0 with ``communicated(X, exo, noise, delayed)`` (what every robot broadcasts,
+shape (batch, robot, 2)): the simulator keeps it in a delay line and hands ``received`` (the
+broadcasts at t − θ) to ``rhs``.
 
 The simulator knows nothing else about a loop, so new laws (platoons, delay, noise)
 plug in without touching the integrator.
@@ -30,25 +31,39 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..checks import finite_array, finite_number
-from ..control import (Saturation, cacc_rate, feedback, headway_error, leader_predecessor_chain,
-                       leader_predecessor_gains, robust_term, saturate_abs, saturate_norm)
+from ..control import (AdaptiveGain, Saturation, adaptive_rate, cacc_rate, feedback, headway_error,
+                       leader_predecessor_chain, leader_predecessor_gains, robust_term, saturate_abs,
+                       saturate_norm)
 from ..model import DEFAULT_V_MIN, inputs_from_u, planar_velocity, tracking_error, u_from_inputs, unicycle_rhs
 from ..signals.references import Reference
 from ..spacing import SpacingPolicy
 
 #: Names of the outputs a tracking loop records, each with its trailing size.
 TRACKING_OUTPUTS = {"e": 4, "u": 2, "u_fb": 2, "inputs": 2}
+#: What a loop with a safety filter records besides: the laws' u and the filter's change of it.
+SAFETY_OUTPUTS = {"u_nominal": 2, "u_correction": 2}
 
 
-def realise(X: np.ndarray, u: np.ndarray, v_min: float, saturation: Saturation):
+def realise(X: np.ndarray, u: np.ndarray, v_min: float, saturation: Saturation, safety=None):
     """Turn demanded planar accelerations u into the state derivative of (2.1).
 
-    Applies ‖u‖ ≤ u_max, the inverse of (2.5) (:func:`~cortege.model.inputs_from_u`, finite
-    at v = 0 through ``v_min``), then |a| ≤ a_max and |ω| ≤ ω_max, and (2.1)
-    (:func:`~cortege.model.unicycle_rhs`).  Returns ``(dX, u_applied, inputs, counts)``;
-    ``u_applied`` is the planar acceleration the robot really gets (2.5) (equal to u without
-    saturation).
+    With a safety filter (:class:`cortege.safety.SafetyFilter`), u is first replaced by the
+    closest u that keeps every barrier condition (the filter acts on the linearised acceleration,
+    the double integrator's input after (2.5)); then, as without one: ‖u‖ ≤ u_max, the inverse
+    of (2.5) (:func:`~cortege.model.inputs_from_u`, finite at v = 0 through ``v_min``),
+    |a| ≤ a_max and |ω| ≤ ω_max, and (2.1) (:func:`~cortege.model.unicycle_rhs`).  Returns
+    ``(dX, u_applied, inputs, counts)``; ``u_applied`` is the planar acceleration the robot
+    really gets (2.5) (equal to u without saturation and filter); ``counts`` holds the masks of
+    the limits and, with a filter, ``filter_active``, ``filter_infeasible`` and ``safe_stop``;
+    ``recorded`` is empty, or with a filter ``{"u_nominal": u, "u_correction": u_filtered − u}``
+    (outputs the loop records).
     """
+    counts, recorded = {}, {}
+    if safety is not None:
+        filtered, step = safety.apply(X, u)
+        counts = {"filter_active": step.active, "filter_infeasible": step.infeasible, "safe_stop": step.stopped}
+        recorded = {"u_nominal": u, "u_correction": filtered - u}
+        u = filtered
     u, clip_u = saturate_norm(u, saturation.u_max)
     inputs = inputs_from_u(X, u, v_min)
     a, clip_a = saturate_abs(inputs[..., 0], saturation.a_max)
@@ -56,8 +71,8 @@ def realise(X: np.ndarray, u: np.ndarray, v_min: float, saturation: Saturation):
     if saturation.active:
         inputs = np.stack((a, w), axis=-1)
         u = u_from_inputs(X, inputs)
-    counts = {"u_max": clip_u, "a_max": clip_a, "omega_max": clip_w}
-    return unicycle_rhs(X, inputs), u, inputs, counts
+    counts = {"u_max": clip_u, "a_max": clip_a, "omega_max": clip_w, **counts}
+    return unicycle_rhs(X, inputs), u, inputs, counts, recorded
 
 
 @dataclass(frozen=True)
@@ -75,6 +90,8 @@ class TrackingLoop:
     K: np.ndarray
     v_min: float = DEFAULT_V_MIN
     saturation: Saturation = field(default_factory=Saturation)
+    #: a :class:`cortege.safety.SafetyFilter` between the law and the robot (None: none)
+    safety: object | None = None
 
     def __post_init__(self) -> None:
         K = np.asarray(self.K, dtype=float)
@@ -84,7 +101,10 @@ class TrackingLoop:
         finite_number(self.v_min, "v_min")
         object.__setattr__(self, "K", K)
 
-    output_sizes = TRACKING_OUTPUTS
+    @property
+    def output_sizes(self) -> dict[str, int]:
+        """:data:`TRACKING_OUTPUTS`, and :data:`SAFETY_OUTPUTS` with a safety filter."""
+        return TRACKING_OUTPUTS if self.safety is None else {**TRACKING_OUTPUTS, **SAFETY_OUTPUTS}
 
     def exogenous(self, times: np.ndarray) -> tuple[np.ndarray, ...]:
         return self.reference.evaluate(times)
@@ -104,8 +124,9 @@ class TrackingLoop:
         else:
             measured = e if noise is None else e + noise  # (2.20): u = K(e + δ) + a_r
         u_fb = feedback(self.K, measured)
-        dX, u, inputs, counts = realise(X, u_fb + ref_acc, self.v_min, self.saturation)
-        return dX, {"e": e, "u": u, "u_fb": u_fb, "inputs": inputs, "counts": counts}
+        nominal = u_fb + ref_acc
+        dX, u, inputs, counts, recorded = realise(X, nominal, self.v_min, self.saturation, self.safety)
+        return dX, {"e": e, "u": u, "u_fb": u_fb, "inputs": inputs, "counts": counts, **recorded}
 
 
 @dataclass(frozen=True)
@@ -168,11 +189,19 @@ class PlatoonLoop:
     rho, layer : shape (n,), ρᵢ and ϑᵢ (row 0 zero and one).
     offsets : object with ``evaluate(t) -> (d, ḋ)`` for the n−1 followers.
 
-    State: (batch, n, S), S = ``state_size``: 4 ``(x, y, θ, v)``, or 6 for ``cacc``, the
-    components 4, 5 the filter state uᵢ (the leader's unused, constant).  :meth:`initial_state`
-    starts the filter states at the predecessor's broadcast acceleration at t = 0 (at rest when
-    the leader starts unaccelerated), so a chain started at the policy's equilibrium on a
-    straight reference starts, and stays, at zero error.
+    Adaptive robust gain (``adaptive``, a :class:`cortege.control.AdaptiveGain`; Section 5.2's
+    future work): the followers' fixed ρᵢ is replaced by the state Θ̂ᵢ (component 4, S = 5),
+    ``uⁱ = Kⁱẽⁱ − Θ̂ᵢ wᵢ / max(‖wᵢ‖, ϑᵢ)``, ``wᵢ = BᵀPⁱẽⁱ`` (ẽ measured: noise and delay as for the
+    fixed law), ``dΘ̂ᵢ/dt`` = :func:`cortege.control.adaptive_rate` of ‖wᵢ‖; ``rho[1:]`` is then
+    unused (the leader keeps ``rho[0]``; its Θ̂ is unused and stays at 0).  Recorded as the outputs
+    ``theta_hat`` and ``w_norm`` (‖wᵢ‖).  Not for ``cacc`` (no robust term there).  The numpy
+    engine runs it (the compiled kernel does not implement it).
+
+    State: (batch, n, S), S = ``state_size``: 4 ``(x, y, θ, v)``, 5 with ``adaptive`` (component 4
+    Θ̂ᵢ), or 6 for ``cacc``, the components 4, 5 the filter state uᵢ (the leader's unused,
+    constant).  :meth:`initial_state` starts the filter states at the predecessor's broadcast
+    acceleration at t = 0 (at rest when the leader starts unaccelerated), so a chain started at
+    the policy's equilibrium on a straight reference starts, and stays, at zero error.
     """
 
     reference: Reference
@@ -186,9 +215,22 @@ class PlatoonLoop:
     #: which robots measure late when the simulator is given a delay (4.10); default: the followers
     delay_mask: np.ndarray | None = None
     spacing: SpacingPolicy = field(default_factory=SpacingPolicy)
+    #: a :class:`cortege.safety.SafetyFilter` between the laws and the robots (None: none)
+    safety: object | None = None
+    #: an adaptive robust gain Θ̂ᵢ(t) in place of the followers' ρᵢ (None: the thesis's fixed ρ)
+    adaptive: AdaptiveGain | None = None
 
-    output_sizes = {"e": 4, "u": 2, "u_fb": 2, "u_robust": 2, "inputs": 2}
     varying = ("u",)
+
+    @property
+    def output_sizes(self) -> dict[str, int]:
+        """What the loop records; with ``adaptive`` also ``theta_hat`` (Θ̂ᵢ) and ``w_norm`` (‖wᵢ‖ =
+        ‖BᵀPⁱẽⁱ‖, what drives Θ̂ and sets the σ-law bound; the noise is not recorded otherwise),
+        size 1 each; with a safety filter also :data:`SAFETY_OUTPUTS`."""
+        sizes = {"e": 4, "u": 2, "u_fb": 2, "u_robust": 2, "inputs": 2}
+        if self.adaptive is not None:
+            sizes = {**sizes, "theta_hat": 1, "w_norm": 1}
+        return sizes if self.safety is None else {**sizes, **SAFETY_OUTPUTS}
 
     def __post_init__(self) -> None:
         K = np.asarray(self.K, dtype=float)
@@ -210,6 +252,12 @@ class PlatoonLoop:
         if policy == "cacc" and np.any(rho != 0.0):
             raise ValueError("the robust term (3.8) is not defined for spacing policy 'cacc' (its applied "
                              "acceleration is the filter state); set rho to 0 (scenario: robust_term = false).")
+        if self.adaptive is not None:
+            if not isinstance(self.adaptive, AdaptiveGain):
+                raise ValueError(f"`adaptive` must be a cortege.control.AdaptiveGain or None; got {self.adaptive!r}.")
+            if policy == "cacc":
+                raise ValueError("the adaptive robust gain replaces ρ of the robust term (3.8), which is not defined "
+                                 "for spacing policy 'cacc'; set adaptive = None or use another spacing policy.")
         law_K, g = K, np.zeros(n)
         if policy == "leader-predecessor":
             law_K = K.copy()
@@ -227,12 +275,16 @@ class PlatoonLoop:
         object.__setattr__(self, "law_K", law_K)
         object.__setattr__(self, "law_g", g)
         object.__setattr__(self, "feedforward", ff)
-        object.__setattr__(self, "_plain", policy == "constant" and not ff)  # the thesis's loop, as it was
+        # the thesis's loop, as it was (an adaptive loop takes the general path: Θ̂ is a state)
+        object.__setattr__(self, "_plain", policy == "constant" and not ff and self.adaptive is None)
 
     @property
     def state_size(self) -> int:
-        """Components per robot: 4, or 6 for ``cacc`` (its filter state uᵢ appended)."""
-        return 6 if self.spacing.needs_filter_state else 4
+        """Components per robot: 4, 5 with ``adaptive`` (Θ̂ᵢ appended), or 6 for ``cacc`` (its
+        filter state uᵢ appended)."""
+        if self.spacing.needs_filter_state:
+            return 6
+        return 4 if self.adaptive is None else 5
 
     @property
     def link_delay(self) -> float:
@@ -312,10 +364,15 @@ class PlatoonLoop:
         the filter state of follower i starts at its predecessor's broadcast acceleration at
         t = 0 (noise-free): ``uᵢ(0) = u¹(0) + Σ_{l=2..i−1} d̈_l(0)`` (the d̈ only with feed-forward),
         so each filter starts at its equilibrium (at rest when the leader starts unaccelerated);
-        the leader's components are 0 and stay so."""
+        the leader's components are 0 and stay so.  With ``adaptive``: Θ̂ᵢ(0) = ``adaptive.initial``
+        for every follower, 0 for the leader (unused)."""
         x0 = np.asarray(x0, dtype=float)
         if self.state_size == 4:
             return x0
+        if self.adaptive is not None:
+            theta = np.full(x0.shape[:-1] + (1,), float(self.adaptive.initial))
+            theta[..., 0, :] = 0.0
+            return np.concatenate((x0, theta), axis=-1)
         exo = tuple(a[0] for a in self.exogenous(np.array([0.0])))
         u1 = self._leader_command(x0, exo, tracking_error(x0[..., :1, :], exo[0], exo[1]))
         n = x0.shape[-2]
@@ -338,9 +395,16 @@ class PlatoonLoop:
         u_rob, outside = robust_term(feedback(self.BtP, measured), self.rho, self.layer)
         u = u_fb + u_rob
         u[..., 0, :] += ref_acc
-        dX, u, inputs, counts = realise(X, u, self.v_min, self.saturation)
+        return self._realised(X, u, e, u_fb, u_rob, outside)
+
+    def _realised(self, X, u, e, u_fb, u_rob, outside, d_filter=None):
+        """The laws' u through :func:`realise` (filter, limits, (2.1)) and the recorded outputs."""
+        dX, applied, inputs, counts, recorded = realise(X, u, self.v_min, self.saturation, self.safety)
         counts["outside_layer"] = outside
-        return dX, {"e": e, "u": u, "u_fb": u_fb, "u_robust": u_rob, "inputs": inputs, "counts": counts}
+        if d_filter is not None:
+            dX = np.concatenate((dX, d_filter), axis=-1)
+        return dX, {"e": e, "u": applied, "u_fb": u_fb, "u_robust": u_rob, "inputs": inputs, "counts": counts,
+                    **recorded}
 
     def _policy_rhs(self, X, exo, noise, delayed, received):
         """:meth:`rhs` for every policy but the thesis's loop (same operations where they coincide)."""
@@ -349,9 +413,19 @@ class PlatoonLoop:
         measured = e if noise is None else e + noise
         if delayed is not None:
             measured = np.where(self.delay_mask[:, None], delayed, measured)
-        u_rob, outside = robust_term(feedback(self.BtP, measured), self.rho, self.layer)
         policy, ff = self.spacing.policy, self.feedforward
         d_filter = None
+        if self.adaptive is None:
+            u_rob, outside = robust_term(feedback(self.BtP, measured), self.rho, self.layer)
+        else:  # ρᵢ → Θ̂ᵢ (state component 4) for the followers; the leader keeps rho[0]
+            w = feedback(self.BtP, measured)
+            theta = X[..., 4]
+            gain = np.concatenate((np.broadcast_to(self.rho[:1], theta.shape[:-1] + (1,)), theta[..., 1:]), axis=-1)
+            u_rob, outside = robust_term(w, gain, self.layer)
+            w_norm = np.sqrt(np.sum(w * w, axis=-1))
+            d_theta = adaptive_rate(w_norm, theta, self.adaptive)
+            d_theta[..., 0] = 0.0  # the leader has no adaptive term
+            d_filter = d_theta[..., None]
         if policy == "cacc":
             lead_fb = feedback(self.K[:1], measured[..., :1, :])
             lead = lead_fb + u_rob[..., :1, :]
@@ -383,8 +457,8 @@ class PlatoonLoop:
             u[..., 0, :] += ref_acc
             if ff:
                 u[..., 1:, :] += extra[..., 2:4]
-        dX, u, inputs, counts = realise(X, u, self.v_min, self.saturation)
-        counts["outside_layer"] = outside
-        if d_filter is not None:
-            dX = np.concatenate((dX, d_filter), axis=-1)
-        return dX, {"e": e, "u": u, "u_fb": u_fb, "u_robust": u_rob, "inputs": inputs, "counts": counts}
+        dX, out = self._realised(X, u, e, u_fb, u_rob, outside, d_filter)
+        if self.adaptive is not None:
+            out["theta_hat"] = X[..., 4:5]
+            out["w_norm"] = w_norm[..., None]
+        return dX, out

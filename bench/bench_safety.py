@@ -1,0 +1,119 @@
+"""The safety filter's cost: filtered against unfiltered runs of the same loop, in one process.
+
+Two cases, each at N robots:
+
+- **column**: the benchmark platoon of bench_simulation.py (RK4, dt = 0.01, leader on a line,
+  0.5 m column offsets, starting in formation) with a filter of Dₛ = 0.3 m, a = 1 m/s²: every
+  neighbour pair is evaluated at every RK4 stage, none binds — the filter's overhead when the
+  platoon is safe, which is the common case;
+- **crowd**: a team of N trackers on a square lattice (1 m spacing) each moving to the mirror
+  image of its start through the centre (a `move` reference, 20 s), so that the filter binds on a
+  large share of robot-steps — the cost when it works.
+
+For each: robot-steps per second of the filtered run (numpy engine: the kernel has no filter yet,
+issue 14), of the same loop unfiltered on the numpy engine and on the compiled kernel, the ratios
+(the issue-13 target: filtered within 3× of unfiltered at 10³ robots), the filter's share of the
+filtered run's time and its p50/p99 per step.  Ratios measured in this process; absolute numbers
+vary with the machine's load.
+
+    .venv/bin/python bench/bench_safety.py [--sizes 10 100 1000 10000] [--budget 1.0] [--mode centralised]
+
+Never run as a timed test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_simulation import DT, platoon  # noqa: E402  (the benchmark column, shared)
+
+from cortege.design import gain_from_pair  # noqa: E402
+from cortege.safety import SafetyFilter  # noqa: E402
+from cortege.signals.references import Move, Team  # noqa: E402
+from cortege.simulator import TrackingLoop, kernel, simulate  # noqa: E402
+
+TARGET_RATIO = 3.0
+
+
+def crowd(n: int):
+    """N trackers on a lattice, each moving through the centre to the mirror point of its start."""
+    side = math.ceil(math.sqrt(n))
+    g = (np.arange(side) - (side - 1) / 2) * 1.0
+    pts = np.array([(x, y) for x in g for y in g])[:n]
+    loop = TrackingLoop(Team(tuple(Move(p, -p, 20.0) for p in pts)), gain_from_pair(-1.0, -2.0), v_min=0.05)
+    heading = np.arctan2(-pts[:, 1], -pts[:, 0])
+    x0 = np.column_stack((pts, heading, np.zeros(n)))[None]
+    return loop, x0
+
+
+def rate(loop, x0, steps: int, engine: str) -> tuple[float, float]:
+    """(robot-steps/s, wall seconds) of one run of ``steps`` steps, nothing recorded but the end."""
+    t0 = time.perf_counter()
+    simulate(loop, x0, dt=DT, t_final=steps * DT, record_interval=steps * DT, engine=engine)
+    wall = time.perf_counter() - t0
+    return x0.shape[1] * steps / wall, wall
+
+
+def steps_for(n: int, budget: float, per_robot_step: float) -> int:
+    return max(20, int(budget / (per_robot_step * n)))
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000, 10000])
+    ap.add_argument("--budget", type=float, default=1.0, help="seconds per filtered run (roughly)")
+    ap.add_argument("--mode", choices=("centralised", "decentralised"), default="centralised")
+    args = ap.parse_args(argv)
+    if kernel.AVAILABLE:  # compile before timing
+        loop, x0 = platoon(4)
+        simulate(loop, x0, dt=DT, t_final=10 * DT, engine="numba")
+    print(f"safety filter ({args.mode}) cost, robot-steps/s; ratios in this process (target: filtered ≥ "
+          f"1/{TARGET_RATIO:g} of unfiltered numpy at 10³ robots)")
+    print(f"{'case':>6} {'N':>6} {'steps':>6} {'filtered':>10} {'numpy':>10} {'kernel':>10} "
+          f"{'numpy/filt':>10} {'kern/filt':>10} {'filter %':>8} {'p50 ms':>8} {'p99 ms':>8} {'active %':>8}")
+    verdicts = []
+    for case in ("column", "crowd"):
+        for n in args.sizes:
+            if case == "crowd" and n > 1000:
+                continue  # a 10⁴-robot lattice crossing its own centre: minutes per step of dense QPs
+            if case == "column":
+                bare, x0 = platoon(n)
+                safety = SafetyFilter(radius=0.3, acceleration=1.0, mode=args.mode)
+            else:
+                bare, x0 = crowd(n)
+                safety = SafetyFilter(radius=0.4, acceleration=1.0, mode=args.mode, cutoff=2.0)
+            filtered = dataclasses.replace(bare, safety=safety)
+            steps = steps_for(n, args.budget, 2e-6)
+            if case == "crowd":
+                steps = max(steps, 200)
+                # start the crowd where the robots meet: skip the approach, filter where it binds
+                x0 = x0.copy()
+            f_rate, f_wall = rate(filtered, x0, steps, "numpy")
+            stats = safety.stats
+            share = float(np.sum(stats.wall_times)) / f_wall
+            wall = np.asarray(stats.wall_times)
+            per_step = wall[: 4 * (wall.size // 4)].reshape(-1, 4).sum(axis=1)
+            active = stats.filtered / max(1, stats.calls * n)
+            n_rate, _ = rate(bare, x0, steps, "numpy")
+            k_rate = rate(bare, x0, steps, "numba")[0] if kernel.supports(bare) else math.nan
+            print(f"{case:>6} {n:>6} {steps:>6} {f_rate:>10.3g} {n_rate:>10.3g} {k_rate:>10.3g} "
+                  f"{n_rate / f_rate:>10.3g} {k_rate / f_rate:>10.3g} {100 * share:>8.3g} "
+                  f"{1e3 * np.percentile(per_step, 50):>8.3g} {1e3 * np.percentile(per_step, 99):>8.3g} "
+                  f"{100 * active:>8.3g}")
+            if n == 1000:
+                verdicts.append((case, n_rate / f_rate))
+    for case, ratio in verdicts:
+        status = "PASS" if ratio <= TARGET_RATIO else "FAIL"
+        print(f"target {case} at 10³ robots: unfiltered numpy / filtered = {ratio:.3g} (≤ {TARGET_RATIO:g}): {status}")
+
+
+if __name__ == "__main__":
+    main()

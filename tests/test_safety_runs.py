@@ -1,0 +1,164 @@
+"""Runs with a safety filter: the shipped safety scenarios, the verdict's honesty about the
+filter, and the [safety] / [[obstacles]] / per-robot reference keys."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import cortege
+from cortege.errors import ScenarioError
+from cortege.scenario import load_scenario
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def swap8():
+    return cortege.run("swap-8", figures=False)
+
+
+@pytest.fixture(scope="module")
+def crossing():
+    return cortege.run("columns-crossing", figures=False)
+
+
+def test_swap_reaches_goals_without_collision_where_the_unfiltered_run_collides(swap8):
+    r = swap8.safety
+    assert r.min_separation >= 0.0  # no pair ever closer than Dₛ at a recorded sample
+    # the filter's own gap is against Dₛ + margin (1 % of Dₛ = 4 mm), at every RK4 stage: it is crossed by the
+    # integration error only (~1e-5 m at dt = 0.01 s), far less than the margin
+    assert abs(min(r.filter_counters["min_pair_gap"], 0.0)) < 0.1 * 0.01 * swap8.scenario.safety.radius
+    assert r.infeasible_steps == 0 and r.safe_stops == 0 and r.deadlocks == ()
+    assert r.error_final < 0.01  # every robot at its antipode
+    w = r.without_filter
+    assert w["min_separation_m"] == pytest.approx(-0.4, abs=1e-6)  # all robots meet at the centre
+    assert not w["collision_free"]
+    assert 0.05 < r.intervention_rate < 0.5
+
+
+def test_every_bound_is_not_applicable_while_the_filter_acts_and_console_agrees_with_summary(swap8):
+    v = swap8.verdict
+    assert v.certified and not v.bounds_applicable
+    note = next(n for n in v.notes if n.startswith("the safety filter changed u"))
+    assert "bounds apply only from each robot's last intervention" in note
+    whole = [b for b in v.bounds if "after the filter" not in b.name]
+    assert whole and all(b.status == "not applicable" and "safety filter" in b.reason for b in whole)
+    summary = json.loads(json.dumps(swap8.summary()))
+    assert summary["verdict"]["headline"] == swap8.report_lines()[0]
+    assert summary["safety"]["collision_free"] is True
+    robots = summary["safety"]["robots"]
+    dt = swap8.scenario.simulation.dt
+    for row in robots:
+        assert row["intervention_steps"] > 0
+        assert row["bounds_apply_from_s"] == pytest.approx(row["last_s"] + dt)
+    # the counters are per step: the step counts agree with the trajectory's
+    assert sum(row["intervention_steps"] for row in robots) == int(swap8.trajectory.counts["filter_active"].sum())
+
+
+def test_restarted_envelope_holds_after_the_last_intervention(crossing):
+    rows = [b for b in crossing.verdict.bounds if "after the filter" in b.name]
+    assert len(rows) == crossing.scenario.n_robots  # every robot was deflected at the crossing
+    assert all(b.status == "holds" for b in rows)
+    assert crossing.verdict.bounds_hold is True
+    assert "the applicable ones hold" in crossing.verdict.headline()
+    r = crossing.safety
+    assert r.min_separation >= 0 and r.without_filter["min_separation_m"] < 0
+
+
+def test_wedge_keeps_obstacle_clearance_and_regroups():
+    res = cortege.run("wedge-obstacles", figures=False)
+    r = res.safety
+    assert r.min_clearance is not None and r.min_clearance >= 0.0
+    assert r.without_filter["min_obstacle_clearance_m"] < 0  # the unfiltered wedge drives through obstacles
+    assert r.min_separation >= 0
+    assert r.error_final < 1e-3  # regrouped: every follower back at its offset
+    assert all(row.steps > 0 for row in r.robots)
+
+
+def test_a_filter_that_never_acts_changes_no_verdict():
+    base = load_scenario("columns-crossing").model_dump()
+    base["robots"] = base["robots"][:1]  # one robot: nothing to avoid
+    alone = cortege.run(base, figures=False)
+    del base["safety"]
+    bare = cortege.run(base, figures=False)
+    assert alone.safety.intervention_rate == 0.0 and alone.safety.robots[0].last_s is None
+    assert alone.verdict.to_dict() == bare.verdict.to_dict()
+    np.testing.assert_allclose(alone.dataset["x"].values, bare.dataset["x"].values, rtol=0, atol=1e-9)
+
+
+def _crossing(**changes):
+    d = load_scenario("columns-crossing").model_dump()
+    for key, value in changes.items():
+        d[key] = value
+    return d
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"safety": None, "obstacles": [{"kind": "circle", "center": [5, 5], "radius": 1}]}, "need a [safety] section"),
+    ({"safety": {"radius": 0.4}}, "safety.acceleration is missing"),
+    ({"safety": {"radius": 0.4, "acceleration": 2.0}, "saturation": {"u_max": 1.0}}, "exceeds saturation.u_max"),
+    ({"safety": {"radius": 2.0, "acceleration": 1.0}}, "closer than safety.radius"),
+    ({"obstacles": [{"kind": "circle", "center": [-6.0, 0.1], "radius": 0.3}]}, "starts inside an obstacle"),
+    ({"obstacles": [{"kind": "wall", "point": [0, 5], "normal": [0, 0]}]}, "normal must be a nonzero vector"),
+    ({"safety": {"radius": 0.4, "acceleration": 1.0, "cutoff": 0.3}}, "must exceed radius"),
+    ({"safety": {"radius": 0.4, "acceleration": 1.0, "mode": "central"}}, "safety.mode"),
+    ({"obstacles": [{"kind": "square", "center": [5, 5]}]}, "unknown kind 'square'; use one of circle, wall"),
+])
+def test_bad_safety_input_is_refused_naming_the_field(changes, message):
+    with pytest.raises(ScenarioError, match=None) as exc:
+        load_scenario(_crossing(**changes))
+    assert message in str(exc.value)
+
+
+def test_engine_numba_with_a_filter_is_refused():
+    d = _crossing()
+    d["simulation"]["engine"] = "numba"
+    with pytest.raises(ScenarioError, match="compiled kernel has no safety filter"):
+        load_scenario(d)
+
+
+def test_team_needs_a_reference_per_robot_and_platoons_refuse_them():
+    d = _crossing()
+    d["robots"][3].pop("reference")
+    with pytest.raises(ScenarioError, match=r"robots\[3\] has no reference"):
+        load_scenario(d)
+    w = load_scenario("wedge-obstacles").model_dump()
+    w["robots"][0]["reference"] = {"kind": "ramp", "velocity": [0.5, 0.0]}
+    with pytest.raises(ScenarioError, match="team of independent trackers"):
+        load_scenario(w)
+    d = _crossing()
+    d["robots"][0]["reference"]["velocty"] = [1, 0]
+    with pytest.raises(ScenarioError, match=r"robots\[0\]\.reference\.velocty: unknown key 'velocty'; did you mean 'velocity'"):
+        load_scenario(d)
+
+
+def test_move_robots_face_their_goal_at_rest():
+    sc = load_scenario("swap-8")
+    x0 = sc.initial_states()[0]
+    goal = np.array([m.goal for m in sc.build_reference().members])
+    heading = np.arctan2(goal[:, 1] - x0[:, 1], goal[:, 0] - x0[:, 0])
+    np.testing.assert_allclose(np.cos(x0[:, 2] - heading), 1.0, atol=1e-12)
+    assert np.all(x0[:, 3] == 0.0)
+
+
+@pytest.mark.parametrize("name", ["swap-16", "swap-32"])
+def test_larger_swaps_end_at_their_goals_without_deadlock(name):
+    r = cortege.run(name, figures=False).safety
+    assert r.min_separation >= 0.0
+    assert r.deadlocks == () and r.infeasible_steps == 0
+    assert r.error_final < 0.02
+
+
+def test_without_the_bias_the_symmetric_swap_deadlocks_and_the_report_says_so():
+    d = load_scenario("swap-8").model_dump()
+    d["safety"]["bias"] = 0.0
+    res = cortege.run(d, figures=False)
+    r = res.safety
+    assert r.deadlocks  # robots stopped away from their goals, the filter still acting at the end
+    assert r.min_separation >= 0  # still safe: the filter holds them apart
+    final = np.hypot(res.dataset["ex"].values[-1, 0], res.dataset["ey"].values[-1, 0])
+    assert all(final[k - 1] > 0.2 for k in r.deadlocks)
+    assert "deadlocks: robot" in res.safety_lines()[0]
