@@ -162,3 +162,19 @@ def test_without_the_bias_the_symmetric_swap_deadlocks_and_the_report_says_so():
     final = np.hypot(res.dataset["ex"].values[-1, 0], res.dataset["ey"].values[-1, 0])
     assert all(final[k - 1] > 0.2 for k in r.deadlocks)
     assert "deadlocks: robot" in res.safety_lines()[0]
+
+
+def test_reproduce_reports_the_safety_examples(tmp_path):
+    import re
+
+    from cortege.reproduce import reproduce
+
+    (report,) = reproduce(tmp_path, ["safety"])
+    swap, stuck, adaptive = (r.cortege for r in report.rows)
+    gap = float(re.search(r"with the filter ([-0-9.e]+) m", swap).group(1))
+    assert gap >= 0 and "without it -0.4 m" in swap
+    assert int(re.search(r"deadlocked robots (\d+) of 8", stuck).group(1)) > 0
+    assert "within its bound: True" in adaptive
+    for name in report.figures.values():
+        assert (tmp_path / "safety" / name).stat().st_size > 10_000
+    assert "safety filter changed u" in report.verdict

@@ -39,6 +39,11 @@ _LAZY = {
     "Trajectory": "cortege.simulator",
     "TrackingLoop": "cortege.simulator",
     "PlatoonLoop": "cortege.simulator",
+    # safety (beyond the thesis, Section 5.2's future work)
+    "SafetyFilter": "cortege.safety",
+    "Circle": "cortege.safety",
+    "Wall": "cortege.safety",
+    "AdaptiveGain": "cortege.control",
     # Theorems 2.1, 2.2
     "TrackingSpec": "cortege.design.tracking",
     "design_tracking": "cortege.design.tracking",

@@ -458,7 +458,7 @@ def safety_paths(ds: xr.Dataset, obstacles, radius: float, title: str, epsilon: 
     ax.set_ylim(lo[1] - 0.5, hi[1] + 0.5)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")  # keep the limits (the obstacles in view), shrink the box
     ax.legend(fontsize=8, loc="best")
     return fig
 

@@ -55,7 +55,7 @@ from .scenario import parse_scenario, shipped_path
 #: ``envelope_respected``: every bound that applies held (``verdict.bounds_hold``);
 #: ``bounds_applicable``: every bound the run reports applies (``verdict.bounds_applicable``)
 QUANTITIES = ("certified", "bound", "simulated_error", "simulated_growth", "max_u_norm", "envelope_respected",
-              "bounds_applicable")
+              "bounds_applicable", "min_separation", "intervention_rate")
 
 
 class _Model(BaseModel):

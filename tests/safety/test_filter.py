@@ -324,3 +324,25 @@ def test_coincident_robots_are_pushed_apart_deterministically(mode):
         n = coincident_direction(np.array(i), np.array(j))
         b = GAMMA * np.sqrt(2 * 2 * ACC * DS)  # h = −√(2αDₛ), no motion
         assert n @ (u1[0, i] - u1[0, j]) >= b - 1e-9
+
+
+def test_a_filter_without_a_cutoff_sees_pairs_as_far_as_their_speeds_need():
+    # head-on at 1 m/s each, 2 m apart: h = √(2·2·1.6) − 2 > 0 but the barrier binds; the fixed 4·Dₛ
+    # = 1.6 m would not even see the pair
+    X = np.array([[[-1.0, 0.0, 0.0, 1.0], [1.0, 0.0, np.pi, 1.0]]])
+    fixed = SafetyFilter(radius=0.4, acceleration=1.0, cutoff=1.6)
+    u, step = fixed.apply(X, np.zeros((1, 2, 2)))
+    assert not step.active.any()
+    grown = SafetyFilter(radius=0.4, acceleration=1.0)
+    u, step = grown.apply(X, np.zeros((1, 2, 2)))
+    closing = 2.0
+    need = 0.4 + max(1.2, closing ** 2 / 4.0 + closing / 1.0)
+    assert grown.effective_cutoff == pytest.approx(need)
+    assert step.active.all() and u[0, 0, 0] < 0 < u[0, 1, 0]
+    # b = −γh − α nᵀΔv/s: the pair's correction, split evenly, closes the constraint exactly
+    s = np.sqrt(2 * 2.0 * (2.0 - 0.4))
+    b = -(s - 2.0) + 2.0 * 2.0 / s
+    assert u[0, 1, 0] - u[0, 0, 0] == pytest.approx(b, rel=1e-9)
+    # it never shrinks: slower robots later keep the larger cutoff
+    grown.apply(X * np.array([1, 1, 1, 0.1]), np.zeros((1, 2, 2)))
+    assert grown.effective_cutoff == pytest.approx(need)

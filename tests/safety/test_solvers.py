@@ -195,7 +195,7 @@ def test_a_jam_goes_to_the_sparse_qp_and_is_still_the_full_optimum():
     f = SafetyFilter(radius=Ds, acceleration=1.0, bias=0.0)
     u, step = f.apply(state_from_planar(p, v)[None], u_hat[None])
     assert f.stats.sparse_solves >= 1 and n > DENSE_MAX_ROBOTS and not step.infeasible.any()
-    i, j = pairs_brute(p, f.cutoff)
+    i, j = pairs_brute(p, f.effective_cutoff)
     _, nv, b = pair_barrier(p[i] - p[j], v[i] - v[j], 2.0, Ds, 1.0)
     A = np.zeros((len(i), 2 * n))
     rows = np.arange(len(i))

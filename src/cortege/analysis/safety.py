@@ -178,7 +178,7 @@ def safety_report(ds, trajectory, safety_filter, without=None, radius: float | N
     counters = stats.to_dict()
     counters.pop("wall_times", None)
     return SafetyReport(
-        radius=radius, mode=f.mode, cutoff=float(f.cutoff), min_separation=gap, min_clearance=clear,
+        radius=radius, mode=f.mode, cutoff=float(f.effective_cutoff), min_separation=gap, min_clearance=clear,
         infeasible_steps=int(counts["filter_infeasible"].sum()), safe_stops=int(counts["safe_stop"].sum()),
         intervention_rate=float(active.sum()) / (steps * active.size), step_time_p50=p50, step_time_p99=p99,
         deadlocks=deadlocks, error_rms=rms, error_final=final, robots=tuple(robots), filter_counters=counters,

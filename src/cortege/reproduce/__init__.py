@@ -14,6 +14,7 @@ from ..scenario import Scenario, load_scenario, shipped_path
 from .chapter2 import example_2_1, example_2_2
 from .chapter3 import example_3_1, example_3_2
 from .beyond import example_string
+from .safety import example_safety
 from .chapter4 import example_4_1, example_4_2
 from .report import VERDICTS, Comparison, ExampleReport, write_report
 
@@ -26,6 +27,7 @@ EXAMPLES: dict[str, tuple[str, Callable[[Path], ExampleReport]]] = {
     "4.1": ("Example 4.1: time-varying measurement delay, Theorem 4.1", example_4_1),
     "4.2": ("Example 4.2: switching offsets under delay, Theorem 4.2", example_4_2),
     "string": ("Beyond the thesis: string-stable spacing policies (100- and 10⁴-robot columns)", example_string),
+    "safety": ("Beyond the thesis: collision avoidance (16-robot swap) and the adaptive robust gain", example_safety),
 }
 
 

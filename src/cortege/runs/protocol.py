@@ -48,16 +48,20 @@ class RunResult:
     def scalars(self) -> dict[str, float]:
         """Scalar results (NaN where not applicable): ``certified``, ``bounds_applicable``,
         ``envelope_respected`` (every bound that applies held), ``max_u_norm``,
-        ``simulated_error`` (worst steady-state ‖e_p‖) and, where the run has one, ``bound``."""
+        ``simulated_error`` (worst steady-state ‖e_p‖), with a safety filter ``min_separation``
+        (min ‖pᵢ − pⱼ‖ − Dₛ) and ``intervention_rate``, and, where the run has one, ``bound``."""
         raise NotImplementedError
 
     # ---- shared
     def _verdict_scalars(self) -> dict[str, float]:
         v = self.verdict
+        safety = getattr(self, "safety", None)
         return {"certified": float(v.certified), "bounds_applicable": float(v.bounds_applicable),
                 "envelope_respected": math.nan if v.bounds_hold is None else float(v.bounds_hold),
                 "max_u_norm": float(max(self.metrics["max_u_norm"])),
-                "simulated_error": float(max(self.metrics["steady_state_position_error"]))}
+                "simulated_error": float(max(self.metrics["steady_state_position_error"])),
+                "min_separation": math.nan if safety is None else safety.min_separation,
+                "intervention_rate": math.nan if safety is None else safety.intervention_rate}
 
     def report_lines(self) -> list[str]:
         """The verdict's headline and notes, the run kind's numbers, a count of the bound checks."""

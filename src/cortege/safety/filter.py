@@ -216,6 +216,7 @@ class _Cache:
         self.min_pair_gap = math.inf
         self.min_clearance = math.inf
         self.lists: list[NeighbourList] = []
+        self.cutoff: float | None = None  # the grown cutoff when SafetyFilter.cutoff is None
         self.tiled: np.ndarray | None = None  # aᵢ of every (batch, robot), flattened
         self.tiled_n = 0
         self.arrays = None  # the obstacles as arrays, packed at the first call
@@ -234,11 +235,14 @@ class SafetyFilter:
     gain           : γ [1/s] of ``ḣ ≥ −γh``.
     mode           : ``"centralised"`` or ``"decentralised"``.
     cutoff         : the neighbour radius [m] (pairs: centre distance; obstacles: the gap of the
-                     robot's disc); None → 4·Dₛ.  Pairs and obstacles beyond it get no
-                     constraint, so set it above ``Dₛ + v_close²/(2α) + v_close/γ`` for the
-                     largest closing speed v_close you expect (a pair farther than that has
-                     ``h ≥ γ⁻¹·`` its slack and an inactive constraint); ``stats.far_active``
-                     says when active constraints come near it.  Must exceed ``radius``.
+                     robot's disc).  Pairs and obstacles beyond it get no constraint, so set it
+                     above ``Dₛ + v_close²/(2α) + v_close/γ`` for the largest closing speed
+                     v_close you expect (a pair farther than that has ``h ≥ γ⁻¹·`` its slack and
+                     an inactive constraint); ``stats.far_active`` says when active constraints
+                     come near it.  Must exceed ``radius``.  None: from the speeds seen — at each
+                     call ``Dₛ + max(3Dₛ, (2v̄)²/(2α_min) + 2v̄/γ)`` with v̄ the largest current
+                     speed (two robots closing head-on at v̄), grown (never shrunk) with 25 %
+                     headroom when a call needs more (:attr:`effective_cutoff`).
     obstacles      : a sequence of :class:`~cortege.safety.obstacles.Circle` /
                      :class:`~cortege.safety.obstacles.Wall` (stored as a tuple).
     bias           : deadlock breaking (right-hand rule), a fraction of aᵢ; 0 turns it off.
@@ -281,11 +285,12 @@ class SafetyFilter:
         set_(self, "gain", finite_number(self.gain, "gain", prefix=p))
         if self.mode not in MODES:
             raise ValueError(f"{p}`mode` must be one of {', '.join(repr(m) for m in MODES)}; got {self.mode!r}.")
-        cutoff = DEFAULT_CUTOFF * self.radius if self.cutoff is None else finite_number(self.cutoff, "cutoff", prefix=p)
-        if not cutoff > self.radius:
-            raise ValueError(f"{p}`cutoff` must exceed `radius` = {self.radius:g} m (pairs closer than the cutoff "
-                             f"get a constraint; a few Dₛ is usual); got {cutoff!r}.")
-        set_(self, "cutoff", cutoff)
+        if self.cutoff is not None:
+            cutoff = finite_number(self.cutoff, "cutoff", prefix=p)
+            if not cutoff > self.radius:
+                raise ValueError(f"{p}`cutoff` must exceed `radius` = {self.radius:g} m (pairs closer than the cutoff "
+                                 f"get a constraint; a few Dₛ is usual); got {cutoff!r}.")
+            set_(self, "cutoff", cutoff)
         set_(self, "obstacles", check_obstacles(self.obstacles, "obstacles"))
         set_(self, "bias", finite_number(self.bias, "bias", minimum=0.0, strict=False, prefix=p))
         set_(self, "epsilon", finite_number(self.epsilon, "epsilon", minimum=0.0, strict=False, prefix=p))
@@ -308,6 +313,27 @@ class SafetyFilter:
     def reset(self) -> None:
         """Zero the counters and drop the neighbour lists."""
         self._cache.reset()
+
+    @property
+    def effective_cutoff(self) -> float:
+        """The cutoff in use: the given one, or (``cutoff = None``) the largest the speeds have
+        needed so far (4·Dₛ before the first call)."""
+        if self.cutoff is not None:
+            return self.cutoff
+        return self._cache.cutoff if self._cache.cutoff is not None else DEFAULT_CUTOFF * self.radius
+
+    def _current_cutoff(self, v: np.ndarray, a: np.ndarray) -> float:
+        """:attr:`effective_cutoff` after growing it, if ``cutoff`` is None, to the speeds of this call;
+        the neighbour lists are rebuilt when it grows."""
+        if self.cutoff is not None:
+            return self.cutoff
+        cache = self._cache
+        closing = 2.0 * float(np.sqrt(np.max(np.sum(v * v, axis=-1)))) if len(v) else 0.0
+        need = self.radius + max(3.0 * self.radius, closing * closing / (4.0 * float(np.min(a))) + closing / self.gain)
+        if cache.cutoff is None or need > cache.cutoff:
+            cache.cutoff = max(need * (1.25 if cache.cutoff is not None else 1.0), DEFAULT_CUTOFF * self.radius)
+            cache.lists = []
+        return cache.cutoff
 
     def to_dict(self) -> dict:
         acc = self.acceleration
@@ -347,6 +373,7 @@ class SafetyFilter:
         v = planar_velocity(X[..., :4]).reshape(N, 2)
         u0 = u_hat.reshape(N, 2)
         Ds, gamma = self.radius, self.gain
+        cut = self._current_cutoff(v, a)
 
         # the pairs: undirected i < j (centralised) or each robot's own list (decentralised)
         if self.mode == "centralised":
@@ -395,7 +422,7 @@ class SafetyFilter:
             cache.add("infeasible", np.sum(infeasible))
             binding = _dot(cn, u[rows]) - cb <= ACTIVE_RTOL * (np.abs(cb) + a_scale)
             binding &= ~infeasible[rows]
-        cache.add("far_active", np.sum(binding & (dist > FAR_FRACTION * self.cutoff)))
+        cache.add("far_active", np.sum(binding & (dist > FAR_FRACTION * cut)))
 
         u = np.where(infeasible[:, None], u_stop, u)
         d = u - u0
@@ -423,7 +450,7 @@ class SafetyFilter:
         B, n = p.shape[:2]
         cache = self._cache
         if len(cache.lists) != B:
-            cache.lists = [NeighbourList(self.cutoff, self.skin) for _ in range(B)]
+            cache.lists = [NeighbourList(self.effective_cutoff, self.skin) for _ in range(B)]
         out_i, out_j = [], []
         for k, nl in enumerate(cache.lists):
             before = nl.rebuilds
@@ -459,13 +486,13 @@ class SafetyFilter:
         if len(arrays.radii):
             gaps = circle_gaps(p, arrays, half)
             self._cache.min_clearance = min(self._cache.min_clearance, float(np.min(gaps)))
-            ri, ki = np.nonzero(gaps < self.cutoff)
+            ri, ki = np.nonzero(gaps < self.effective_cutoff)
             _, n_, b_ = circle_barrier(p[ri], v[ri], a[ri], arrays.centers[ki], arrays.radii[ki], self.gain, half)
             parts.append((ri, n_, b_, gaps[ri, ki]))
         if len(arrays.points):
             gaps = wall_gaps(p, arrays, half)
             self._cache.min_clearance = min(self._cache.min_clearance, float(np.min(gaps)))
-            ri, ki = np.nonzero(gaps < self.cutoff)
+            ri, ki = np.nonzero(gaps < self.effective_cutoff)
             _, n_, b_ = wall_barrier(p[ri], v[ri], a[ri], arrays.points[ki], arrays.normals[ki], half, self.gain)
             parts.append((ri, n_, b_, gaps[ri, ki]))
         return (np.concatenate([x[0] for x in parts]).astype(np.intp), np.concatenate([x[1] for x in parts]),
