@@ -44,8 +44,12 @@ def test_every_bound_is_not_applicable_while_the_filter_acts_and_console_agrees_
     assert v.certified and not v.bounds_applicable
     note = next(n for n in v.notes if n.startswith("the safety filter changed u"))
     assert "bounds apply only from each robot's last intervention" in note
-    whole = [b for b in v.bounds if "after the filter" not in b.name]
+    whole = [b for b in v.bounds if "after the filter" not in b.name and "barrier invariance" not in b.name]
     assert whole and all(b.status == "not applicable" and "safety filter" in b.reason for b in whole)
+    # the filter's own guarantee needs the filtered u realised: at rest the speed floor shrinks its lateral part
+    (sep,) = [b for b in v.bounds if "barrier invariance" in b.name]
+    assert sep.status == "not applicable" and "did not realise the filtered u" in sep.reason
+    assert sep.comparison.measured_max <= 1.0  # still, no pair closer than Dₛ
     summary = json.loads(json.dumps(swap8.summary()))
     assert summary["verdict"]["headline"] == swap8.report_lines()[0]
     assert summary["safety"]["collision_free"] is True
@@ -62,6 +66,9 @@ def test_restarted_envelope_holds_after_the_last_intervention(crossing):
     rows = [b for b in crossing.verdict.bounds if "after the filter" in b.name]
     assert len(rows) == crossing.scenario.n_robots  # every robot was deflected at the crossing
     assert all(b.status == "holds" for b in rows)
+    (sep,) = [b for b in crossing.verdict.bounds if "barrier invariance" in b.name]
+    assert sep.status == "holds"  # feasible throughout, realised exactly (at speed), every pair started safe
+    assert sep.comparison.measured_max == pytest.approx(0.4 / (0.4 + crossing.safety.min_separation))
     assert crossing.verdict.bounds_hold is True
     assert "the applicable ones hold" in crossing.verdict.headline()
     r = crossing.safety
@@ -78,7 +85,7 @@ def test_wedge_keeps_obstacle_clearance_and_regroups():
     assert all(row.steps > 0 for row in r.robots)
 
 
-def test_a_filter_that_never_acts_changes_no_verdict():
+def test_a_filter_that_never_acts_changes_no_verdict():  # (a lone robot: no pair, so no separation row)
     base = load_scenario("columns-crossing").model_dump()
     base["robots"] = base["robots"][:1]  # one robot: nothing to avoid
     alone = cortege.run(base, figures=False)
@@ -162,6 +169,11 @@ def test_without_the_bias_the_symmetric_swap_deadlocks_and_the_report_says_so():
     final = np.hypot(res.dataset["ex"].values[-1, 0], res.dataset["ey"].values[-1, 0])
     assert all(final[k - 1] > 0.2 for k in r.deadlocks)
     assert "deadlocks: robot" in res.safety_lines()[0]
+    assert f"DEADLOCK: {len(r.deadlocks)} robot(s)" in res.verdict.headline()
+    assert res.summary()["verdict"]["alarms"] == list(res.verdict.alarms)
+    # every robot still far from its goal and hardly moving at the end is counted (not only the slowest)
+    stuck = [k + 1 for k in range(8) if final[k] > 0.2]
+    assert list(r.deadlocks) == stuck
 
 
 def test_reproduce_reports_the_safety_examples(tmp_path):
@@ -178,3 +190,72 @@ def test_reproduce_reports_the_safety_examples(tmp_path):
     for name in report.figures.values():
         assert (tmp_path / "safety" / name).stat().st_size > 10_000
     assert "safety filter changed u" in report.verdict
+
+
+def test_a_collision_with_a_feasible_filter_would_be_reported_violated():
+    # the check itself, on a report whose closest pair came inside Dₛ while nothing excused it
+    import dataclasses
+
+    from cortege.analysis.checks import separation_rows
+
+    res = cortege.run("columns-crossing", figures=False)
+    broken = dataclasses.replace(res.safety, min_separation=-0.05)
+    (row,) = separation_rows(broken, res.trajectory, res.trajectory and res.scenario.build_safety(), 0.4)
+    assert row.status == "violated" and row.comparison.measured_max == pytest.approx(0.4 / 0.35)
+    d = load_scenario("swap-16").model_dump()
+    d["safety"].update(mode="decentralised", compare=False)
+    dec = cortege.run(d, figures=False)
+    (row,) = [b for b in dec.verdict.bounds if "barrier invariance" in b.name]
+    assert dec.safety.infeasible_steps > 0 and row.status == "not applicable"
+    assert "no feasible u" in row.reason
+    if dec.safety.min_separation < 0:  # a collision is in the headline whatever the rows say
+        assert "COLLISION: two robots came" in dec.verdict.headline() and dec.verdict.alarms
+
+
+def test_a_lone_robot_with_a_filter_writes_a_valid_summary(tmp_path):
+    d = _crossing()
+    d["robots"] = d["robots"][:1]
+    d["obstacles"] = [{"kind": "circle", "center": [0.0, 0.0], "radius": 0.5}]  # on its path
+    res = cortege.run(d, out=tmp_path / "one")
+    summary = json.loads((tmp_path / "one" / "summary.json").read_text())
+    assert summary["safety"]["min_separation_m"] is None  # no pair: not +inf (JSON has none)
+    assert summary["safety"]["min_obstacle_clearance_m"] >= 0
+    assert res.safety.error_final < 0.01  # keep-right took it round the circle, and on along its path
+
+
+def test_braking_above_a_max_is_refused():
+    d = _crossing()
+    d["saturation"] = {"a_max": 0.1}
+    with pytest.raises(ScenarioError, match=r"exceeds saturation.a_max \(0.1\)"):
+        load_scenario(d)
+
+
+def test_a_follower_regains_its_bounds_only_after_the_robots_ahead_of_it():
+    res = cortege.run("wedge-obstacles", figures=False)
+    starts = [r.bounds_apply_from_s for r in res.safety.robots]
+    lasts = [r.last_s for r in res.safety.robots]
+    for i in range(1, len(starts)):
+        assert starts[i] >= starts[i - 1]
+        assert starts[i] == pytest.approx(max(lasts[: i + 1]) + res.scenario.simulation.dt)
+
+
+def test_a_team_robot_the_filter_never_touched_keeps_its_bound_from_the_start():
+    d = _crossing()
+    d["robots"].append({"x": 0.0, "y": 30.0, "reference": {"kind": "ramp", "velocity": [0.5, 0.0],
+                                                             "start": [0.0, 30.0]}})
+    res = cortege.run(d, figures=False)
+    far = res.safety.robots[-1]
+    assert far.steps == 0 and far.bounds_apply_from_s == 0.0
+    (row,) = [b for b in res.verdict.bounds if b.robot == len(d["robots"]) and "never changed" in b.name]
+    assert row.status == "holds"
+
+
+def test_the_cli_takes_a_shipped_name_even_beside_a_folder_of_that_name(tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    from cortege.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "columns-crossing").mkdir()  # an earlier --out
+    out = CliRunner().invoke(main, ["validate", "columns-crossing"])
+    assert out.exit_code == 0 and "columns-crossing: valid — 10 robot(s)" in out.output

@@ -50,14 +50,21 @@ def main() -> None:
 
 
 # --------------------------------------------------------------------------- run / validate
+#: a scenario argument: a TOML path or a shipped scenario's name (a str, so that load_scenario
+#: looks the name up; a folder of that name, such as an earlier --out, is not taken for it)
+SCENARIO = click.argument("scenario", type=str, metavar="SCENARIO")
+
+
 @main.command()
-@click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
+@SCENARIO
 @click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder (default: runs/<scenario name>).")
 @click.option("--no-figures", is_flag=True, help="Write summary.json and run.nc only.")
 @click.option("--json", "as_json", is_flag=True, help="Print summary.json instead of the report lines.")
-def run(scenario: Path, out: Path | None, no_figures: bool, as_json: bool) -> None:
-    """Design the scenario's controller, simulate it, write summary.json, run.nc and figures."""
+def run(scenario: str, out: Path | None, no_figures: bool, as_json: bool) -> None:
+    """Design the scenario's controller, simulate it, write summary.json, run.nc and figures.
+
+    SCENARIO is a TOML file or the name of a shipped scenario (e.g. swap-8)."""
     from .io import check_output_folder, dumps
     from .runs import run as run_scenario
     from .scenario import load_scenario
@@ -81,9 +88,9 @@ def run(scenario: Path, out: Path | None, no_figures: bool, as_json: bool) -> No
 
 
 @main.command()
-@click.argument("scenario", type=click.Path(dir_okay=False, path_type=Path))
-def validate(scenario: Path) -> None:
-    """Check a scenario file without running it."""
+@SCENARIO
+def validate(scenario: str) -> None:
+    """Check a scenario (a TOML file or a shipped scenario's name) without running it."""
     from .scenario import load_scenario
 
     sc = load_scenario(scenario)

@@ -463,21 +463,33 @@ def safety_paths(ds: xr.Dataset, obstacles, radius: float, title: str, epsilon: 
     return fig
 
 
-def separation(ds: xr.Dataset, radius: float, title: str, without: float | None = None):
-    """The smallest distance between two robots minus Dₛ over time (worst batch member), with
-    zero (contact) marked; ``without``: the unfiltered run's minimum, drawn as a dotted line."""
+def separation(ds: xr.Dataset, radius: float, title: str, without: dict | None = None, obstacles=()):
+    """The closest pair's distance minus Dₛ over time (worst batch member) and, with obstacles, the
+    smallest obstacle clearance, with contact (0) marked; ``without``: the run without the filter
+    (:func:`cortege.analysis.safety.comparison`), its closest pair drawn dashed."""
     from .analysis.safety import nearest_gaps
 
     fig, ax = _figure(title)
     t = ds["time"].values
     gaps = nearest_gaps(ds["x"].values, ds["y"].values, radius)
-    ax.plot(t, gaps.min(axis=(1, 2)), lw=1.4, label="with the filter: min over pairs of ‖pᵢ − pⱼ‖ − Dₛ")
-    ax.axhline(0.0, color="C3", lw=1.0, label="contact (‖pᵢ − pⱼ‖ = Dₛ)")
-    if without is not None:
-        ax.axhline(without, color="C1", ls=":", lw=1.2, label=f"without the filter: min {without:.3g} m")
+    if np.isfinite(gaps).any():
+        ax.plot(t, gaps.min(axis=(1, 2)), lw=1.4, color="C0", label="closest pair ‖pᵢ − pⱼ‖ − Dₛ, with the filter")
+    if without is not None and without.get("gap_series") and ds.attrs.get("record_every") is not None:
+        series = np.array([np.nan if g is None else g for g in without["gap_series"]], dtype=float)
+        tw = np.linspace(t[0], t[-1], series.size)
+        ax.plot(tw, series, lw=1.0, ls="--", color="C1", label="closest pair without the filter")
+    if obstacles:
+        from .safety import clearance
+
+        c = clearance(np.stack((ds["x"].values, ds["y"].values), axis=-1), tuple(obstacles), radius / 2)
+        ax.plot(t, c.min(axis=(1, 2)), lw=1.4, color="C2", label="closest obstacle clearance, with the filter")
+        if without is not None and without.get("min_obstacle_clearance_m") is not None:
+            ax.axhline(without["min_obstacle_clearance_m"], color="C2", ls=":", lw=1.0,
+                       label=f"obstacle clearance without the filter: min {without['min_obstacle_clearance_m']:.3g} m")
+    ax.axhline(0.0, color="C3", lw=1.0, label="contact")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("[m]")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, loc="best")
     return fig
 
 

@@ -554,10 +554,12 @@ def restarted_envelope_rows(ds, certificate, report: SafetyReport, v_min: float,
     speed = np.abs(ds["v"].values)
     rows = []
     for r in report.robots:
-        if r.last_s is None:
-            continue
+        if r.bounds_apply_from_s is None:
+            continue  # the filter acted until the end
         k0 = int(np.searchsorted(t, r.bounds_apply_from_s - 1e-9 * max(1.0, r.bounds_apply_from_s)))
-        name = f"‖e(t)‖ within Theorem 2.1's envelope from t = {r.bounds_apply_from_s:g} s (after the filter's last change)"
+        name = (f"‖e(t)‖ within Theorem 2.1's envelope from t = {r.bounds_apply_from_s:g} s (after the filter's last "
+                "change)" if r.last_s is not None else
+                "‖e(t)‖ within Theorem 2.1's envelope from t = 0 (the filter never changed this robot's u)")
         if k0 >= t.size - 1:
             continue  # nothing recorded after the last intervention
         i = r.robot - 1
@@ -567,4 +569,54 @@ def restarted_envelope_rows(ds, certificate, report: SafetyReport, v_min: float,
         if slow < v_min:
             why.append(f"speed fell to {slow:.3g} m/s after t₀, below the floor v_min = {v_min:g}")
         rows.append(V.check(name, r.robot, np.linalg.norm(e[k0:, :, i], axis=-1), env, reasons=why, unit=" m"))
+    return rows
+
+
+def separation_rows(report, trajectory, safety_filter, radius: float) -> list:
+    """The safety filter's own guarantee as bound rows: forward invariance of every barrier's
+    h ≥ 0 keeps each pair at least Dₛ apart (``Dₛ / min‖pᵢ − pⱼ‖ ≤ 1``) and each robot's disc off
+    the obstacles (``(Dₛ/2) / (Dₛ/2 + min clearance) ≤ 1``) — at the recorded samples.
+
+    The guarantee needs a feasible filter at every step (no safe stop: it is not certified), the
+    filtered u realised by the robots (the speed floor v_min shrinks the lateral part, saturation
+    clips; checked on the recorded samples: the realised ``M(θ, v)[a, ω]`` against the filtered u)
+    and every pair starting inside its safe set (h ≥ 0 at t = 0); otherwise the rows say which
+    does not hold."""
+    from ..model import planar_velocity, u_from_inputs
+    from ..safety.barriers import pair_barrier
+    from ..safety.neighbours import pairs_within
+
+    why = []
+    if report.infeasible_steps:
+        why.append(f"the filter had no feasible u on {report.infeasible_steps} robot-steps (their safe stop is not "
+                   "certified)")
+    out = trajectory.outputs
+    filtered = out["u_nominal"] + out["u_correction"]
+    realised = u_from_inputs(trajectory.state, out["inputs"])
+    gap = np.linalg.norm(realised - filtered, axis=-1)
+    off = gap > 1e-6 * (1.0 + np.linalg.norm(filtered, axis=-1))
+    if off.any():
+        why.append(f"the robots did not realise the filtered u on {100 * float(off.mean()):.3g} % of recorded "
+                   f"robot-samples (by up to {float(gap.max()):.3g} m/s²: the speed floor v_min or saturation), "
+                   "which the barrier's guarantee assumes")
+    x0 = trajectory.state[0]
+    a = np.broadcast_to(np.asarray(safety_filter.acceleration, dtype=float), x0.shape[1:2])
+    starts = []
+    for b in range(x0.shape[0]):
+        i, j = pairs_within(x0[b, :, :2], max(report.cutoff, radius * 1.0001))
+        if len(i):
+            v = planar_velocity(x0[b, :, :4])
+            h, _, _ = pair_barrier(x0[b, i, :2] - x0[b, j, :2], v[i] - v[j], a[i] + a[j], radius, 1.0)
+            starts += [(int(i[k]) + 1, int(j[k]) + 1) for k in np.flatnonzero(h < 0)]
+    if starts:
+        why.append(f"robots {starts[0][0]} and {starts[0][1]} start closing faster than they can brake (h < 0 at "
+                   "t = 0), outside the barrier's safe set")
+    rows = []
+    if np.isfinite(report.min_separation):  # a lone robot has no pair
+        rows.append(V.check("closest pair: Dₛ / min ‖pᵢ − pⱼ‖ ≤ 1 (the safety filter's barrier invariance)", None,
+                            radius / (radius + report.min_separation), 1.0, reasons=why))
+    if report.min_clearance is not None:
+        half = radius / 2
+        rows.append(V.check("obstacles: (Dₛ/2) / (Dₛ/2 + min clearance) ≤ 1 (the safety filter's barrier invariance)",
+                            None, half / max(half + report.min_clearance, 1e-300), 1.0, reasons=why))
     return rows

@@ -177,11 +177,14 @@ class Verdict:
     notes: tuple[str, ...]
     certificates: tuple[CertificateCheck, ...]
     bounds: tuple[BoundCheck, ...] = field(default=())
+    #: what happened in the run whatever the certificates say (a collision, a deadlock): first in
+    #: the notes and appended to the headline
+    alarms: tuple[str, ...] = field(default=())
 
     @classmethod
-    def build(cls, certificates, bounds=(), run_reasons=(), advisories=()) -> "Verdict":
-        certificates, bounds = tuple(certificates), tuple(bounds)
-        notes: list[str] = []
+    def build(cls, certificates, bounds=(), run_reasons=(), advisories=(), alarms=()) -> "Verdict":
+        certificates, bounds, alarms = tuple(certificates), tuple(bounds), tuple(a for a in alarms if a)
+        notes: list[str] = list(alarms)
         for c in certificates:
             if not c.certified:
                 notes.append(f"{c.name}: not certified — {c.reason}" if c.reason else f"{c.name}: not certified")
@@ -207,12 +210,18 @@ class Verdict:
             notes=tuple(notes),
             certificates=certificates,
             bounds=bounds,
+            alarms=alarms,
         )
 
     def headline(self) -> str:
-        """The console's first result line."""
+        """The console's first result line: the certificates' and bounds' verdict, then any alarm."""
+        head = self._headline()
+        return head if not self.alarms else f"{head} — {'; '.join(self.alarms)}"
+
+    def _headline(self) -> str:
         if not self.certified:
-            return "NOT CERTIFIED: " + (self.notes[0] if self.notes else "no certificate")
+            rest = self.notes[len(self.alarms):]
+            return "NOT CERTIFIED: " + (rest[0] if rest else "no certificate")
         if self.bounds_hold is False:
             first = next(b for b in self.bounds if b.status == "violated")
             return "CERTIFIED, but a certified bound was VIOLATED: " + first.line()
@@ -234,6 +243,7 @@ class Verdict:
             "bounds_hold": self.bounds_hold,
             "headline": self.headline(),
             "notes": list(self.notes),
+            "alarms": list(self.alarms),
             "certificates": [c.to_dict() for c in self.certificates],
             "bounds": [b.to_dict() for b in self.bounds],
         }

@@ -21,13 +21,14 @@ from ..errors import SimulationDiverged
 from ..signals.formation import ConstantOffsets, column
 from ..model import A, B, state_from_planar
 from ..signals.references import Harmonic, Ramp, Sum
-from ..analysis.checks import PlatoonChecks, PlatoonNoiseCheck, platoon_checks, platoon_noise_check
+from ..analysis.checks import (PlatoonChecks, PlatoonNoiseCheck, platoon_checks, platoon_noise_check,
+                               separation_rows)
 from ..analysis.comparison import noise_terms
 from ..analysis.spacing import StringCertificate, string_certificate
 from ..design.string import StringDesignCertificate, certify_string_gain
 from ..analysis.metrics import tracking_metrics
 from ..analysis.adaptive import adaptive_summary
-from ..analysis.safety import SafetyReport
+from ..analysis.safety import SafetyReport, safety_alarms
 from ..io import summary_header
 from ..scenario import Scenario
 from ..scenario.design import SINGLE_ROBOT_THEOREM
@@ -490,6 +491,9 @@ class PlatoonRunResult(RunResult):
             lines += [f"followers: {c.name.removeprefix('followers: ')}: {'CERTIFIED' if c.certified else 'NOT CERTIFIED'}"
                       + (f" — {c.reason}" if c.reason else "")
                       for c in self.verdict.certificates if c.name.startswith("followers: ")]
+        elif self.adaptive is not None:  # ρ is the estimate Θ̂: the fixed-ρ table would show what does not run
+            lines.append("followers: " + self.follower.summary_line().replace("Theorem 2.", "Theorem 3.")
+                         + "; ρ replaced by the adaptive estimate Θ̂ (below)")
         else:
             lines.append("followers: " + self.follower.summary_line().replace("Theorem 2.", "Theorem 3."))
             rows = self.checks.robots
@@ -566,7 +570,7 @@ class PlatoonCertification:
                 out.append(V.certificate_check(f"{who}: Theorem 2.3 noise bound", nc))
         d = self.design
         bad = [lk for lk in d.links if lk.certificate.certified and not lk.valid]
-        if self.leader.certified and self.follower.certified:
+        if self.leader.certified and self.follower.certified and not self.adaptive:  # Θ̂ replaces the ρ chain
             reason = ""
             if bad:
                 more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
@@ -618,7 +622,8 @@ def run_platoon(scenario: Scenario) -> PlatoonRunResult:
     metrics = tracking_metrics(ds, sim.steady_state_fraction)
     reasons = V.run_reasons(traj, sim.v_min, ds["v"].values)
     checks = platoon_checks(ds, design, traj, scenario, pc.member_index, pc.noise_terms, reasons)
-    verdict = V.Verdict.build(pc.checks(), checks.rows, reasons, scenario.advisories())
+    rows = checks.rows + ([] if safety is None else separation_rows(safety, traj, loop.safety, scenario.safety.radius))
+    verdict = V.Verdict.build(pc.checks(), rows, reasons, scenario.advisories(), safety_alarms(safety))
     t3 = time.perf_counter()
     stability = string_stability(scenario, leader, follower, design)
     t4 = time.perf_counter()

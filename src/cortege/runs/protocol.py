@@ -67,9 +67,10 @@ class RunResult:
         """The verdict's headline and notes, the run kind's numbers, a count of the bound checks."""
         v = self.verdict
         lines = [v.headline()]
-        shown = v.notes[1:9] if not v.certified else v.notes[:8]
+        notes = v.notes[len(v.alarms):]  # the alarms are in the headline already
+        shown = notes[1:9] if not v.certified else notes[:8]
         lines += [f"  note: {n}" for n in shown]
-        rest = len(v.notes) - len(shown) - (0 if v.certified else 1)
+        rest = len(notes) - len(shown) - (0 if v.certified else 1)
         if rest > 0:
             lines.append(f"  … {rest} more notes in summary.json (verdict.notes)")
         lines += self.detail_lines()
@@ -90,12 +91,11 @@ class RunResult:
             return {}
         ds, tag = self.dataset, f"{label}: " if label else ""
         obstacles = tuple(o.build() for o in self.scenario.obstacles)
-        w = r.without_filter or {}
         return {
             "safety_paths": lambda: plots.safety_paths(ds, obstacles, r.radius, f"{tag}paths, obstacles and where the "
                                                                               "safety filter acted"),
-            "separation": lambda: plots.separation(ds, r.radius, f"{tag}closest pair against Dₛ = {r.radius:g} m",
-                                                   w.get("min_separation_m")),
+            "separation": lambda: plots.separation(ds, r.radius, f"{tag}separation against Dₛ = {r.radius:g} m",
+                                                   r.without_filter, obstacles),
         }
 
     def safety_lines(self) -> list[str]:
@@ -106,7 +106,8 @@ class RunResult:
             return []
 
         def sep(gap, clear):
-            text = f"min distance − Dₛ = {gap:.4g} m" + ("" if gap >= 0 else " (COLLISION)")
+            text = ("no pair of robots" if gap == float("inf") else
+                    f"min distance − Dₛ = {gap:.4g} m" + ("" if gap >= 0 else " (COLLISION)"))
             if clear is not None:
                 text += f", min obstacle clearance = {clear:.4g} m" + ("" if clear >= 0 else " (COLLISION)")
             return text
@@ -121,7 +122,8 @@ class RunResult:
             if "diverged" in w:
                 lines.append(f"  without the filter: {w['diverged']}")
             else:
-                lines.append(f"  without the filter: {sep(w['min_separation_m'], w['min_obstacle_clearance_m'])}; "
+                gap = w["min_separation_m"] if w["min_separation_m"] is not None else float("inf")
+                lines.append(f"  without the filter: {sep(gap, w['min_obstacle_clearance_m'])}; "
                              f"RMS ‖e_p‖ {w['rms_position_error']:.4g} m (with: {r.error_rms:.4g} m), final "
                              f"{w['final_position_error']:.4g} m (with: {r.error_final:.4g} m)")
         return lines
@@ -198,15 +200,22 @@ def run_dataset(scenario, trajectory, offsets=None):
     return ds
 
 
-def simulate_loop(scenario, loop, noise=True):
+def simulate_loop(scenario, loop, noise=True, record_interval="scenario"):
     """Integrate ``loop`` from the scenario's initial states on its grid, engine and (with
-    ``noise``) its measurement noise stream."""
+    ``noise``) its measurement noise stream; ``record_interval`` other than ``"scenario"``
+    overrides the scenario's."""
     from ..simulator import simulate
 
     sim = scenario.simulation
+    every = sim.record_interval if record_interval == "scenario" else record_interval
     return simulate(loop, scenario.initial_states(), dt=sim.dt, t_final=sim.t_final,
-                    record_interval=sim.record_interval, divergence_bound=sim.divergence_bound,
+                    record_interval=every, divergence_bound=sim.divergence_bound,
                     noise=scenario.noise_stream() if noise else None, engine=sim.engine)
+
+
+#: the run without the filter is recorded at every step (so its collisions are not missed between
+#: samples) while that stays below this many robot-steps
+EVERY_STEP_COMPARISON = 20_000_000
 
 
 def safety_report_for(scenario, loop, trajectory, dataset, offsets=None):
@@ -223,13 +232,16 @@ def safety_report_for(scenario, loop, trajectory, dataset, offsets=None):
         return None
     without = None
     if scenario.safety.compare:
+        sim = scenario.simulation
+        dense = sim.n_steps * sim.batch * scenario.n_robots <= EVERY_STEP_COMPARISON
         try:
-            bare = simulate_loop(scenario, dataclasses.replace(loop, safety=None))
+            bare = simulate_loop(scenario, dataclasses.replace(loop, safety=None),
+                                 record_interval=None if dense else "scenario")
             without = run_dataset(scenario, bare, offsets)
         except SimulationDiverged as exc:
             without = str(exc)
     report = safety_report(dataset, trajectory, loop.safety, None if isinstance(without, str) else without,
-                           radius=scenario.safety.radius)
+                           radius=scenario.safety.radius, chained=hasattr(loop, "offsets"))
     if isinstance(without, str):
         report = dataclasses.replace(report, without_filter={"diverged": without})
     return report

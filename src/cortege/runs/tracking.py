@@ -17,8 +17,8 @@ from .. import plots
 from ..analysis import verdict as V
 from ..analysis.checks import NoiseCheck, TrackingChecks, noise_check, tracking_checks
 from ..analysis.metrics import tracking_metrics
-from ..analysis.checks import restarted_envelope_rows
-from ..analysis.safety import SafetyReport, intervention_reason
+from ..analysis.checks import restarted_envelope_rows, separation_rows
+from ..analysis.safety import SafetyReport, safety_alarms, intervention_reason
 from ..design import TrackingCertificate, TrackingSpec, certify_gain, design_tracking
 from ..design.noise import BSearch, NoiseCertificate, NoiseSpec, certify_noise_gain, design_noise, search_b
 from ..io import summary_header
@@ -207,7 +207,9 @@ def run_scenario(scenario: Scenario, certificate: TrackingCertificate | None = N
     reasons = V.run_reasons(traj, scenario.simulation.v_min, ds["v"].values)
     checks = tracking_checks(ds, scenario, cert, reasons, noise, ncert)
     rows = checks.rows
-    if safety is not None and noise is None:  # the bounds again after each robot's last intervention
+    if safety is not None:  # the filter's own guarantee
+        rows += separation_rows(safety, traj, loop.safety, scenario.safety.radius)
+    if safety is not None and safety.intervened and noise is None:  # each robot's bound from its last intervention
         filt = intervention_reason(traj)
         rows += restarted_envelope_rows(ds, cert, safety, scenario.simulation.v_min,
                                         [r for r in reasons if r != filt and not r.startswith("speed fell")])
@@ -215,7 +217,8 @@ def run_scenario(scenario: Scenario, certificate: TrackingCertificate | None = N
     if ncert is not None:
         mc = noise_check(ds, ncert, noise, fraction, reasons=reasons)
         rows += mc.rows
-    verdict = V.Verdict.build(certificate_checks(cert, ncert), rows, reasons, scenario.advisories())
+    verdict = V.Verdict.build(certificate_checks(cert, ncert), rows, reasons, scenario.advisories(),
+                              safety_alarms(safety))
     t3 = time.perf_counter()
     timings = {"design": t1 - t0, "lmi_solve": cert.solve_time, "simulate": t2 - t1, "analyse": t3 - t2}
     return TrackingRunResult(scenario, cert, traj, ds, metrics, checks, timings, ncert, search, mc, verdict, safety)

@@ -57,6 +57,8 @@ formation that keeps its barriers is never perturbed), ûᵢ gets
 the mirror ``bias·aⱼ·min(1, 1 − h/h₀)·R(−90°)(n)``, so both keep right (a deterministic
 right-hand rule; ``bias = 0`` turns it off).  The push is a change of the nominal, not of the
 constraints, so safety is untouched; the intervention mask compares u with the unperturbed û.
+A robot whose nominal violates an obstacle's condition gets the same push, bias·aᵢ·R(−90°)(−n)
+(n from the obstacle to the robot), so it goes round a circle in its way instead of stopping.
 """
 
 from __future__ import annotations
@@ -185,6 +187,10 @@ class FilterStats:
     far_active: int = 0
     min_pair_gap: float = math.inf
     min_clearance: float = math.inf
+    #: per call: the smallest ‖pᵢ − pⱼ‖ − Dₛ over the pairs within the cutoff (+inf: none) and the
+    #: smallest obstacle clearance (+inf: none); the simulator's stage-1 calls are the states of its steps
+    call_gaps: tuple[float, ...] = ()
+    call_clearances: tuple[float, ...] = ()
 
     def wall_time_percentile(self, q: float) -> float:
         """The q-th percentile (0–100) of the per-call wall times [s]; nan before any call."""
@@ -194,6 +200,8 @@ class FilterStats:
         """JSON-ready: the counters, the wall times [s], and the minima (None when +inf)."""
         out = {name: getattr(self, name) for name in _COUNTERS}
         out["wall_times"] = list(self.wall_times)
+        out["call_gaps"] = [_finite_or_none(x) for x in self.call_gaps]
+        out["call_clearances"] = [_finite_or_none(x) for x in self.call_clearances]
         out["min_pair_gap"] = _finite_or_none(self.min_pair_gap)
         out["min_clearance"] = _finite_or_none(self.min_clearance)
         return out
@@ -215,6 +223,8 @@ class _Cache:
         self.wall_times: list[float] = []
         self.min_pair_gap = math.inf
         self.min_clearance = math.inf
+        self.call_gaps: list[float] = []  # per call: min ‖pᵢ − pⱼ‖ − radius over the pairs within the cutoff
+        self.call_clearances: list[float] = []  # per call: min obstacle clearance (of discs of radius/2)
         self.lists: list[NeighbourList] = []
         self.cutoff: float | None = None  # the grown cutoff when SafetyFilter.cutoff is None
         self.tiled: np.ndarray | None = None  # aᵢ of every (batch, robot), flattened
@@ -308,7 +318,8 @@ class SafetyFilter:
         """A snapshot of the counters (:class:`FilterStats`)."""
         c = self._cache
         return FilterStats(wall_times=tuple(c.wall_times), min_pair_gap=c.min_pair_gap,
-                           min_clearance=c.min_clearance, **c.counts)
+                           min_clearance=c.min_clearance, call_gaps=tuple(c.call_gaps),
+                           call_clearances=tuple(c.call_clearances), **c.counts)
 
     def reset(self) -> None:
         """Zero the counters and drop the neighbour lists."""
@@ -385,17 +396,21 @@ class SafetyFilter:
         r = np.hypot(dp[:, 0], dp[:, 1])
         fallback = coincident_direction(pi % n, pj % n) if np.any(r <= R_COINCIDENT * Ds) else None
         h, nv, bnd = pair_barrier(dp, dv, alpha, Ds, gamma, fallback)
-        if len(r):
-            cache.min_pair_gap = min(cache.min_pair_gap, float(np.min(r)) - Ds)
-
+        gap = float(np.min(r)) - Ds if len(r) else math.inf
+        cache.min_pair_gap = min(cache.min_pair_gap, gap)
+        cache.call_gaps.append(gap)
+        before = cache.min_clearance
+        cache.min_clearance = math.inf  # this call's, folded back below
         oi, on, ob, odist = self._obstacle_constraints(p, v, a)
+        cache.call_clearances.append(cache.min_clearance)
+        cache.min_clearance = min(before, cache.min_clearance)
         cache.add("constraints", len(bnd) + len(ob))
         if not self._violated(u0, pi, pj, nv, bnd, oi, on, ob, a):  # û keeps every barrier: u = û, no bias
             cache.add("calls", 1)
             none = np.zeros((B, n), dtype=bool)
             cache.wall_times.append(time.perf_counter() - t0)
             return u_hat.copy(), FilterStep(none, none.copy(), none.copy())
-        u_nom = u0 + self._bias(N, pi, pj, h, nv, bnd, alpha, a, u0)
+        u_nom = u0 + self._bias(N, pi, pj, h, nv, bnd, alpha, a, u0) + self._obstacle_bias(N, oi, on, ob, a, u0)
         u_stop = safe_stop(v, a, self.stop_speed)
         a_scale = float(np.max(a)) if N else 1.0
 
@@ -529,6 +544,24 @@ class SafetyFilter:
         if self.mode == "centralised":  # undirected pairs: j's mirror push w·R(−90°)(n) = −push
             out[:, 0] -= np.bincount(j, weights=a[j] * push[:, 0], minlength=N)
             out[:, 1] -= np.bincount(j, weights=a[j] * push[:, 1], minlength=N)
+        return out
+
+
+    def _obstacle_bias(self, N, oi, on, ob, a, u0) -> np.ndarray:
+        """The keep-right push for obstacles, shape (N, 2): a robot whose nominal violates an
+        obstacle's barrier condition gets bias·aᵢ·R(−90°)(−n), n pointing from the obstacle to
+        the robot — so a robot driving straight at a circle goes round it on its left instead of
+        stopping in front of it (a symmetric filter would only brake)."""
+        out = np.zeros((N, 2))
+        if self.bias == 0.0 or len(ob) == 0:
+            return out
+        hit = _dot(on, u0[oi]) < ob
+        if not np.any(hit):
+            return out
+        i = oi[hit]
+        push = self.bias * a[i, None] * _right(-on[hit])
+        out[:, 0] += np.bincount(i, weights=push[:, 0], minlength=N)
+        out[:, 1] += np.bincount(i, weights=push[:, 1], minlength=N)
         return out
 
 

@@ -182,7 +182,8 @@ class Scenario(_Model):
 
     @model_validator(mode="after")
     def _sizes(self):
-        values = self.simulation.n_records * self.simulation.batch * self.n_robots * 16
+        per_sample = 16 if self.safety is None else 20  # a filter records the nominal u and its change too
+        values = self.simulation.n_records * self.simulation.batch * self.n_robots * per_sample
         if values > MAX_RECORDED_VALUES:
             raise ValueError(
                 f"the recorded samples would need {values * 8 / 2**30:.1f} GiB; raise simulation.record_interval, "
@@ -213,9 +214,13 @@ class Scenario(_Model):
         if a is None and u_max is None:
             raise ValueError("safety.acceleration is missing: the braking acceleration [m/s²] every robot can count on "
                              "(the barrier assumes it); set it, or set saturation.u_max (its default)")
-        if a is not None and u_max is not None and a > u_max:
-            raise ValueError(f"safety.acceleration ({a:g} m/s²) exceeds saturation.u_max ({u_max:g}): the filter would "
-                             f"count on braking the robots cannot do; set it to {u_max:g} or less")
+        for limit in ("u_max", "a_max"):
+            bound = getattr(self.saturation, limit)
+            braking = a if a is not None else u_max
+            if bound is not None and braking > bound:
+                raise ValueError(f"safety.acceleration ({braking:g} m/s²{'' if a is not None else ', from u_max'}) exceeds "
+                                 f"saturation.{limit} ({bound:g}): the filter would count on braking the robots cannot "
+                                 f"do; set safety.acceleration to {bound:g} or less")
         from ..safety import clearance
         from ..safety.neighbours import pairs_within
 
