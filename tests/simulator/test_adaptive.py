@@ -129,14 +129,13 @@ def test_loop_shapes_initial_state_and_refusals():
         _chain(adaptive={"law": "thesis"})
 
 
-def test_numba_kernel_is_not_used_for_adaptive_loops():
+def test_both_engines_run_adaptive_loops():
     loop = _chain(adaptive=AdaptiveGain("thesis"))
-    assert kernel.supports(loop) is False
-    assert kernel.supports(_chain()) is kernel.AVAILABLE  # the fixed-ρ loop keeps the kernel
+    assert kernel.supports(loop) is kernel.AVAILABLE  # the compiled kernel implements the law too
     tr = simulate(loop, _at_equilibrium(loop), dt=0.01, t_final=1.0, engine="auto")
-    assert tr.engine == "numpy" and tr.state.shape == (101, 1, 3, 5)
-    with pytest.raises(ValueError, match="use engine='numpy'"):
-        simulate(loop, _at_equilibrium(loop), dt=0.01, t_final=1.0, engine="numba")
+    assert tr.engine == ("numba" if kernel.AVAILABLE else "numpy") and tr.state.shape == (101, 1, 3, 5)
+    ref = simulate(loop, _at_equilibrium(loop), dt=0.01, t_final=1.0, engine="numpy")
+    np.testing.assert_allclose(tr.state, ref.state, rtol=1e-12, atol=1e-14)
 
 
 @pytest.mark.parametrize("law, kw", [("thesis", {}), ("sigma", {"sigma": 0.5})])

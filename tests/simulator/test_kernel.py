@@ -56,13 +56,13 @@ def test_kernel_agrees_with_numpy_on_every_shipped_scenario(path):
     sc = sc.model_copy(update={"simulation": sim.model_copy(update={"t_final": horizon, "batch": min(sim.batch, 8)})})
     loop, kw = _inputs(sc)
     x0 = sc.initial_states()
-    if not kernel.supports(loop):  # a safety filter, a team or an adaptive gain: numpy only, said so
-        assert sc.safety is not None or sc.team or getattr(loop, "adaptive", None) is not None
+    if not kernel.supports(loop):  # a safety filter or a team: numpy only, said so
+        assert sc.safety is not None or sc.team
         with pytest.raises(ValueError, match="no safety filter"):
             simulate(loop, x0, t_final=horizon, engine="numba", **kw)
         loop = dataclasses.replace(loop, safety=None)  # the law the filter wraps still agrees
         if not kernel.supports(loop):
-            pytest.skip("a team of trackers (one reference per robot) or an adaptive gain: not in the kernel "
+            pytest.skip("a team of trackers (one reference per robot): not in the kernel "
                         "(refusal checked above)")
     runs = [simulate(loop, x0, t_final=horizon, noise=sc.noise_stream(), engine=e, **kw) for e in ("numpy", "numba")]
     ref, fast = runs

@@ -601,20 +601,28 @@ def separation_rows(report, trajectory, safety_filter, radius: float) -> list:
                    "which the barrier's guarantee assumes")
     x0 = trajectory.state[0]
     a = np.broadcast_to(np.asarray(safety_filter.acceleration, dtype=float), x0.shape[1:2])
+    kept = float(safety_filter.radius)  # the distance the barrier keeps (Dₛ + margin)
     starts = []
     for b in range(x0.shape[0]):
-        i, j = pairs_within(x0[b, :, :2], max(report.cutoff, radius * 1.0001))
+        v = planar_velocity(x0[b, :, :4])
+        # a pair farther than this cannot have h < 0: h ≥ √(2α(r − D)) − 2 max‖v‖ > 0 beyond it
+        closing = 2.0 * float(np.sqrt(np.max(np.sum(v * v, axis=-1))))
+        reach = kept + closing * closing / (4.0 * float(np.min(a))) + 1e-9
+        i, j = pairs_within(x0[b, :, :2], max(reach, report.cutoff))
         if len(i):
-            v = planar_velocity(x0[b, :, :4])
-            h, _, _ = pair_barrier(x0[b, i, :2] - x0[b, j, :2], v[i] - v[j], a[i] + a[j], radius, 1.0)
+            h, _, _ = pair_barrier(x0[b, i, :2] - x0[b, j, :2], v[i] - v[j], a[i] + a[j], kept, 1.0)
             starts += [(int(i[k]) + 1, int(j[k]) + 1) for k in np.flatnonzero(h < 0)]
     if starts:
         why.append(f"robots {starts[0][0]} and {starts[0][1]} start closing faster than they can brake (h < 0 at "
                    "t = 0), outside the barrier's safe set")
+    far = int(report.filter_counters.get("far_active", 0))
+    if far and safety_filter.cutoff is not None:
+        why.append(f"{far} active constraints came within 0.8 of the given cutoff {safety_filter.cutoff:g} m: a pair "
+                   "may have entered it closing faster than it can brake (raise safety.cutoff or leave it to the filter)")
     rows = []
     if np.isfinite(report.min_separation):  # a lone robot has no pair
         rows.append(V.check("closest pair: Dₛ / min ‖pᵢ − pⱼ‖ ≤ 1 (the safety filter's barrier invariance)", None,
-                            radius / (radius + report.min_separation), 1.0, reasons=why))
+                            radius / max(radius + report.min_separation, 1e-300), 1.0, reasons=why))
     if report.min_clearance is not None:
         half = radius / 2
         rows.append(V.check("obstacles: (Dₛ/2) / (Dₛ/2 + min clearance) ≤ 1 (the safety filter's barrier invariance)",

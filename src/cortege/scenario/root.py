@@ -20,7 +20,7 @@ from ..signals.noise import NoiseStream
 from .design import DesignSpec, FollowersSpec
 from .numbers import MAX_RECORDED_VALUES, _Model
 from .platoon import FormationSpec, ShapeSpec, StringStabilitySpec
-from .safety import ObstacleSpec, SafetySpec, default_cutoff
+from .safety import ObstacleSpec, SafetySpec
 from .sections import (
     CircleRef,
     DelaySection,
@@ -198,6 +198,15 @@ class Scenario(_Model):
         return self
 
     @model_validator(mode="after")
+    def _adaptive_step(self):
+        g = self.followers.robust_gain if self.followers is not None else None
+        if g is not None and g.law == "sigma" and g.rate * g.sigma * self.simulation.dt >= 2.0:
+            raise ValueError(f"followers.robust_gain: rate·sigma·dt = {g.rate * g.sigma * self.simulation.dt:.3g} ≥ 2: "
+                             "RK4 would drive Θ̂ below 0 (reversing the robust term); lower rate or sigma, or "
+                             "simulation.dt")
+        return self
+
+    @model_validator(mode="after")
     def _safe(self):
         if self.obstacles and self.safety is None:
             raise ValueError("[[obstacles]] need a [safety] section (radius = Dₛ, the smallest distance between robot "
@@ -326,16 +335,16 @@ class Scenario(_Model):
 
     def build_safety(self):
         """A new :class:`cortege.safety.SafetyFilter` for one run (its counters start at zero), or
-        None without [safety].  The cutoff defaults to :func:`.safety.default_cutoff` at the
-        references' top speed."""
+        None without [safety].  Without ``safety.cutoff`` the filter grows its cutoff from the
+        speeds it sees (:attr:`cortege.safety.SafetyFilter.effective_cutoff`), so a pair cannot
+        enter it already closing faster than it can brake."""
         if self.safety is None:
             return None
         from ..safety import SafetyFilter
 
         s = self.safety
         a = s.acceleration if s.acceleration is not None else self.saturation.u_max
-        cutoff = s.cutoff if s.cutoff is not None else default_cutoff(s.radius, a, s.gain, self.reference_top_speed())
-        return SafetyFilter(radius=s.filter_radius, acceleration=a, gain=s.gain, mode=s.mode, cutoff=cutoff,
+        return SafetyFilter(radius=s.filter_radius, acceleration=a, gain=s.gain, mode=s.mode, cutoff=s.cutoff,
                             obstacles=tuple(o.build() for o in self.obstacles), bias=s.bias)
 
     def _formation_start(self, leader: np.ndarray) -> np.ndarray:

@@ -21,8 +21,8 @@ from .numbers import Number, Pair, Positive, _Model
 class SafetySpec(_Model):
     """The filter: Dₛ (``radius``), the braking acceleration aᵢ each robot counts on
     (``acceleration``; default the saturation's ``u_max``), γ (``gain``) of ḣ ≥ −γh, the solving
-    ``mode``, the neighbour ``cutoff`` (default from the reference's top speed, see
-    :func:`default_cutoff`), the deadlock ``bias`` (0: off), whether the run is repeated without
+    ``mode``, the neighbour ``cutoff`` (default: grown by the filter from the speeds it sees,
+    :class:`cortege.safety.SafetyFilter`), the deadlock ``bias`` (0: off), whether the run is repeated without
     the filter for comparison (``compare``) and the ``margin`` the filter adds to Dₛ."""
 
     radius: Positive
@@ -48,16 +48,6 @@ class SafetySpec(_Model):
             raise ValueError(f"cutoff ({self.cutoff:g} m) must exceed radius ({self.radius:g} m): pairs closer than the "
                              "cutoff are the only ones the filter sees")
         return self
-
-
-def default_cutoff(radius: float, acceleration: float, gain: float, speed: float) -> float:
-    """The neighbour radius used when [safety] gives none: Dₛ plus the distance over which a pair
-    closing at twice the top reference speed v̄ can still need the barrier,
-    ``Dₛ + max(3 Dₛ, (2v̄)²/(2α) + 2v̄/γ)`` with α = 2a (both robots brake): beyond it h ≥ 0
-    holds with room (h = √(2α(r − Dₛ)) − 2v̄ > 0 once r − Dₛ > (2v̄)²/(2α)) and the 2v̄/γ term
-    keeps the pair in view while ḣ ≥ −γh could still bind."""
-    closing = 2.0 * max(speed, 0.0)
-    return radius + max(3.0 * radius, closing * closing / (4.0 * acceleration) + closing / gain)
 
 
 class CircleObstacle(_Model):

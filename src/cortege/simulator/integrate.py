@@ -6,7 +6,8 @@ on time only are evaluated for blocks of ``block`` steps at once on the half-ste
 ``t = j·dt/2``.  Outputs are recorded every ``record_every`` steps at the start of the
 step, from the stage-1 evaluation, so recording costs no extra evaluation; memory is
 bounded by the recorded samples.  Saturation counts are the number of steps (stage 1)
-at which each limit was active, per batch member and robot.
+at which each limit was active, per batch member and robot; a safety filter's counts, the steps
+at which it acted at any of the four stages.
 
 A run stops with :class:`~cortege.errors.SimulationDiverged` as soon as a recorded
 sample is non-finite or leaves ``divergence_bound``; nothing non-finite is returned.
@@ -72,8 +73,14 @@ class Trajectory:
         return self.state.shape[2]
 
 
+#: masks a step counts when they are set at any of its four RK4 stages (the others: at stage 1):
+#: a safety filter that changes u only at a later stage still changes the step
+STEP_MASKS = ("filter_active", "filter_infeasible", "safe_stop")
+
+
 def rk4_step(rhs, X: np.ndarray, dt: float, exo0, exoh, exo1, noise=None, delayed=None, received=None):
-    """One classical RK4 step; returns ``(X_next, outputs at the start of the step)``.
+    """One classical RK4 step; returns ``(X_next, outputs at the start of the step)``, whose
+    ``counts`` of :data:`STEP_MASKS` are or-ed over the four stages.
 
     ``noise`` (shape (batch, robot, 4) or None) is the measurement noise held over the step;
     ``delayed`` (None, or the measured errors ``(start, middle, end)`` read from the delay
@@ -85,14 +92,18 @@ def rk4_step(rhs, X: np.ndarray, dt: float, exo0, exoh, exo1, noise=None, delaye
     if received is not None:
         r0, rh, r1 = received
         k1, out = rhs(X, exo0, noise, d0, r0)
-        k2, _ = rhs(X + (0.5 * dt) * k1, exoh, noise, dh, rh)
-        k3, _ = rhs(X + (0.5 * dt) * k2, exoh, noise, dh, rh)
-        k4, _ = rhs(X + dt * k3, exo1, noise, d1, r1)
-        return X + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), out
-    k1, out = rhs(X, exo0, noise, d0)
-    k2, _ = rhs(X + (0.5 * dt) * k1, exoh, noise, dh)
-    k3, _ = rhs(X + (0.5 * dt) * k2, exoh, noise, dh)
-    k4, _ = rhs(X + dt * k3, exo1, noise, d1)
+        k2, o2 = rhs(X + (0.5 * dt) * k1, exoh, noise, dh, rh)
+        k3, o3 = rhs(X + (0.5 * dt) * k2, exoh, noise, dh, rh)
+        k4, o4 = rhs(X + dt * k3, exo1, noise, d1, r1)
+    else:
+        k1, out = rhs(X, exo0, noise, d0)
+        k2, o2 = rhs(X + (0.5 * dt) * k1, exoh, noise, dh)
+        k3, o3 = rhs(X + (0.5 * dt) * k2, exoh, noise, dh)
+        k4, o4 = rhs(X + dt * k3, exo1, noise, d1)
+    counts = out["counts"]
+    for name in STEP_MASKS:  # a safety filter acts on the step if it acts at any of its stages
+        if name in counts:
+            counts[name] = counts[name] | o2["counts"][name] | o3["counts"][name] | o4["counts"][name]
     return X + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), out
 
 
@@ -169,7 +180,7 @@ def simulate(
 
     if engine == "numba" and not kernel.supports(loop):
         raise ValueError("the numba engine needs numba installed (pip install 'cortege[fast]') and a tracking or "
-                         "platoon loop with one shared reference, no safety filter and a fixed robust gain; use "
+                         "platoon loop with one shared reference and no safety filter; use "
                          "engine='numpy' (or 'auto').")
     from tqdm import tqdm
 
@@ -336,13 +347,17 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     csize = line_size(theta, dt) if use_comm else 1
     cbuf = np.zeros((csize, batch, n, 2)) if use_comm else np.zeros((1, 1, 1, 2))  # the link's ring buffer
     ccount = np.zeros(1, dtype=np.int64)  # samples in it
+    gain = getattr(loop, "adaptive", None) if platoon else None  # Θ̂ in state component 4
+    ad = None if gain is None else (1.0 if gain.law == "sigma" else 0.0, float(gain.rate),
+                                    float(gain.sigma or 0.0), 0.0 if gain.theta_max is None else 1.0,
+                                    float(gain.theta_max or 0.0))
 
     def policy(x_all):
-        """The kernel's ``(sp, ff, link)`` with this block's feed-forward rows ``x_all``; None for what
-        the loop does not use (the thesis's loop: all three, today's code)."""
+        """The kernel's ``(sp, ff, link, ad)`` with this block's feed-forward rows ``x_all``; None for
+        what the loop does not use (the thesis's loop: all four, today's code)."""
         sp = None if plain else (kernel.POLICY_CODES[spacing.policy], float(spacing.headway), float(spacing.c1),
                                  np.ascontiguousarray(loop.law_g, dtype=float), x_all)
-        return sp, (True if ff else None), ((cbuf, int(csize), float(theta), ccount) if use_comm else None)
+        return sp, (True if ff else None), ((cbuf, int(csize), float(theta), ccount) if use_comm else None), ad
     if platoon:
         pred = np.arange(n) - 1
         BtP, rho, layer = loop.BtP, loop.rho, loop.layer
@@ -355,7 +370,8 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     lim = [float(x) if x is not None else 0.0 for x in (sat.u_max, sat.a_max, sat.omega_max)]
     names = list(loop.output_sizes)
     state_rec = np.empty((n_rec, batch, n, size))
-    rec_out = np.empty((n_rec, batch, n, 12))
+    n_out = 12 if ad is None else 14  # e, u, u_fb, u_robust, inputs (+ theta_hat, w_norm)
+    rec_out = np.empty((n_rec, batch, n, n_out))
     counts = np.zeros((4, batch, n), dtype=np.int64)
     variation = np.zeros((batch, n))
     prev_u = np.zeros((batch, n, 2))
@@ -422,19 +438,22 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     t_end = np.array([n_steps * dt])
     ref, d, x_all = exo_arrays(t_end)
     last = np.ascontiguousarray(noise.block(n_steps, 1)) if noise is not None else empty_noise
-    rec = np.empty((batch, n, 17))
+    rec = np.empty((batch, n, 17 if ad is None else 19))
     kernel.final_outputs(X, dt, n_steps, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2],
                          sat.active, float(loop.v_min), last, noise is not None, tau_arrays(t_end), use_delay, dmask,
                          dbuf, dcount, dsize, dinit, nbuf, rec, *policy(x_all))
     if int(rec[..., 16].astype(np.int64).max()) & 16:
         raise ValueError(TOO_FAR)
     state_rec[-1] = X
-    rec_out[-1] = rec[..., 4:16]
+    rec_out[-1, ..., :12] = rec[..., 4:16]
+    if ad is not None:
+        rec_out[-1, ..., 12:] = rec[..., 17:19]
     worst = max(float(np.max(np.abs(X))), float(np.max(np.abs(rec_out[-1]))))
     if not math.isfinite(worst) or worst > divergence_bound:
         raise _diverged(n_steps * dt, "non-finite values" if not math.isfinite(worst) else f"a magnitude {worst:.3g}")
     wall = _time.perf_counter() - start
-    slices = {"e": slice(0, 4), "u": slice(4, 6), "u_fb": slice(6, 8), "u_robust": slice(8, 10), "inputs": slice(10, 12)}
+    slices = {"e": slice(0, 4), "u": slice(4, 6), "u_fb": slice(6, 8), "u_robust": slice(8, 10), "inputs": slice(10, 12),
+              "theta_hat": slice(12, 13), "w_norm": slice(13, 14)}
     outputs = {name: rec_out[..., slices[name]] for name in names}
     count_names = ["u_max", "a_max", "omega_max"] + (["outside_layer"] if platoon else [])
     count_dict = {name: counts[f] for f, name in enumerate(count_names)}

@@ -32,6 +32,12 @@ delay): numba compiles each combination on its own with those branches folded aw
 thesis's loop runs today's code, bit for bit and as fast (runtime flags there cost 2× in the
 serial path).
 
+An adaptive robust gain (:class:`cortege.control.AdaptiveGain`, ``ad`` below, None without one)
+carries Θ̂ᵢ in state component 4 (S = 5): a follower's robust term uses its stage value in place of
+ρᵢ, and dΘ̂ᵢ/dt (:func:`cortege.control.adaptive_rate` of ‖wᵢ‖, the norm the robust term computes
+anyway) is its fifth derivative, 0 for the leader; Θ̂ and ‖w‖ are recorded in two more slots
+(``theta_hat``, ``w_norm``).  Θ̂ᵢ is the robot's own, so it needs no halo beyond the existing one.
+
 It performs the numpy path's floating-point operations in the same order, so the two agree
 to round-off (tests/simulator/test_kernel.py asserts 1e-12 relative on every shipped
 scenario); the numpy path stays the reference.  numba is an optional extra
@@ -132,7 +138,7 @@ if AVAILABLE:
     @njit(cache=True, error_model="numpy")
     def _stage_range(lo, hi, X, ak, kprev, P, kout, rec, t, jx, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
                      a_max, w_max, sat, v_min, noise, use_noise, j_noise, use_delay, dmask, taus, dbuf, dcount, dsize,
-                     dinit, nbuf, dt, d_row, full, push, combine, Xn, k1, k2, k3, sp, ff, link, ccount):
+                     dinit, nbuf, dt, d_row, full, push, combine, Xn, k1, k2, k3, sp, ff, link, ccount, ad):
         """One RK4 stage for points q = b·n + i in [lo, hi), in order (a predecessor is the
         previous point, so its stage state in P is ready): the stage state X + ak·kprev, the
         errors (2.2)/(3.4)–(3.5), the law, dX into kout (``ak`` is the stage's
@@ -148,7 +154,9 @@ if AVAILABLE:
         array) or None; ``ccount`` its sample count.  The None arguments are compile-time
         constants (each combination is its own specialisation, the branches on them folded
         away: the thesis's loop is today's code, and runtime flags here cost 2× in the serial
-        path)."""
+        path).  ``ad`` = (1.0 for law "sigma" else 0.0, γₐ, σ, 1.0 with a projection else 0.0, Θ_max)
+        with an adaptive robust gain (Θ̂ in state component 4; ``full`` then also fills rec slots
+        17, 18 with Θ̂ and ‖w‖), else None."""
         n = X.shape[1]
         if sp is None:  # the thesis's loop
             code, hw, lp_c1, g, xr = 0, 0.0, 0.0, rho, d_all[0]  # g, xr never read
@@ -269,12 +277,28 @@ if AVAILABLE:
             r0 = 0.0
             r1 = 0.0
             outside = False
+            th, nw, dth = 0.0, 0.0, 0.0  # adaptive: Θ̂ (stage value), ‖w‖, dΘ̂/dt
+            if ad is not None:
+                th = X[b, i, 4] if ak == 0.0 else X[b, i, 4] + ak * kprev[b, i, 4]
             if robust:
                 w0 = BtP[i, 0, 0] * m0 + BtP[i, 0, 1] * m1 + BtP[i, 0, 2] * m2 + BtP[i, 0, 3] * m3
                 w1 = BtP[i, 1, 0] * m0 + BtP[i, 1, 1] * m1 + BtP[i, 1, 2] * m2 + BtP[i, 1, 3] * m3
                 nrm = math.sqrt(w0 * w0 + w1 * w1)
                 outside = nrm >= layer[i]
-                coef = -(rho[i] / max(nrm, layer[i]))
+                if ad is None:
+                    coef = -(rho[i] / max(nrm, layer[i]))
+                else:  # followers: ρᵢ → Θ̂ᵢ, dΘ̂ᵢ/dt = γₐ‖w‖ or γₐ(‖w‖ − σΘ̂), projected; the leader: ρ¹
+                    nw = nrm
+                    if p < 0:
+                        coef = -(rho[i] / max(nrm, layer[i]))
+                    else:
+                        coef = -(th / max(nrm, layer[i]))
+                        if ad[0] != 0.0:
+                            dth = ad[1] * (nrm - ad[2] * th)
+                        else:
+                            dth = ad[1] * nrm
+                        if ad[3] != 0.0 and th >= ad[4] and dth > 0.0:
+                            dth = 0.0
                 r0, r1 = coef * w0, coef * w1
             u0 = fb0 + r0
             u1 = fb1 + r1
@@ -339,6 +363,8 @@ if AVAILABLE:
             kout[b, i, 0], kout[b, i, 1], kout[b, i, 2], kout[b, i, 3] = vx, vy, w, a
             if cacc:
                 kout[b, i, 4], kout[b, i, 5] = du0, du1
+            if ad is not None:
+                kout[b, i, 4] = dth
             if combine:
                 Xn[b, i, 0] = X[b, i, 0] + dt6 * (k1[b, i, 0] + 2.0 * (k2[b, i, 0] + k3[b, i, 0]) + vx)
                 Xn[b, i, 1] = X[b, i, 1] + dt6 * (k1[b, i, 1] + 2.0 * (k2[b, i, 1] + k3[b, i, 1]) + vy)
@@ -347,6 +373,8 @@ if AVAILABLE:
                 if cacc:
                     Xn[b, i, 4] = X[b, i, 4] + dt6 * (k1[b, i, 4] + 2.0 * (k2[b, i, 4] + k3[b, i, 4]) + du0)
                     Xn[b, i, 5] = X[b, i, 5] + dt6 * (k1[b, i, 5] + 2.0 * (k2[b, i, 5] + k3[b, i, 5]) + du1)
+                if ad is not None:
+                    Xn[b, i, 4] = X[b, i, 4] + dt6 * (k1[b, i, 4] + 2.0 * (k2[b, i, 4] + k3[b, i, 4]) + dth)
             if full:  # outputs and flags are only needed at stage 1 (recording, counts)
                 rec[b, i, 0], rec[b, i, 1], rec[b, i, 2], rec[b, i, 3] = vx, vy, w, a
                 rec[b, i, 4], rec[b, i, 5], rec[b, i, 6], rec[b, i, 7] = e0, e1, e2, e3
@@ -354,6 +382,8 @@ if AVAILABLE:
                 rec[b, i, 12], rec[b, i, 13], rec[b, i, 14], rec[b, i, 15] = r0, r1, a, w
                 rec[b, i, 16] = (1.0 if cu else 0.0) + (2.0 if ca else 0.0) + (4.0 if cw else 0.0) \
                     + (8.0 if outside else 0.0) + (16.0 if bad else 0.0)
+                if ad is not None:
+                    rec[b, i, 17], rec[b, i, 18] = th, nw
             i += 1
             if i == n:
                 i = 0
@@ -366,7 +396,7 @@ if AVAILABLE:
     @njit(cache=True, error_model="numpy")
     def _rk4_chunk(lo, hi, X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer,
                    robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc, dsize,
-                   dinit, nbuf, dt, book, chunk, track_var, has_prev, idx, bound, sp, ff, link, cc, halo):
+                   dinit, nbuf, dt, book, chunk, track_var, has_prev, idx, bound, sp, ff, link, cc, halo, ad):
         """A whole RK4 step for points [lo, hi), X → Xn, then the step's bookkeeping for them
         (:func:`_book_range`; its status into ``book[5][chunk]``).  A point needs its
         predecessor (the previous point) at the same stage, so stage s is also evaluated on a
@@ -384,20 +414,24 @@ if AVAILABLE:
         b3 = 1 if halo > 0 else 0
         _stage_range(_range_start(lo, b1, n, cacc), hi, X, 0.0, k1, P1, k1, r1, t, 2 * j, pred, ref, d_all, K, BtP,
                      rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus,
-                     dbuf, dc, dsize, dinit, nbuf, dt, d1, True, use_delay, False, Xn, k1, k2, k3, sp, ff, link, cc)
+                     dbuf, dc, dsize, dinit, nbuf, dt, d1, True, use_delay, False, Xn, k1, k2, k3, sp, ff,
+                     link, cc, ad)
         _stage_range(_range_start(lo, b2, n, cacc), hi, X, h, k1, P2, k2, rs, t + h, 2 * j + 1, pred, ref, d_all, K,
                      BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask,
-                     taus, dbuf, dc, dsize, dinit, nbuf, dt, d2, False, False, False, Xn, k1, k2, k3, sp, ff, link, cc)
+                     taus, dbuf, dc, dsize, dinit, nbuf, dt, d2, False, False, False, Xn, k1, k2, k3, sp, ff,
+                     link, cc, ad)
         _stage_range(_range_start(lo, b3, n, cacc), hi, X, h, k2, P3, k3, rs, t + h, 2 * j + 1, pred, ref, d_all, K,
                      BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask,
-                     taus, dbuf, dc, dsize, dinit, nbuf, dt, d2, False, False, False, Xn, k1, k2, k3, sp, ff, link, cc)
+                     taus, dbuf, dc, dsize, dinit, nbuf, dt, d2, False, False, False, Xn, k1, k2, k3, sp, ff,
+                     link, cc, ad)
         _stage_range(_range_start(lo, 0, n, cacc), hi, X, dt, k3, P4, k4, rs, t + dt, 2 * j + 2, pred, ref, d_all, K,
                      BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask,
-                     taus, dbuf, dc, dsize, dinit, nbuf, dt, d3, False, False, True, Xn, k1, k2, k3, sp, ff, link, cc)
-        book[5][chunk] = _book_range(lo, hi, X, r1, book, track_var, has_prev, idx, bound)
+                     taus, dbuf, dc, dsize, dinit, nbuf, dt, d3, False, False, True, Xn, k1, k2, k3, sp, ff,
+                     link, cc, ad)
+        book[5][chunk] = _book_range(lo, hi, X, r1, book, track_var, has_prev, idx, bound, ad)
 
     @njit(cache=True, error_model="numpy")
-    def _book_range(lo, hi, X, r1, book, track_var, has_prev, idx, bound):
+    def _book_range(lo, hi, X, r1, book, track_var, has_prev, idx, bound, ad):
         """Stage-1 bookkeeping of points [lo, hi) at a step from state X: clip and layer counts,
         the total variation of u, and (``idx`` ≥ 0) record ``idx`` of X and the outputs.  Returns
         DELAY_TOO_FAR if a delayed read fell outside the line, DIVERGED if a recorded value is
@@ -431,6 +465,11 @@ if AVAILABLE:
                     rec_out[idx, b, i, c] = r1[b, i, 4 + c]
                     if not (abs(r1[b, i, 4 + c]) <= bound):
                         status = DIVERGED
+                if ad is not None:  # theta_hat, w_norm
+                    for c in range(2):
+                        rec_out[idx, b, i, 12 + c] = r1[b, i, 17 + c]
+                        if not (abs(r1[b, i, 17 + c]) <= bound):
+                            status = DIVERGED
             i += 1
             if i == n:
                 i = 0
@@ -440,7 +479,7 @@ if AVAILABLE:
     @njit(cache=True, parallel=True, error_model="numpy")
     def _rk4_step(X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer, robust,
                   u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc, dsize, dinit,
-                  nbuf, dt, par, book, track_var, has_prev, idx, bound, sp, ff, link, cc):
+                  nbuf, dt, par, book, track_var, has_prev, idx, bound, sp, ff, link, cc, ad):
         B, n = X.shape[0], X.shape[1]
         total = B * n
         members = False if sp is None else sp[0] == LEADER_PREDECESSOR  # whole batch members (the chain recurrence)
@@ -454,17 +493,17 @@ if AVAILABLE:
                 _rk4_chunk(lo, hi, X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs,
                            t, j, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise,
                            use_noise, use_delay, dmask, taus, dbuf, dc, dsize, dinit, nbuf, dt, book, c, track_var,
-                           has_prev, idx, bound, sp, ff, link, cc, halo)
+                           has_prev, idx, bound, sp, ff, link, cc, halo, ad)
         else:
             _rk4_chunk(0, total, X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho,
                        layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf,
-                       dc, dsize, dinit, nbuf, dt, book, 0, track_var, has_prev, idx, bound, sp, ff, link, cc, halo)
+                       dc, dsize, dinit, nbuf, dt, book, 0, track_var, has_prev, idx, bound, sp, ff, link, cc, halo, ad)
 
     @njit(cache=True, error_model="numpy")
     def run_block(X, k0, m, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
                   noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf,
                   record_every, rec_state, rec_out, counts, variation, prev_u, has_prev, track_var, bound, status,
-                  n_threads, sp, ff, link):
+                  n_threads, sp, ff, link, ad):
         """Advance X by m RK4 steps (steps k0 … k0+m−1); see the module docstring."""
         B, n = X.shape[0], X.shape[1]
         k1 = np.empty_like(X)
@@ -477,8 +516,9 @@ if AVAILABLE:
                           np.empty((B, n, pw)))
         Xa = X.copy()  # double buffer: chunks read the old state while owners write the new one
         Xb = np.empty_like(X)
-        r1 = np.empty((B, n, 17))
-        rs = np.empty((B, n, 17))
+        rw = 17 if ad is None else 19  # adaptive: + Θ̂, ‖w‖
+        r1 = np.empty((B, n, rw))
+        rs = np.empty((B, n, rw))
         par = threads_for(B * n, n_threads)
         if code == LEADER_PREDECESSOR:
             par = min(par, B)  # whole batch members per chunk
@@ -497,12 +537,12 @@ if AVAILABLE:
             if par > 1:
                 _rk4_step(Xa, Xb, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer,
                           robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc,
-                          dsize, dinit, nbuf, dt, par, book, track_var, has_prev[0], idx, bound, sp, ff, link, cc)
+                          dsize, dinit, nbuf, dt, par, book, track_var, has_prev[0], idx, bound, sp, ff, link, cc, ad)
             else:
                 _rk4_chunk(0, B * n, Xa, Xb, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP,
                            rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask,
                            taus, dbuf, dc, dsize, dinit, nbuf, dt, book, 0, track_var, has_prev[0], idx, bound, sp,
-                           ff, link, cc, 0)
+                           ff, link, cc, 0, ad)
             if track_var:
                 has_prev[0] = True
             worst = OK  # a delayed read out of range outranks divergence, whichever chunk saw it
@@ -520,7 +560,7 @@ if AVAILABLE:
     @njit(cache=True, error_model="numpy")
     def final_outputs(X, dt, k, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
                       noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf, rec, sp, ff,
-                      link):
+                      link, ad):
         """Outputs at the final instant (the last record), with the delay lines pushed first:
         stage 1 of the step that would follow, for every point."""
         B, n = X.shape[0], X.shape[1]
@@ -535,17 +575,18 @@ if AVAILABLE:
         P = np.empty((B, n, 6 if code >= CACC else X.shape[2]))
         _stage_range(0, B * n, X, 0.0, k1, P, k1, rec, k * dt, 0, pred, ref, d_all, K, BtP, rho, layer,
                      robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, 0, use_delay, dmask, taus, dbuf,
-                     dcount_arr[0], dsize, dinit, nbuf, dt, 0, True, use_delay, False, X, k1, k1, k1, sp, ff, link, cc)
+                     dcount_arr[0], dsize, dinit, nbuf, dt, 0, True, use_delay, False, X, k1, k1, k1, sp, ff,
+                     link, cc, ad)
 
 
 def supports(loop) -> bool:
-    """Whether the kernel implements this loop (the tracking and platoon loops, without a safety
-    filter, without an adaptive robust gain (the numpy engine runs those) and with a reference
-    shared by every robot)."""
+    """Whether the kernel implements this loop (the tracking and platoon loops, the platoon's with
+    or without an adaptive robust gain, without a safety filter (the numpy engine runs those) and
+    with a reference shared by every robot)."""
     from .loops import PlatoonLoop, TrackingLoop
 
     return (AVAILABLE and isinstance(loop, (TrackingLoop, PlatoonLoop)) and getattr(loop, "safety", None) is None
-            and getattr(loop, "adaptive", None) is None and not getattr(loop.reference, "per_robot", False))
+            and not getattr(loop.reference, "per_robot", False))
 
 
 def threads() -> int:

@@ -194,8 +194,8 @@ class PlatoonLoop:
     ``uⁱ = Kⁱẽⁱ − Θ̂ᵢ wᵢ / max(‖wᵢ‖, ϑᵢ)``, ``wᵢ = BᵀPⁱẽⁱ`` (ẽ measured: noise and delay as for the
     fixed law), ``dΘ̂ᵢ/dt`` = :func:`cortege.control.adaptive_rate` of ‖wᵢ‖; ``rho[1:]`` is then
     unused (the leader keeps ``rho[0]``; its Θ̂ is unused and stays at 0).  Recorded as the outputs
-    ``theta_hat`` and ``w_norm`` (‖wᵢ‖).  Not for ``cacc`` (no robust term there).  The numpy
-    engine runs it (the compiled kernel does not implement it).
+    ``theta_hat`` and ``w_norm`` (‖wᵢ‖).  Not for ``cacc`` (no robust term there).  Both engines
+    run it and agree to round-off (tests/simulator/test_kernel_adaptive.py).
 
     State: (batch, n, S), S = ``state_size``: 4 ``(x, y, θ, v)``, 5 with ``adaptive`` (component 4
     Θ̂ᵢ), or 6 for ``cacc``, the components 4, 5 the filter state uᵢ (the leader's unused,
