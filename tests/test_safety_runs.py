@@ -208,8 +208,27 @@ def test_a_collision_with_a_feasible_filter_would_be_reported_violated():
     (row,) = [b for b in dec.verdict.bounds if "barrier invariance" in b.name]
     assert dec.safety.infeasible_steps > 0 and row.status == "not applicable"
     assert "no feasible u" in row.reason
-    if dec.safety.min_separation < 0:  # a collision is in the headline whatever the rows say
-        assert "COLLISION: two robots came" in dec.verdict.headline() and dec.verdict.alarms
+    # the decentralised shares conflict in this crowd and the safe stops collide: the headline says so
+    assert dec.safety.min_separation < 0
+    assert f"COLLISION: two robots came {-dec.safety.min_separation:.3g} m inside" in dec.verdict.headline()
+
+
+def test_robots_far_faster_than_their_references_still_enter_the_cutoff_safely():
+    # at rest 16 m apart, each tracking a point beyond the other: the law's catch-up runs them at
+    # several m/s, far above the references' speed (0): a cutoff from the references would let the
+    # pair enter it closing faster than it can brake; the filter's own grows with the speeds
+    d = _crossing()
+    d["robots"] = [{"x": -8.0, "y": 0.01, "theta": 0.0, "v": 0.0,
+                    "reference": {"kind": "ramp", "velocity": [0.0, 0.0], "start": [2.0, 0.0]}},
+                   {"x": 8.0, "y": 0.0, "theta": 3.141592653589793, "v": 0.0,
+                    "reference": {"kind": "ramp", "velocity": [0.0, 0.0], "start": [-2.0, 0.0]}}]
+    d["simulation"]["t_final"] = 20.0
+    res = cortege.run(d, figures=False)
+    assert float(np.abs(res.dataset["v"].values).max()) > 2.0
+    assert res.safety.min_separation >= 0 and not res.verdict.alarms
+    (row,) = [b for b in res.verdict.bounds if "barrier invariance" in b.name]
+    assert row.status != "violated"
+    assert res.safety.cutoff > 0.4 + (2 * 2.0) ** 2 / 4.0  # grown past what 2 m/s each needs
 
 
 def test_a_lone_robot_with_a_filter_writes_a_valid_summary(tmp_path):
