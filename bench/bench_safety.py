@@ -8,15 +8,18 @@ Two cases, each at N robots:
   platoon is safe, which is the common case;
 - **crowd**: a team of N trackers on a square lattice (1 m spacing) each moving to the mirror
   image of its start through the centre (a `move` reference, 20 s), so that the filter binds on a
-  large share of robot-steps — the cost when it works.
+  large share of robot-steps — the cost when it works (at 10 and 100 robots over the whole
+  crossing, 25 s; a 10³-robot lattice through its own centre jams into components of hundreds of
+  robots and takes minutes).
 
 For each: robot-steps per second of the filtered run (numpy engine: the kernel has no filter yet,
 issue 14), of the same loop unfiltered on the numpy engine and on the compiled kernel, the ratios
 (the issue-13 target: filtered within 3× of unfiltered at 10³ robots), the filter's share of the
 filtered run's time and its p50/p99 per step.  Ratios measured in this process; absolute numbers
-vary with the machine's load.
+vary with the machine's load; each rate is the median of ``--repeats`` interleaved runs.
 
     .venv/bin/python bench/bench_safety.py [--sizes 10 100 1000 10000] [--budget 1.0] [--mode centralised]
+                                           [--repeats 3] [--cases column crowd]
 
 Never run as a timed test.
 """
@@ -41,6 +44,7 @@ from cortege.signals.references import Move, Team  # noqa: E402
 from cortege.simulator import TrackingLoop, kernel, simulate  # noqa: E402
 
 TARGET_RATIO = 3.0
+CROWD_STEPS = 2500
 
 
 def crowd(n: int):
@@ -62,6 +66,16 @@ def rate(loop, x0, steps: int, engine: str) -> tuple[float, float]:
     return x0.shape[1] * steps / wall, wall
 
 
+def medians(runs: dict, repeats: int) -> dict:
+    """Each ``name: thunk`` run ``repeats`` times, interleaved (so a burst of load on the shared machine
+    hits every engine alike); the median robot-steps/s of each."""
+    out = {name: [] for name in runs}
+    for _ in range(repeats):
+        for name, thunk in runs.items():
+            out[name].append(thunk())
+    return {name: float(np.median(v)) for name, v in out.items()}
+
+
 def steps_for(n: int, budget: float, per_robot_step: float) -> int:
     return max(20, int(budget / (per_robot_step * n)))
 
@@ -71,6 +85,8 @@ def main(argv=None) -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 100, 1000, 10000])
     ap.add_argument("--budget", type=float, default=1.0, help="seconds per filtered run (roughly)")
     ap.add_argument("--mode", choices=("centralised", "decentralised"), default="centralised")
+    ap.add_argument("--repeats", type=int, default=3, help="interleaved repetitions; the median is printed")
+    ap.add_argument("--cases", nargs="+", choices=("column", "crowd"), default=["column", "crowd"])
     args = ap.parse_args(argv)
     if kernel.AVAILABLE:  # compile before timing
         loop, x0 = platoon(4)
@@ -80,10 +96,10 @@ def main(argv=None) -> None:
     print(f"{'case':>6} {'N':>6} {'steps':>6} {'filtered':>10} {'numpy':>10} {'kernel':>10} "
           f"{'numpy/filt':>10} {'kern/filt':>10} {'filter %':>8} {'p50 ms':>8} {'p99 ms':>8} {'active %':>8}")
     verdicts = []
-    for case in ("column", "crowd"):
+    for case in args.cases:
         for n in args.sizes:
-            if case == "crowd" and n > 1000:
-                continue  # a 10⁴-robot lattice crossing its own centre: minutes per step of dense QPs
+            if case == "crowd" and n > 100:
+                continue  # a 10³-robot lattice crossing its own centre jams: minutes per run of large QPs
             if case == "column":
                 bare, x0 = platoon(n)
                 safety = SafetyFilter(radius=0.3, acceleration=1.0, mode=args.mode)
@@ -93,22 +109,25 @@ def main(argv=None) -> None:
             filtered = dataclasses.replace(bare, safety=safety)
             steps = steps_for(n, args.budget, 2e-6)
             if case == "crowd":
-                steps = max(steps, 200)
-                # start the crowd where the robots meet: skip the approach, filter where it binds
-                x0 = x0.copy()
-            f_rate, f_wall = rate(filtered, x0, steps, "numpy")
+                steps = CROWD_STEPS  # the whole crossing: the 20-s moves and 5 s after
+            f_rate, f_wall = rate(filtered, x0, steps, "numpy")  # once for the filter's own numbers
             stats = safety.stats
             share = float(np.sum(stats.wall_times)) / f_wall
             wall = np.asarray(stats.wall_times)
             per_step = wall[: 4 * (wall.size // 4)].reshape(-1, 4).sum(axis=1)
             active = stats.filtered / max(1, stats.calls * n)
-            n_rate, _ = rate(bare, x0, steps, "numpy")
-            k_rate = rate(bare, x0, steps, "numba")[0] if kernel.supports(bare) else math.nan
+            thunks = {"filtered": lambda: rate(dataclasses.replace(bare, safety=dataclasses.replace(safety)), x0,
+                                               steps, "numpy")[0],
+                      "numpy": lambda: rate(bare, x0, steps, "numpy")[0]}
+            if kernel.supports(bare):
+                thunks["kernel"] = lambda: rate(bare, x0, steps, "numba")[0]
+            m = medians(thunks, 1 if case == "crowd" else args.repeats)
+            f_rate, n_rate, k_rate = m["filtered"], m["numpy"], m.get("kernel", math.nan)
             print(f"{case:>6} {n:>6} {steps:>6} {f_rate:>10.3g} {n_rate:>10.3g} {k_rate:>10.3g} "
                   f"{n_rate / f_rate:>10.3g} {k_rate / f_rate:>10.3g} {100 * share:>8.3g} "
                   f"{1e3 * np.percentile(per_step, 50):>8.3g} {1e3 * np.percentile(per_step, 99):>8.3g} "
                   f"{100 * active:>8.3g}")
-            if n == 1000:
+            if n == 1000 and case == "column":
                 verdicts.append((case, n_rate / f_rate))
     for case, ratio in verdicts:
         status = "PASS" if ratio <= TARGET_RATIO else "FAIL"

@@ -69,7 +69,7 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
 
 
-def pair_barrier(dp, dv, alpha, Ds, gamma, fallback=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def pair_barrier(dp, dv, alpha, Ds, gamma, fallback=None, r=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The pair barrier of Wang et al. (2017) and its constraint ``nᵀ(uᵢ − uⱼ) ≥ b``.
 
     Parameters
@@ -84,6 +84,8 @@ def pair_barrier(dp, dv, alpha, Ds, gamma, fallback=None) -> tuple[np.ndarray, n
         γ of ``ḣ ≥ −γh`` [1/s].
     fallback : array (..., 2), optional
         The unit n used where the robots coincide (r ≤ 1e-12·Dₛ); default (1, 0).
+    r : array (...), optional
+        ``‖dp‖`` when the caller has it already (the filter does).
 
     Returns
     -------
@@ -95,11 +97,11 @@ def pair_barrier(dp, dv, alpha, Ds, gamma, fallback=None) -> tuple[np.ndarray, n
     dv = np.asarray(dv, dtype=float)
     alpha = np.asarray(alpha, dtype=float)
     Ds = np.asarray(Ds, dtype=float)
-    r = np.hypot(dp[..., 0], dp[..., 1])
+    r = np.hypot(dp[..., 0], dp[..., 1]) if r is None else np.asarray(r, dtype=float)
     coincident = r <= R_COINCIDENT * Ds
-    safe_r = np.where(coincident, 1.0, r)
-    n = dp / safe_r[..., None]
-    if np.any(coincident):
+    touching = bool(np.any(coincident))
+    n = dp / (np.where(coincident, 1.0, r) if touching else r)[..., None]
+    if touching:
         fb = np.array([1.0, 0.0]) if fallback is None else np.asarray(fallback, dtype=float)
         n = np.where(coincident[..., None], np.broadcast_to(fb, n.shape), n)
     s = _signed_root(r - Ds, alpha)
@@ -107,7 +109,8 @@ def pair_barrier(dp, dv, alpha, Ds, gamma, fallback=None) -> tuple[np.ndarray, n
     h = s + rdot
     divisor = np.maximum(np.abs(s), S_FLOOR * np.sqrt(2.0 * alpha * Ds) + S_FLOOR_ABS)
     tangential = np.maximum(_dot(dv, dv) - rdot * rdot, 0.0) / np.maximum(r, R_FLOOR * Ds)
-    tangential = np.where(coincident, 0.0, tangential)  # n is held at the fallback: ṅ = 0
+    if touching:
+        tangential = np.where(coincident, 0.0, tangential)  # n is held at the fallback: ṅ = 0
     b = -gamma * h - alpha * rdot / divisor - tangential
     return h, n, b
 

@@ -388,15 +388,16 @@ class SafetyFilter:
 
         # the pairs: undirected i < j (centralised) or each robot's own list (decentralised)
         if self.mode == "centralised":
-            pi, pj = self._pairs(p.reshape(B, n, 2))
+            pi, pj = self._pairs(p.reshape(B, n, 2), exact=False)
         else:
             pi, pj = self._nearest(p.reshape(B, n, 2))
         dp, dv = p[pi] - p[pj], v[pi] - v[pj]
         alpha = a[pi] + a[pj]
         r = np.hypot(dp[:, 0], dp[:, 1])
-        fallback = coincident_direction(pi % n, pj % n) if np.any(r <= R_COINCIDENT * Ds) else None
-        h, nv, bnd = pair_barrier(dp, dv, alpha, Ds, gamma, fallback)
-        gap = float(np.min(r)) - Ds if len(r) else math.inf
+        rmin = float(r.min()) if len(r) else math.inf
+        fallback = coincident_direction(pi % n, pj % n) if rmin <= R_COINCIDENT * Ds else None
+        h, nv, bnd = pair_barrier(dp, dv, alpha, Ds, gamma, fallback, r)
+        gap = rmin - Ds
         cache.min_pair_gap = min(cache.min_pair_gap, gap)
         cache.call_gaps.append(gap)
         before = cache.min_clearance
@@ -459,9 +460,10 @@ class SafetyFilter:
                              "give one number or one per robot.")
         return np.asarray(acc)
 
-    def _pairs(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The centralised pairs (global indices b·n + i, i < j) within the cutoff, through one
-        Verlet list per batch member."""
+    def _pairs(self, p: np.ndarray, exact: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """The pairs (global indices b·n + i, i < j) within the cutoff, through one Verlet list per
+        batch member; ``exact = False``: the lists as cached (within the cutoff and some up to
+        cutoff + skin: each a valid barrier constraint, so more of them only costs a little)."""
         B, n = p.shape[:2]
         cache = self._cache
         if len(cache.lists) != B:
@@ -469,7 +471,7 @@ class SafetyFilter:
         out_i, out_j = [], []
         for k, nl in enumerate(cache.lists):
             before = nl.rebuilds
-            i, j = nl.pairs(p[k])
+            i, j = nl.pairs(p[k]) if exact else nl.candidates(p[k])
             cache.add("rebuilds", nl.rebuilds - before)
             out_i.append(i + k * n)
             out_j.append(j + k * n)
@@ -516,14 +518,18 @@ class SafetyFilter:
     def _violated(self, u0, pi, pj, nv, bnd, oi, on, ob, a) -> bool:
         """Whether û violates any barrier condition (the working set's tolerance; decentralised:
         each robot's share)."""
+        # one scalar tolerance, the working set's largest: a call it lets through has no constraint the
+        # working set would call violated either
         a_scale = float(np.max(a)) if len(a) else 1.0
-        if self.mode == "centralised":
-            pair = bnd - _dot(nv, u0[pi] - u0[pj])
-        else:
-            pair = a[pi] / (a[pi] + a[pj]) * bnd - _dot(nv, u0[pi])
-        if np.any(pair > VIOLATION_RTOL * (np.abs(bnd) + a_scale)):
-            return True
-        return bool(len(ob)) and bool(np.any(ob - _dot(on, u0[oi]) > VIOLATION_RTOL * (np.abs(ob) + a_scale)))
+        if len(bnd):
+            if self.mode == "centralised":
+                pair = bnd - _dot(nv, u0[pi] - u0[pj])
+            else:
+                pair = a[pi] / (a[pi] + a[pj]) * bnd - _dot(nv, u0[pi])
+            if float(pair.max()) > VIOLATION_RTOL * (float(np.abs(bnd).max()) + a_scale):
+                return True
+        return bool(len(ob)) and float((ob - _dot(on, u0[oi])).max()) > VIOLATION_RTOL * (
+            float(np.abs(ob).max()) + a_scale)
 
     def _bias(self, N, pi, pj, h, nv, bnd, alpha, a, u0) -> np.ndarray:
         """The deadlock-breaking push (module docstring), summed per robot, shape (N, 2): only for

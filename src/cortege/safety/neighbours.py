@@ -96,6 +96,17 @@ class NeighbourList:
         keep = _within(p, self._i, self._j, self.cutoff)
         return self._i[keep], self._j[keep]
 
+    def candidates(self, positions) -> tuple[np.ndarray, np.ndarray]:
+        """The cached list itself (rebuilt first when needed): every pair within ``cutoff`` and
+        some up to ``cutoff + skin`` — a superset of :meth:`pairs` without filtering by the
+        current distances, for callers to whom more pairs are harmless."""
+        p = _positions(positions)
+        if self.needs_rebuild(p):
+            self._i, self._j = pairs_within(p, self.cutoff + self.skin)
+            self._reference = p.copy()
+            self.rebuilds += 1
+        return self._i, self._j
+
     @property
     def cached(self) -> int:
         """The number of pairs in the cached (cutoff + skin) list."""
