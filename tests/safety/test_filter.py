@@ -1,7 +1,6 @@
 """The safety filter on closed loops: double integrators p̈ = u integrated here (RK4, the filter
 called at every stage on the unicycle state built by cortege.model.state_from_planar)."""
 
-import time
 
 import numpy as np
 import pytest
@@ -284,29 +283,33 @@ def test_obstacle_validation_and_clearance():
     assert np.all(clearance(p, (), 0.25) == np.inf)
 
 
-def test_timing_of_apply_on_a_swarm():
-    """apply() on a jittered grid (spacing 2Dₛ) moving in a common direction; printed, not asserted."""
-    lines = []
-    for n in (10, 100, 1000, 10000):
-        rng = np.random.default_rng(n)
-        side = int(np.ceil(np.sqrt(n)))
-        grid = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n] * 2.0 * DS
-        p = (grid + rng.uniform(-0.4, 0.4, (n, 2)) * DS)[None]
-        v = (np.array([1.0, 0.3]) + rng.normal(0, 0.15, (n, 2)))[None]
-        u_hat = rng.normal(0, 0.3, (1, n, 2))
-        X = state_from_planar(p, v)
-        for mode in ("centralised", "decentralised"):
-            f = SafetyFilter(radius=DS, acceleration=ACC, mode=mode)
-            f.apply(X, u_hat)  # build the neighbour lists
-            reps = 10 if n <= 1000 else 3
-            t = time.perf_counter()
-            for _ in range(reps):
-                u, step = f.apply(X, u_hat)
-            ms = (time.perf_counter() - t) / reps * 1e3
-            assert u.shape == (1, n, 2) and np.all(np.isfinite(u))
-            lines.append(f"{n:6d} robots {mode:14s} {ms:9.3f} ms/apply  (p50 {1e3 * f.stats.wall_time_percentile(50):.3f}, "
-                         f"qp {f.stats.qp_solves}, closed form {f.stats.closed_form})")
-    print("\n" + "\n".join(lines))
+@pytest.mark.parametrize("n", [10, 100, 1000])
+def test_on_a_swarm_every_condition_holds_at_the_returned_u(n):
+    """A jittered grid (spacing 2Dₛ) moving in a common direction with random nominals: at the
+    filter's u every pair condition within the cutoff holds (rebuilt here from all pairs by brute
+    force, not from the filter's lists), and robots whose conditions û already kept are untouched."""
+    from cortege.safety.neighbours import pairs_brute
+
+    rng = np.random.default_rng(n)
+    side = int(np.ceil(np.sqrt(n)))
+    grid = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)[:n] * 2.0 * DS
+    p = grid + rng.uniform(-0.4, 0.4, (n, 2)) * DS
+    v = np.array([1.0, 0.3]) + rng.normal(0, 0.15, (n, 2))
+    u_hat = rng.normal(0, 3.0, (n, 2))
+    f = SafetyFilter(radius=DS, acceleration=ACC, cutoff=1.5, bias=0.0)
+    u, step = f.apply(state_from_planar(p, v)[None], u_hat[None])
+    u = u[0]
+    i, j = pairs_brute(p, 1.5)
+    _, nv, b = pair_barrier(p[i] - p[j], v[i] - v[j], 2 * ACC, DS, f.gain)
+    slack = np.sum(nv * (u[i] - u[j]), axis=-1) - b
+    assert not step.infeasible.any()
+    assert slack.min() >= -1e-7 * (1 + np.abs(b).max())
+    before = np.sum(nv * (u_hat[i] - u_hat[j]), axis=-1) - b
+    assert (before < 0).any() and step.active[0].sum() > 0  # the nominals did violate some
+    # a robot in no violated pair may still move (its neighbours' solution reaches it), but one with no
+    # pair at all within the cutoff is returned unchanged
+    alone = ~np.isin(np.arange(n), np.concatenate((i, j)))
+    np.testing.assert_array_equal(u[alone], u_hat[alone])
 
 
 @pytest.mark.parametrize("mode", ["centralised", "decentralised"])

@@ -18,13 +18,8 @@ from cortege.signals.references import Ramp, circle
 from cortege.simulator import PlatoonLoop, kernel, simulate
 from cortege.spacing import SpacingPolicy
 
-K_LEAD = gain_matrix([-4.0, -3.0])
-K_FOLL = gain_matrix([-1.0, -2.5])
-P = np.array([[1.2, 0.4], [0.4, 0.9]])
-BTP = np.hstack((P[1, 0] * np.eye(2), P[1, 1] * np.eye(2)))  # BᵀP = [p21 I, p22 I]
-LAYER = 0.05
-#: zero-mean, symmetric sensor noise: |δ_p| ≤ 2 cm, |δ_v| ≤ 5 cm/s per axis
-NOISE = UniformNoise([-0.02, -0.02, -0.05, -0.05], [0.02, 0.02, 0.05, 0.05])
+from ._platoons import BTP, K_FOLL, K_LEAD, LAYER, NOISE, P
+
 
 
 def _chain(n=3, reference=None, adaptive=None, rho=0.05, spacing=0.8, policy=None):

@@ -19,15 +19,10 @@ from cortege.signals.references import Ramp, circle
 from cortege.simulator import PlatoonLoop, kernel, simulate
 from cortege.spacing import SpacingPolicy
 
+from ._platoons import BTP, K_FOLL, K_LEAD, LAYER, NOISE, near_column
+
 pytestmark = pytest.mark.skipif(not kernel.AVAILABLE, reason="numba (the 'fast' extra) is not installed")
 
-K_LEAD = gain_matrix([-4.0, -3.0])
-K_FOLL = gain_matrix([-1.0, -2.5])
-P = np.array([[1.2, 0.4], [0.4, 0.9]])
-BTP = np.hstack((P[1, 0] * np.eye(2), P[1, 1] * np.eye(2)))  # BᵀP = [p21 I, p22 I]
-LAYER = 0.05
-#: zero-mean, symmetric sensor noise: |δ_p| ≤ 2 cm, |δ_v| ≤ 5 cm/s per axis
-NOISE = UniformNoise([-0.02, -0.02, -0.05, -0.05], [0.02, 0.02, 0.05, 0.05])
 TMAX = 0.08
 BATCH, N = 3, 4
 
@@ -42,18 +37,7 @@ def _chain(n=N, reference=None, adaptive=None, rho=0.05, spacing=0.8, policy=Non
 
 
 def _perturbed(loop, batch, seed=5):
-    """Every robot near its place in the column (heading and speed of the reference), then moved
-    by ~10 cm and ~0.2 rad, so every law has work to do."""
-    n = loop.K.shape[0]
-    pos, vel, _ = loop.reference.evaluate(0.0)
-    d, _ = loop.offsets.evaluate(0.0)
-    p = pos + np.vstack((np.zeros(2), np.cumsum(d, axis=0)))
-    x0 = np.concatenate((np.broadcast_to(p, (batch, n, 2)), np.full((batch, n, 1), math.atan2(vel[1], vel[0])),
-                         np.full((batch, n, 1), np.hypot(*vel))), axis=-1).copy()
-    rng = np.random.default_rng(seed)
-    x0[..., :2] += 0.1 * rng.normal(size=(batch, n, 2))
-    x0[..., 2] += 0.2 * rng.normal(size=(batch, n))
-    return x0
+    return near_column(loop, batch, np.random.default_rng(seed))
 
 
 def _rel(a, b):

@@ -25,6 +25,8 @@ from cortege.signals.references import Harmonic, Ramp, Sum, circle
 from cortege.simulator import PlatoonLoop, kernel, simulate
 from cortege.spacing import SpacingPolicy
 
+from ._platoons import near_column
+
 needs_numba = pytest.mark.skipif(not kernel.AVAILABLE, reason="numba (the 'fast' extra) is not installed")
 
 K_LEAD = gain_matrix([-4.0, -3.0])
@@ -89,16 +91,7 @@ def _chain(n, policy, reference=None, offsets=None, robust=True, **kw):
 
 def _near_start(loop, batch, rng):
     """Robots near the reference's start in column, perturbed (every robot has work to do)."""
-    n = loop.K.shape[0]
-    pos, vel, _ = loop.reference.evaluate(0.0)
-    d, _ = loop.offsets.evaluate(0.0)
-    p = pos + np.vstack((np.zeros(2), np.cumsum(d, axis=0)))
-    x0 = np.concatenate((np.broadcast_to(p, (batch, n, 2)), np.full((batch, n, 1), math.atan2(vel[1], vel[0])),
-                         np.full((batch, n, 1), np.hypot(*vel))), axis=-1).copy()
-    x0[..., :2] += 0.1 * rng.normal(size=(batch, n, 2))
-    x0[..., 2] += 0.2 * rng.normal(size=(batch, n))
-    x0[..., 3] += 0.05 * rng.normal(size=(batch, n))
-    return x0
+    return near_column(loop, batch, rng, speed_spread=0.05)
 
 
 def _rel(a, b):
