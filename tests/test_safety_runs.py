@@ -112,6 +112,8 @@ def _crossing(**changes):
     ({"obstacles": [{"kind": "wall", "point": [0, 5], "normal": [0, 0]}]}, "normal must be a nonzero vector"),
     ({"safety": {"radius": 0.4, "acceleration": 1.0, "cutoff": 0.3}}, "must exceed radius"),
     ({"safety": {"radius": 0.4, "acceleration": 1.0, "mode": "central"}}, "safety.mode"),
+    ({"safety": {"radius": 0.4, "acceleration": 1.0, "mode": "decentralized"}},
+     "safety.mode: Input should be 'centralised' or 'decentralised' (got 'decentralized'); did you mean 'decentralised'?"),
     ({"obstacles": [{"kind": "square", "center": [5, 5]}]}, "unknown kind 'square'; use one of circle, wall"),
 ])
 def test_bad_safety_input_is_refused_naming_the_field(changes, message):

@@ -105,6 +105,11 @@ def _format_error(err: dict, data: dict) -> str:
         return f"{shown}: {err['msg']}"  # the message already quotes the value
     msg = err["msg"].removeprefix("Value error, ")
     got = err.get("input")
+    if err["type"] == "literal_error" and isinstance(got, str):  # a choice misspelt: name the nearest
+        choices = re.findall(r"'([^']*)'", str(err.get("ctx", {}).get("expected", "")))
+        near = difflib.get_close_matches(got, choices, n=1, cutoff=0.6)
+        if near:
+            return f"{shown}: {msg} (got {got!r}); did you mean {near[0]!r}?"
     suffix = f" (got {got!r})" if got is not None and not isinstance(got, (dict, list)) else ""
     return f"{shown}: {msg}{suffix}" if shown else f"{msg}{suffix}"
 
