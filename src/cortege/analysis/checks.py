@@ -605,10 +605,8 @@ def separation_rows(report, trajectory, safety_filter, radius: float) -> list:
     starts = []
     for b in range(x0.shape[0]):
         v = planar_velocity(x0[b, :, :4])
-        # a pair farther than this cannot have h < 0: h ≥ √(2α(r − D)) − 2 max‖v‖ > 0 beyond it
-        closing = 2.0 * float(np.sqrt(np.max(np.sum(v * v, axis=-1))))
-        reach = kept + closing * closing / (4.0 * float(np.min(a))) + 1e-9
-        i, j = pairs_within(x0[b, :, :2], max(reach, report.cutoff))
+        # a pair farther than the filter's own rule for these speeds has h > 0
+        i, j = pairs_within(x0[b, :, :2], max(safety_filter.needed_cutoff(v, a), report.cutoff))
         if len(i):
             h, _, _ = pair_barrier(x0[b, i, :2] - x0[b, j, :2], v[i] - v[j], a[i] + a[j], kept, 1.0)
             starts += [(int(i[k]) + 1, int(j[k]) + 1) for k in np.flatnonzero(h < 0)]

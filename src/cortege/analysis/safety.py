@@ -95,11 +95,6 @@ class SafetyReport:
     def intervened(self) -> bool:
         return any(r.steps for r in self.robots)
 
-    @property
-    def last_intervention_s(self) -> float | None:
-        times = [r.last_s for r in self.robots if r.last_s is not None]
-        return max(times) if times else None
-
     def to_dict(self) -> dict:
         return {
             "radius": self.radius, "mode": self.mode, "cutoff": self.cutoff,
@@ -123,15 +118,17 @@ def _finite(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
-def _separation(ds, radius: float, obstacles) -> tuple[float, float | None]:
+def _separation(ds, radius: float, obstacles) -> tuple[np.ndarray, float | None]:
+    """The closest pair's distance minus Dₛ at each recorded sample (worst batch member), shape
+    (time,), and the smallest obstacle clearance (None without obstacles)."""
     x, y = ds["x"].values, ds["y"].values
-    gap = float(np.min(nearest_gaps(x, y, radius)))
+    series = nearest_gaps(x, y, radius).min(axis=(1, 2))
     clear = None
     if obstacles:
         from ..safety import clearance
 
         clear = float(np.min(clearance(np.stack((x, y), axis=-1), tuple(obstacles), radius / 2)))
-    return gap, clear
+    return series, clear
 
 
 def error_summary(ds) -> tuple[float, float]:
@@ -144,13 +141,8 @@ def comparison(ds, radius: float, obstacles) -> dict:
     """The metrics of a run without the filter, for the report's with/without columns (at its
     recorded samples: every step unless ``every_step`` says otherwise), and its closest-pair
     series (``gap_series``, per recorded sample) for the separation figure."""
-    series = nearest_gaps(ds["x"].values, ds["y"].values, radius).min(axis=(1, 2))
-    gap, clear = float(series.min()), None
-    if obstacles:
-        from ..safety import clearance
-
-        clear = float(np.min(clearance(np.stack((ds["x"].values, ds["y"].values), axis=-1), tuple(obstacles),
-                                       radius / 2)))
+    series, clear = _separation(ds, radius, obstacles)
+    gap = float(series.min())
     rms, final = error_summary(ds)
     return {"min_separation_m": _finite(gap), "min_obstacle_clearance_m": clear,
             "collision_free": bool(gap >= 0 and (clear is None or clear >= 0)),
@@ -185,7 +177,8 @@ def safety_report(ds, trajectory, safety_filter, without=None, radius: float | N
     dt, n_steps = trajectory.dt, trajectory.n_steps
     steps = max(1, n_steps)
     active = counts["filter_active"]
-    gap, clear = _separation(ds, radius, f.obstacles)
+    series, clear = _separation(ds, radius, f.obstacles)
+    gap = float(series.min())
     stats = f.stats
     shift = float(f.radius) - radius  # the filter measures against Dₛ + margin
     gap = min(gap, _per_step(stats.call_gaps, n_steps, shift))

@@ -333,14 +333,20 @@ class SafetyFilter:
             return self.cutoff
         return self._cache.cutoff if self._cache.cutoff is not None else DEFAULT_CUTOFF * self.radius
 
+    def needed_cutoff(self, v: np.ndarray, a: np.ndarray) -> float:
+        """The cutoff the speeds ``v`` (N, 2) need: ``Dₛ + max(3Dₛ, (2v̄)²/(2α_min) + 2v̄/γ)``, v̄ the
+        fastest robot, α_min = 2 min aᵢ — a pair farther apart than this has h > 0 with room
+        even closing head-on at 2v̄."""
+        closing = 2.0 * float(np.sqrt(np.max(np.sum(v * v, axis=-1)))) if len(v) else 0.0
+        return self.radius + max(3.0 * self.radius, closing * closing / (4.0 * float(np.min(a))) + closing / self.gain)
+
     def _current_cutoff(self, v: np.ndarray, a: np.ndarray) -> float:
         """:attr:`effective_cutoff` after growing it, if ``cutoff`` is None, to the speeds of this call;
         the neighbour lists are rebuilt when it grows."""
         if self.cutoff is not None:
             return self.cutoff
         cache = self._cache
-        closing = 2.0 * float(np.sqrt(np.max(np.sum(v * v, axis=-1)))) if len(v) else 0.0
-        need = self.radius + max(3.0 * self.radius, closing * closing / (4.0 * float(np.min(a))) + closing / self.gain)
+        need = self.needed_cutoff(v, a)
         if cache.cutoff is None or need > cache.cutoff:
             cache.cutoff = max(need * (1.25 if cache.cutoff is not None else 1.0), DEFAULT_CUTOFF * self.radius)
             cache.lists = []

@@ -26,6 +26,7 @@ from ..checks import finite_array, finite_number
 from ..errors import SimulationDiverged
 
 from .history import TOO_FAR, DelayLine, line_size
+from .loops import FILTER_MASKS
 
 #: default of ``simulate(progress=None)``; a context variable so callers (the CLI) can set it
 #: for everything a command runs without threading a flag through every function
@@ -75,7 +76,7 @@ class Trajectory:
 
 #: masks a step counts when they are set at any of its four RK4 stages (the others: at stage 1):
 #: a safety filter that changes u only at a later stage still changes the step
-STEP_MASKS = ("filter_active", "filter_infeasible", "safe_stop")
+STEP_MASKS = FILTER_MASKS
 
 
 def rk4_step(rhs, X: np.ndarray, dt: float, exo0, exoh, exo1, noise=None, delayed=None, received=None):

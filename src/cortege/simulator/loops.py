@@ -42,6 +42,8 @@ from ..spacing import SpacingPolicy
 TRACKING_OUTPUTS = {"e": 4, "u": 2, "u_fb": 2, "inputs": 2}
 #: What a loop with a safety filter records besides: the laws' u and the filter's change of it.
 SAFETY_OUTPUTS = {"u_nominal": 2, "u_correction": 2}
+#: The masks a safety filter adds to a step's counts (:class:`cortege.safety.FilterStep`'s, in order).
+FILTER_MASKS = ("filter_active", "filter_infeasible", "safe_stop")
 
 
 def realise(X: np.ndarray, u: np.ndarray, v_min: float, saturation: Saturation, safety=None):
@@ -61,7 +63,7 @@ def realise(X: np.ndarray, u: np.ndarray, v_min: float, saturation: Saturation, 
     counts, recorded = {}, {}
     if safety is not None:
         filtered, step = safety.apply(X, u)
-        counts = {"filter_active": step.active, "filter_infeasible": step.infeasible, "safe_stop": step.stopped}
+        counts = dict(zip(FILTER_MASKS, (step.active, step.infeasible, step.stopped)))
         recorded = {"u_nominal": u, "u_correction": filtered - u}
         u = filtered
     u, clip_u = saturate_norm(u, saturation.u_max)
