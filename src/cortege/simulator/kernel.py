@@ -104,27 +104,27 @@ if AVAILABLE:
         return int(j) % size
 
     @njit(cache=True, inline="always", error_model="numpy")
-    def _stage_point(X, a, kprev, P, b, i):
-        """Stage state X + a·kprev of point (b, i) (a = 0: X itself); stores (x, y, v cos θ,
-        v sin θ) in P for its successor and returns (x, y, v, cos θ, sin θ, v cos θ, v sin θ)."""
+    def _stage_point(X, a, KK, sk, PP, sg, b, i):
+        """Stage state X + a·KK[sk] of point (b, i) (a = 0: X itself); stores (x, y, v cos θ,
+        v sin θ) in PP[sg] for its successor and returns (x, y, v, cos θ, sin θ, v cos θ, v sin θ)."""
         if a == 0.0:
             x, y, th, v = X[b, i, 0], X[b, i, 1], X[b, i, 2], X[b, i, 3]
         else:
-            x = X[b, i, 0] + a * kprev[b, i, 0]
-            y = X[b, i, 1] + a * kprev[b, i, 1]
-            th = X[b, i, 2] + a * kprev[b, i, 2]
-            v = X[b, i, 3] + a * kprev[b, i, 3]
+            x = X[b, i, 0] + a * KK[sk, b, i, 0]
+            y = X[b, i, 1] + a * KK[sk, b, i, 1]
+            th = X[b, i, 2] + a * KK[sk, b, i, 2]
+            v = X[b, i, 3] + a * KK[sk, b, i, 3]
         c, s_ = math.cos(th), math.sin(th)
         vx, vy = v * c, v * s_
-        P[b, i, 0], P[b, i, 1], P[b, i, 2], P[b, i, 3] = x, y, vx, vy
+        PP[sg, b, i, 0], PP[sg, b, i, 1], PP[sg, b, i, 2], PP[sg, b, i, 3] = x, y, vx, vy
         return x, y, v, c, s_, vx, vy
 
     @njit(cache=True, inline="always", error_model="numpy")
-    def _filter_point(X, a, kprev, b, i):
+    def _filter_point(X, a, KK, sk, b, i):
         """CACC: the stage value of follower i's filter state uᵢ (state components 4, 5)."""
         if a == 0.0:
             return X[b, i, 4], X[b, i, 5]
-        return X[b, i, 4] + a * kprev[b, i, 4], X[b, i, 5] + a * kprev[b, i, 5]
+        return X[b, i, 4] + a * KK[sk, b, i, 4], X[b, i, 5] + a * KK[sk, b, i, 5]
 
     @njit(cache=True, inline="always", error_model="numpy")
     def _range_start(lo, back, n, cacc):
@@ -136,33 +136,38 @@ if AVAILABLE:
         return st
 
     @njit(cache=True, error_model="numpy")
-    def _stage_range(lo, hi, X, ak, kprev, P, kout, rec, t, jx, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
-                     a_max, w_max, sat, v_min, noise, use_noise, j_noise, use_delay, dmask, taus, dbuf, dcount, dsize,
-                     dinit, nbuf, dt, d_row, full, push, combine, Xn, k1, k2, k3, sp, ff, link, ccount, ad):
-        """One RK4 stage for points q = b·n + i in [lo, hi), in order (a predecessor is the
-        previous point, so its stage state in P is ready): the stage state X + ak·kprev, the
-        errors (2.2)/(3.4)–(3.5), the law, dX into kout (``ak`` is the stage's
-        coefficient: 0, dt/2, dt/2, dt).  ``full`` (stage 1) also fills rec
-        (17 slots per point: dX, e, u, u_fb, u_rob, a, ω, then packed flags: u_max, a_max,
-        omega_max clipped, outside the layer, delay read out of range); ``push`` (stage 1 with a
-        delay) first stores the true error and the noise held now as the line's newest sample;
-        ``combine`` (stage 4) writes the RK4 update Xn = X + dt/6 (k1 + 2(k2 + k3) + k4).
+    def _steps(lo, hi, k0, j0, m, nst, Xa, Xb, KK, PP, rr, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
+               a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit, nbuf, dt,
+               book, do_book, track_var, has_prev, record_every, bound, sp, ff, link, lc0, halo, ad):
+        """Steps k0 + j0 … k0 + j0 + m − 1 of points q = b·n + i in [lo, hi) (block rows j0 … j0 + m − 1 of the
+        exogenous arrays), from state Xa, Xb the other buffer; returns (status, block row reached) — on a
+        status other than OK, the state at the start of that step is in Xa if (row − j0) is even, else Xb,
+        and on OK the final state is in Xa if m is even, else Xb.  ``nst`` = 1 evaluates stage 1 only
+        (the final outputs: no update, no bookkeeping).
+
+        Each RK4 stage sg (coefficient ak = 0, dt/2, dt/2, dt on KK[sg − 1]) is one pass over the points
+        in order (a predecessor is the previous point, so its stage state in PP[sg] is ready): the stage
+        state X + ak·KK[sg − 1], the errors (2.2)/(3.4)–(3.5), the law, dX into KK[sg].  Stage 1 also fills
+        rr (17 slots per point: dX, e, u, u_fb, u_rob, a, ω, then packed flags: u_max, a_max, omega_max
+        clipped, outside the layer, delay read out of range) and, with a delay, first stores the true
+        error and the noise held now as the line's newest sample; stage 4 writes the RK4 update
+        Xn = X + dt/6 (k1 + 2(k2 + k3) + k4).  ``halo`` > 0 (the threaded step, m = 1): stage sg also
+        runs on 3 − sg points below lo, which the neighbouring chunk computes identically.
         ``sp`` = (policy code, h, C1, g, x_all) — g the leader-predecessor weight of vᵢ − v¹ per
         robot, x_all the feed-forward rows [ḋ, d̈, V, F] per robot (leader row zero) — or None for
         the thesis's loop (constant spacing, no feed-forward); ``ff`` True with feed-forward
         offsets, else None; ``link`` the CACC link delay line (ring buffer, its size, θ, count
-        array) or None; ``ccount`` its sample count.  The None arguments are compile-time
-        constants (each combination is its own specialisation, the branches on them folded
-        away: the thesis's loop is today's code, and runtime flags here cost 2× in the serial
-        path).  ``ad`` = (1.0 for law "sigma" else 0.0, γₐ, σ, 1.0 with a projection else 0.0, Θ_max)
-        with an adaptive robust gain (Θ̂ in state component 4; ``full`` then also fills rec slots
-        17, 18 with Θ̂ and ‖w‖), else None."""
-        n = X.shape[1]
+        array) or None.  The None arguments are compile-time constants (each combination is its own
+        specialisation, the branches on them folded away).  ``ad`` = (1.0 for law "sigma" else 0.0,
+        γₐ, σ, 1.0 with a projection else 0.0, Θ_max) with an adaptive robust gain (Θ̂ in state
+        component 4; stage 1 then also fills rr slots 17, 18 with Θ̂ and ‖w‖), else None.  The whole
+        block runs in this one call (no call per step or stage: each would pass ~50 arrays, whose
+        reference counting cost ~2 µs per step)."""
+        n = Xa.shape[1]
         if sp is None:  # the thesis's loop
-            code, hw, lp_c1, g, xr = 0, 0.0, 0.0, rho, d_all[0]  # g, xr never read
+            code, hw, lp_c1, g, x_all = 0, 0.0, 0.0, rho, d_all  # g, x_all never read
         else:
             code, hw, lp_c1, g, x_all = sp[0], sp[1], sp[2], sp[3], sp[4]
-            xr = x_all[d_row if x_all.shape[0] > 1 else 0]
         if link is None:
             cbuf, csize, theta = dbuf, 1, 0.0  # never read
         else:
@@ -171,266 +176,257 @@ if AVAILABLE:
         cacc = code == CACC
         headway = code == HEADWAY or cacc
         lp = code == LEADER_PREDECESSOR
-        cslot = (ccount - 1) % csize
-        cmode, cs0, cs1, cs2, cs3, cg0, cg1, cg2, cg3 = 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0
-        if link is not None:  # θ is one constant: the link's taps are the same for every point
-            cmode, cs0, cs1, cs2, cs3, cg0, cg1, cg2, cg3 = _taps(ccount, csize, dt, t - theta)
-        rp0, rp1, rv0, rv1, ra0, ra1 = ref[jx, 0], ref[jx, 1], ref[jx, 2], ref[jx, 3], ref[jx, 4], ref[jx, 5]
-        d = d_all[d_row]
-        slot = (dcount - 1) % dsize
+        h = 0.5 * dt
         dt6 = dt / 6.0
-        b = lo // n  # (b, i) of point q = b·n + i, stepped without a division per point
-        i = lo - b * n
-        if i > 0 and pred[i] >= 0:  # the first point's predecessor (the neighbouring range has the same values)
-            _stage_point(X, ak, kprev, P, b, i - 1)
-            if cacc:  # a follower (_range_start): its broadcast is its own filter state (+ d̈)
-                c0_, c1_ = _filter_point(X, ak, kprev, b, i - 1)
-                if ff is not None:
-                    c0_, c1_ = c0_ + xr[i - 1, 2], c1_ + xr[i - 1, 3]
-                P[b, i - 1, 4], P[b, i - 1, 5] = c0_, c1_
-                if link is not None:
-                    if full:
-                        cbuf[cslot, b, i - 1, 0], cbuf[cslot, b, i - 1, 1] = c0_, c1_
-        tb = -1  # the batch member whose taps (one delay per member) are held below; weights g (w is ω)
-        mode, s0, s1, s2, s3, g0, g1, g2, g3, hs = 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0
-        for _ in range(lo, hi):
-            x, y, v, c, s_, vx, vy = _stage_point(X, ak, kprev, P, b, i)
-            p = pred[i]
-            if p < 0:
-                e0, e1, e2, e3 = x - rp0, y - rp1, vx - rv0, vy - rv1
-            else:
-                e0 = (x - P[b, p, 0]) - d[i, 0]
-                e1 = (y - P[b, p, 1]) - d[i, 1]
-                if headway:
-                    e0 = e0 + hw * vx
-                    e1 = e1 + hw * vy
-                e2 = vx - P[b, p, 2]
-                e3 = vy - P[b, p, 3]
-                if ff is not None:
-                    e2 = e2 - xr[i, 0]
-                    e3 = e3 - xr[i, 1]
-            uf0, uf1, cc0, cc1 = 0.0, 0.0, 0.0, 0.0
-            if cacc and p >= 0:  # the filter state, and the broadcast uᵢ (+ d̈ᵢ) for the successor
-                uf0, uf1 = _filter_point(X, ak, kprev, b, i)
-                cc0, cc1 = uf0, uf1
-                if ff is not None:
-                    cc0, cc1 = uf0 + xr[i, 2], uf1 + xr[i, 3]
-                P[b, i, 4], P[b, i, 5] = cc0, cc1
-                if link is not None:
-                    if full:
-                        cbuf[cslot, b, i, 0], cbuf[cslot, b, i, 1] = cc0, cc1
-            m0, m1, m2, m3 = e0, e1, e2, e3
-            bad = False
-            if push:
-                dbuf[slot, b, i, 0], dbuf[slot, b, i, 1], dbuf[slot, b, i, 2], dbuf[slot, b, i, 3] = e0, e1, e2, e3
-                if use_noise:
-                    for cc in range(4):
-                        nbuf[slot, b, i, cc] = noise[j_noise, b, i, cc]
-            if use_delay and dmask[i]:
-                if b != tb:
-                    sd = t - taus[jx, b]
-                    mode, s0, s1, s2, s3, g0, g1, g2, g3 = _taps(dcount, dsize, dt, sd)
-                    hs = _held_slot(dcount, dsize, dt, sd) if use_noise else 0
-                    tb = b
-                if mode == 0:
-                    m0, m1, m2, m3 = dinit[b, i, 0], dinit[b, i, 1], dinit[b, i, 2], dinit[b, i, 3]
-                elif mode == 1:
-                    m0 = (((0.0 + g0 * dbuf[s0, b, i, 0]) + g1 * dbuf[s1, b, i, 0]) + g2 * dbuf[s2, b, i, 0]) \
-                        + g3 * dbuf[s3, b, i, 0]
-                    m1 = (((0.0 + g0 * dbuf[s0, b, i, 1]) + g1 * dbuf[s1, b, i, 1]) + g2 * dbuf[s2, b, i, 1]) \
-                        + g3 * dbuf[s3, b, i, 1]
-                    m2 = (((0.0 + g0 * dbuf[s0, b, i, 2]) + g1 * dbuf[s1, b, i, 2]) + g2 * dbuf[s2, b, i, 2]) \
-                        + g3 * dbuf[s3, b, i, 2]
-                    m3 = (((0.0 + g0 * dbuf[s0, b, i, 3]) + g1 * dbuf[s1, b, i, 3]) + g2 * dbuf[s2, b, i, 3]) \
-                        + g3 * dbuf[s3, b, i, 3]
+        X, Xn = Xa, Xb
+        for jj in range(j0, j0 + m):
+            k = k0 + jj
+            tk = k * dt
+            dcount = dc0 + jj + 1  # sample k of the delay line is written at stage 1 of step k
+            ccount = lc0 + jj + 1  # likewise the link's
+            idx = k // record_every if do_book and k % record_every == 0 else -1
+            for sg in range(nst):
+                sk = sg - 1 if sg > 0 else 0
+                ak = 0.0 if sg == 0 else (h if sg < 3 else dt)
+                t = tk if sg == 0 else (tk + h if sg < 3 else tk + dt)
+                jx = 2 * jj + (0 if sg == 0 else (1 if sg < 3 else 2))
+                d_row = jx if d_all.shape[0] > 1 else 0
+                full = sg == 0
+                push = full and use_delay
+                combine = sg == 3
+                ls = _range_start(lo, 3 - sg if halo > 0 else 0, n, cacc)
+                if sp is not None:
+                    xr = x_all[d_row if x_all.shape[0] > 1 else 0]
                 else:
-                    m0, m1, m2, m3 = 0.0, 0.0, 0.0, 0.0
-                    bad = True
-                if use_noise:
-                    if hs < 0:
-                        bad = True
-                    else:
-                        m0, m1, m2, m3 = m0 + nbuf[hs, b, i, 0], m1 + nbuf[hs, b, i, 1], m2 + nbuf[hs, b, i, 2], \
-                            m3 + nbuf[hs, b, i, 3]
-            elif use_noise:
-                m0 = e0 + noise[j_noise, b, i, 0]
-                m1 = e1 + noise[j_noise, b, i, 1]
-                m2 = e2 + noise[j_noise, b, i, 2]
-                m3 = e3 + noise[j_noise, b, i, 3]
-            q2, q3 = m2, m3
-            if cacc and p >= 0:  # ė_p = e_v + h uᵢ (− ḋᵢ): the filter's feedback acts on [e_p; ė_p]
-                q2 = m2 + hw * uf0
-                q3 = m3 + hw * uf1
-                if ff is None:
-                    q2 = q2 - xr[i, 0]
-                    q3 = q3 - xr[i, 1]
-            fb0 = K[i, 0, 0] * m0 + K[i, 0, 1] * m1 + K[i, 0, 2] * q2 + K[i, 0, 3] * q3
-            fb1 = K[i, 1, 0] * m0 + K[i, 1, 1] * m1 + K[i, 1, 2] * q2 + K[i, 1, 3] * q3
-            if lp and p >= 0:  # + g (vᵢ − v¹ (− Vᵢ)); the member's leader is its robot 0
-                rl0 = vx - P[b, 0, 2]
-                rl1 = vy - P[b, 0, 3]
-                if ff is not None:
-                    rl0 = rl0 - xr[i, 4]
-                    rl1 = rl1 - xr[i, 5]
-                fb0 = fb0 + g[i] * rl0
-                fb1 = fb1 + g[i] * rl1
-            r0 = 0.0
-            r1 = 0.0
-            outside = False
-            th, nw, dth = 0.0, 0.0, 0.0  # adaptive: Θ̂ (stage value), ‖w‖, dΘ̂/dt
-            if ad is not None:
-                th = X[b, i, 4] if ak == 0.0 else X[b, i, 4] + ak * kprev[b, i, 4]
-            if robust:
-                w0 = BtP[i, 0, 0] * m0 + BtP[i, 0, 1] * m1 + BtP[i, 0, 2] * m2 + BtP[i, 0, 3] * m3
-                w1 = BtP[i, 1, 0] * m0 + BtP[i, 1, 1] * m1 + BtP[i, 1, 2] * m2 + BtP[i, 1, 3] * m3
-                nrm = math.sqrt(w0 * w0 + w1 * w1)
-                outside = nrm >= layer[i]
-                if ad is None:
-                    coef = -(rho[i] / max(nrm, layer[i]))
-                else:  # followers: ρᵢ → Θ̂ᵢ, dΘ̂ᵢ/dt = γₐ‖w‖ or γₐ(‖w‖ − σΘ̂), projected; the leader: ρ¹
-                    nw = nrm
+                    xr = d_all[0]  # never read
+                cslot = (ccount - 1) % csize
+                cmode, cs0, cs1, cs2, cs3, cg0, cg1, cg2, cg3 = 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0
+                if link is not None:  # θ is one constant: the link's taps are the same for every point
+                    cmode, cs0, cs1, cs2, cs3, cg0, cg1, cg2, cg3 = _taps(ccount, csize, dt, t - theta)
+                rp0, rp1, rv0, rv1, ra0, ra1 = ref[jx, 0], ref[jx, 1], ref[jx, 2], ref[jx, 3], ref[jx, 4], ref[jx, 5]
+                d = d_all[d_row]
+                slot = (dcount - 1) % dsize
+                b = ls // n  # (b, i) of point q = b·n + i, stepped without a division per point
+                i = ls - b * n
+                if i > 0 and pred[i] >= 0:  # the first point's predecessor (the neighbouring range has the same values)
+                    _stage_point(X, ak, KK, sk, PP, sg, b, i - 1)
+                    if cacc:  # a follower (_range_start): its broadcast is its own filter state (+ d̈)
+                        c0_, c1_ = _filter_point(X, ak, KK, sk, b, i - 1)
+                        if ff is not None:
+                            c0_, c1_ = c0_ + xr[i - 1, 2], c1_ + xr[i - 1, 3]
+                        PP[sg, b, i - 1, 4], PP[sg, b, i - 1, 5] = c0_, c1_
+                        if link is not None:
+                            if full:
+                                cbuf[cslot, b, i - 1, 0], cbuf[cslot, b, i - 1, 1] = c0_, c1_
+                tb = -1  # the batch member whose taps (one delay per member) are held below; weights g (w is ω)
+                mode, s0, s1, s2, s3, g0, g1, g2, g3, hs = 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0
+                for _ in range(ls, hi):
+                    x, y, v, c, s_, vx, vy = _stage_point(X, ak, KK, sk, PP, sg, b, i)
+                    p = pred[i]
                     if p < 0:
-                        coef = -(rho[i] / max(nrm, layer[i]))
+                        e0, e1, e2, e3 = x - rp0, y - rp1, vx - rv0, vy - rv1
                     else:
-                        coef = -(th / max(nrm, layer[i]))
-                        if ad[0] != 0.0:
-                            dth = ad[1] * (nrm - ad[2] * th)
+                        e0 = (x - PP[sg, b, p, 0]) - d[i, 0]
+                        e1 = (y - PP[sg, b, p, 1]) - d[i, 1]
+                        if headway:
+                            e0 = e0 + hw * vx
+                            e1 = e1 + hw * vy
+                        e2 = vx - PP[sg, b, p, 2]
+                        e3 = vy - PP[sg, b, p, 3]
+                        if ff is not None:
+                            e2 = e2 - xr[i, 0]
+                            e3 = e3 - xr[i, 1]
+                    uf0, uf1, cc0, cc1 = 0.0, 0.0, 0.0, 0.0
+                    if cacc and p >= 0:  # the filter state, and the broadcast uᵢ (+ d̈ᵢ) for the successor
+                        uf0, uf1 = _filter_point(X, ak, KK, sk, b, i)
+                        cc0, cc1 = uf0, uf1
+                        if ff is not None:
+                            cc0, cc1 = uf0 + xr[i, 2], uf1 + xr[i, 3]
+                        PP[sg, b, i, 4], PP[sg, b, i, 5] = cc0, cc1
+                        if link is not None:
+                            if full:
+                                cbuf[cslot, b, i, 0], cbuf[cslot, b, i, 1] = cc0, cc1
+                    m0, m1, m2, m3 = e0, e1, e2, e3
+                    bad = False
+                    if push:
+                        dbuf[slot, b, i, 0], dbuf[slot, b, i, 1], dbuf[slot, b, i, 2], dbuf[slot, b, i, 3] = e0, e1, e2, e3
+                        if use_noise:
+                            for cc in range(4):
+                                nbuf[slot, b, i, cc] = noise[jj, b, i, cc]
+                    if use_delay and dmask[i]:
+                        if b != tb:
+                            sd = t - taus[jx, b]
+                            mode, s0, s1, s2, s3, g0, g1, g2, g3 = _taps(dcount, dsize, dt, sd)
+                            hs = _held_slot(dcount, dsize, dt, sd) if use_noise else 0
+                            tb = b
+                        if mode == 0:
+                            m0, m1, m2, m3 = dinit[b, i, 0], dinit[b, i, 1], dinit[b, i, 2], dinit[b, i, 3]
+                        elif mode == 1:
+                            m0 = (((0.0 + g0 * dbuf[s0, b, i, 0]) + g1 * dbuf[s1, b, i, 0]) + g2 * dbuf[s2, b, i, 0]) \
+                                + g3 * dbuf[s3, b, i, 0]
+                            m1 = (((0.0 + g0 * dbuf[s0, b, i, 1]) + g1 * dbuf[s1, b, i, 1]) + g2 * dbuf[s2, b, i, 1]) \
+                                + g3 * dbuf[s3, b, i, 1]
+                            m2 = (((0.0 + g0 * dbuf[s0, b, i, 2]) + g1 * dbuf[s1, b, i, 2]) + g2 * dbuf[s2, b, i, 2]) \
+                                + g3 * dbuf[s3, b, i, 2]
+                            m3 = (((0.0 + g0 * dbuf[s0, b, i, 3]) + g1 * dbuf[s1, b, i, 3]) + g2 * dbuf[s2, b, i, 3]) \
+                                + g3 * dbuf[s3, b, i, 3]
                         else:
-                            dth = ad[1] * nrm
-                        if ad[3] != 0.0 and th >= ad[4] and dth > 0.0:
-                            dth = 0.0
-                r0, r1 = coef * w0, coef * w1
-            u0 = fb0 + r0
-            u1 = fb1 + r1
-            du0, du1 = 0.0, 0.0
-            if p < 0:
-                u0 = u0 + ra0
-                u1 = u1 + ra1
-                if cacc or lp:  # the leader's broadcast command
-                    P[b, i, 4], P[b, i, 5] = u0, u1
-                    if link is not None:
-                        if full:
-                            cbuf[cslot, b, i, 0], cbuf[cslot, b, i, 1] = u0, u1
-            elif cacc:
-                u0, u1 = cc0, cc1  # the filter state (+ d̈ᵢ) is the applied acceleration
-                if link is None:
-                    rc0, rc1 = P[b, p, 4], P[b, p, 5]
-                elif cmode == 0:  # before t = 0: the first broadcast
-                    rc0, rc1 = cbuf[0, b, p, 0], cbuf[0, b, p, 1]
-                elif cmode == 1:
-                    rc0 = (((0.0 + cg0 * cbuf[cs0, b, p, 0]) + cg1 * cbuf[cs1, b, p, 0]) + cg2 * cbuf[cs2, b, p, 0]) \
-                        + cg3 * cbuf[cs3, b, p, 0]
-                    rc1 = (((0.0 + cg0 * cbuf[cs0, b, p, 1]) + cg1 * cbuf[cs1, b, p, 1]) + cg2 * cbuf[cs2, b, p, 1]) \
-                        + cg3 * cbuf[cs3, b, p, 1]
-                else:
-                    rc0, rc1 = 0.0, 0.0
-                    bad = True
-                du0 = ((-uf0 + fb0) + rc0) / hw
-                du1 = ((-uf1 + fb1) + rc1) / hw
-            elif lp:  # uᵢ = f + (1 − C1) uᵢ₋₁, f = (K_lp e + g(…) + robust) + C1 u¹ (+ F)
-                u0 = u0 + lp_c1 * P[b, 0, 4]
-                u1 = u1 + lp_c1 * P[b, 0, 5]
-                if ff is not None:
-                    u0 = u0 + xr[i, 6]
-                    u1 = u1 + xr[i, 7]
-                u0 = u0 + lp_a * P[b, p, 4]
-                u1 = u1 + lp_a * P[b, p, 5]
-                P[b, i, 4], P[b, i, 5] = u0, u1
-            elif ff is not None:
-                u0 = u0 + xr[i, 2]
-                u1 = u1 + xr[i, 3]
-            cu = False
-            if u_max > 0.0:
-                nu = math.sqrt(u0 * u0 + u1 * u1)
-                if nu > u_max:
-                    cu = True
-                    sc = u_max / nu
-                    u0, u1 = u0 * sc, u1 * sc
-            a = c * u0 + s_ * u1
-            veff = min(v, -v_min) if v < 0.0 else max(v, v_min)
-            w = (c * u1 - s_ * u0) / veff
-            ca = False
-            cw = False
-            if a_max > 0.0:
-                ca = abs(a) > a_max
-                a = min(max(a, -a_max), a_max)
-            if w_max > 0.0:
-                cw = abs(w) > w_max
-                w = min(max(w, -w_max), w_max)
-            if sat:
-                u0 = c * a - v * s_ * w
-                u1 = s_ * a + v * c * w
-            kout[b, i, 0], kout[b, i, 1], kout[b, i, 2], kout[b, i, 3] = vx, vy, w, a
-            if cacc:
-                kout[b, i, 4], kout[b, i, 5] = du0, du1
-            if ad is not None:
-                kout[b, i, 4] = dth
-            if combine:
-                Xn[b, i, 0] = X[b, i, 0] + dt6 * (k1[b, i, 0] + 2.0 * (k2[b, i, 0] + k3[b, i, 0]) + vx)
-                Xn[b, i, 1] = X[b, i, 1] + dt6 * (k1[b, i, 1] + 2.0 * (k2[b, i, 1] + k3[b, i, 1]) + vy)
-                Xn[b, i, 2] = X[b, i, 2] + dt6 * (k1[b, i, 2] + 2.0 * (k2[b, i, 2] + k3[b, i, 2]) + w)
-                Xn[b, i, 3] = X[b, i, 3] + dt6 * (k1[b, i, 3] + 2.0 * (k2[b, i, 3] + k3[b, i, 3]) + a)
-                if cacc:
-                    Xn[b, i, 4] = X[b, i, 4] + dt6 * (k1[b, i, 4] + 2.0 * (k2[b, i, 4] + k3[b, i, 4]) + du0)
-                    Xn[b, i, 5] = X[b, i, 5] + dt6 * (k1[b, i, 5] + 2.0 * (k2[b, i, 5] + k3[b, i, 5]) + du1)
-                if ad is not None:
-                    Xn[b, i, 4] = X[b, i, 4] + dt6 * (k1[b, i, 4] + 2.0 * (k2[b, i, 4] + k3[b, i, 4]) + dth)
-            if full:  # outputs and flags are only needed at stage 1 (recording, counts)
-                rec[b, i, 0], rec[b, i, 1], rec[b, i, 2], rec[b, i, 3] = vx, vy, w, a
-                rec[b, i, 4], rec[b, i, 5], rec[b, i, 6], rec[b, i, 7] = e0, e1, e2, e3
-                rec[b, i, 8], rec[b, i, 9], rec[b, i, 10], rec[b, i, 11] = u0, u1, fb0, fb1
-                rec[b, i, 12], rec[b, i, 13], rec[b, i, 14], rec[b, i, 15] = r0, r1, a, w
-                rec[b, i, 16] = (1.0 if cu else 0.0) + (2.0 if ca else 0.0) + (4.0 if cw else 0.0) \
-                    + (8.0 if outside else 0.0) + (16.0 if bad else 0.0)
-                if ad is not None:
-                    rec[b, i, 17], rec[b, i, 18] = th, nw
-            i += 1
-            if i == n:
-                i = 0
-                b += 1
+                            m0, m1, m2, m3 = 0.0, 0.0, 0.0, 0.0
+                            bad = True
+                        if use_noise:
+                            if hs < 0:
+                                bad = True
+                            else:
+                                m0, m1, m2, m3 = m0 + nbuf[hs, b, i, 0], m1 + nbuf[hs, b, i, 1], m2 + nbuf[hs, b, i, 2], \
+                                    m3 + nbuf[hs, b, i, 3]
+                    elif use_noise:
+                        m0 = e0 + noise[jj, b, i, 0]
+                        m1 = e1 + noise[jj, b, i, 1]
+                        m2 = e2 + noise[jj, b, i, 2]
+                        m3 = e3 + noise[jj, b, i, 3]
+                    q2, q3 = m2, m3
+                    if cacc and p >= 0:  # ė_p = e_v + h uᵢ (− ḋᵢ): the filter's feedback acts on [e_p; ė_p]
+                        q2 = m2 + hw * uf0
+                        q3 = m3 + hw * uf1
+                        if ff is None:
+                            q2 = q2 - xr[i, 0]
+                            q3 = q3 - xr[i, 1]
+                    fb0 = K[i, 0, 0] * m0 + K[i, 0, 1] * m1 + K[i, 0, 2] * q2 + K[i, 0, 3] * q3
+                    fb1 = K[i, 1, 0] * m0 + K[i, 1, 1] * m1 + K[i, 1, 2] * q2 + K[i, 1, 3] * q3
+                    if lp and p >= 0:  # + g (vᵢ − v¹ (− Vᵢ)); the member's leader is its robot 0
+                        rl0 = vx - PP[sg, b, 0, 2]
+                        rl1 = vy - PP[sg, b, 0, 3]
+                        if ff is not None:
+                            rl0 = rl0 - xr[i, 4]
+                            rl1 = rl1 - xr[i, 5]
+                        fb0 = fb0 + g[i] * rl0
+                        fb1 = fb1 + g[i] * rl1
+                    r0 = 0.0
+                    r1 = 0.0
+                    outside = False
+                    th, nw, dth = 0.0, 0.0, 0.0  # adaptive: Θ̂ (stage value), ‖w‖, dΘ̂/dt
+                    if ad is not None:
+                        th = X[b, i, 4] if ak == 0.0 else X[b, i, 4] + ak * KK[sk, b, i, 4]
+                    if robust:
+                        w0 = BtP[i, 0, 0] * m0 + BtP[i, 0, 1] * m1 + BtP[i, 0, 2] * m2 + BtP[i, 0, 3] * m3
+                        w1 = BtP[i, 1, 0] * m0 + BtP[i, 1, 1] * m1 + BtP[i, 1, 2] * m2 + BtP[i, 1, 3] * m3
+                        nrm = math.sqrt(w0 * w0 + w1 * w1)
+                        outside = nrm >= layer[i]
+                        if ad is None:
+                            coef = -(rho[i] / max(nrm, layer[i]))
+                        else:  # followers: ρᵢ → Θ̂ᵢ, dΘ̂ᵢ/dt = γₐ‖w‖ or γₐ(‖w‖ − σΘ̂), projected; the leader: ρ¹
+                            nw = nrm
+                            if p < 0:
+                                coef = -(rho[i] / max(nrm, layer[i]))
+                            else:
+                                coef = -(th / max(nrm, layer[i]))
+                                if ad[0] != 0.0:
+                                    dth = ad[1] * (nrm - ad[2] * th)
+                                else:
+                                    dth = ad[1] * nrm
+                                if ad[3] != 0.0 and th >= ad[4] and dth > 0.0:
+                                    dth = 0.0
+                        r0, r1 = coef * w0, coef * w1
+                    u0 = fb0 + r0
+                    u1 = fb1 + r1
+                    du0, du1 = 0.0, 0.0
+                    if p < 0:
+                        u0 = u0 + ra0
+                        u1 = u1 + ra1
+                        if cacc or lp:  # the leader's broadcast command
+                            PP[sg, b, i, 4], PP[sg, b, i, 5] = u0, u1
+                            if link is not None:
+                                if full:
+                                    cbuf[cslot, b, i, 0], cbuf[cslot, b, i, 1] = u0, u1
+                    elif cacc:
+                        u0, u1 = cc0, cc1  # the filter state (+ d̈ᵢ) is the applied acceleration
+                        if link is None:
+                            rc0, rc1 = PP[sg, b, p, 4], PP[sg, b, p, 5]
+                        elif cmode == 0:  # before t = 0: the first broadcast
+                            rc0, rc1 = cbuf[0, b, p, 0], cbuf[0, b, p, 1]
+                        elif cmode == 1:
+                            rc0 = (((0.0 + cg0 * cbuf[cs0, b, p, 0]) + cg1 * cbuf[cs1, b, p, 0]) + cg2 * cbuf[cs2, b, p, 0]) \
+                                + cg3 * cbuf[cs3, b, p, 0]
+                            rc1 = (((0.0 + cg0 * cbuf[cs0, b, p, 1]) + cg1 * cbuf[cs1, b, p, 1]) + cg2 * cbuf[cs2, b, p, 1]) \
+                                + cg3 * cbuf[cs3, b, p, 1]
+                        else:
+                            rc0, rc1 = 0.0, 0.0
+                            bad = True
+                        du0 = ((-uf0 + fb0) + rc0) / hw
+                        du1 = ((-uf1 + fb1) + rc1) / hw
+                    elif lp:  # uᵢ = f + (1 − C1) uᵢ₋₁, f = (K_lp e + g(…) + robust) + C1 u¹ (+ F)
+                        u0 = u0 + lp_c1 * PP[sg, b, 0, 4]
+                        u1 = u1 + lp_c1 * PP[sg, b, 0, 5]
+                        if ff is not None:
+                            u0 = u0 + xr[i, 6]
+                            u1 = u1 + xr[i, 7]
+                        u0 = u0 + lp_a * PP[sg, b, p, 4]
+                        u1 = u1 + lp_a * PP[sg, b, p, 5]
+                        PP[sg, b, i, 4], PP[sg, b, i, 5] = u0, u1
+                    elif ff is not None:
+                        u0 = u0 + xr[i, 2]
+                        u1 = u1 + xr[i, 3]
+                    cu = False
+                    if u_max > 0.0:
+                        nu = math.sqrt(u0 * u0 + u1 * u1)
+                        if nu > u_max:
+                            cu = True
+                            sc = u_max / nu
+                            u0, u1 = u0 * sc, u1 * sc
+                    a = c * u0 + s_ * u1
+                    veff = min(v, -v_min) if v < 0.0 else max(v, v_min)
+                    w = (c * u1 - s_ * u0) / veff
+                    ca = False
+                    cw = False
+                    if a_max > 0.0:
+                        ca = abs(a) > a_max
+                        a = min(max(a, -a_max), a_max)
+                    if w_max > 0.0:
+                        cw = abs(w) > w_max
+                        w = min(max(w, -w_max), w_max)
+                    if sat:
+                        u0 = c * a - v * s_ * w
+                        u1 = s_ * a + v * c * w
+                    KK[sg, b, i, 0], KK[sg, b, i, 1], KK[sg, b, i, 2], KK[sg, b, i, 3] = vx, vy, w, a
+                    if cacc:
+                        KK[sg, b, i, 4], KK[sg, b, i, 5] = du0, du1
+                    if ad is not None:
+                        KK[sg, b, i, 4] = dth
+                    if combine:
+                        Xn[b, i, 0] = X[b, i, 0] + dt6 * (KK[0, b, i, 0] + 2.0 * (KK[1, b, i, 0] + KK[2, b, i, 0]) + vx)
+                        Xn[b, i, 1] = X[b, i, 1] + dt6 * (KK[0, b, i, 1] + 2.0 * (KK[1, b, i, 1] + KK[2, b, i, 1]) + vy)
+                        Xn[b, i, 2] = X[b, i, 2] + dt6 * (KK[0, b, i, 2] + 2.0 * (KK[1, b, i, 2] + KK[2, b, i, 2]) + w)
+                        Xn[b, i, 3] = X[b, i, 3] + dt6 * (KK[0, b, i, 3] + 2.0 * (KK[1, b, i, 3] + KK[2, b, i, 3]) + a)
+                        if cacc:
+                            Xn[b, i, 4] = X[b, i, 4] + dt6 * (KK[0, b, i, 4] + 2.0 * (KK[1, b, i, 4] + KK[2, b, i, 4]) + du0)
+                            Xn[b, i, 5] = X[b, i, 5] + dt6 * (KK[0, b, i, 5] + 2.0 * (KK[1, b, i, 5] + KK[2, b, i, 5]) + du1)
+                        if ad is not None:
+                            Xn[b, i, 4] = X[b, i, 4] + dt6 * (KK[0, b, i, 4] + 2.0 * (KK[1, b, i, 4] + KK[2, b, i, 4]) + dth)
+                    if full:  # outputs and flags are only needed at stage 1 (recording, counts)
+                        rr[b, i, 0], rr[b, i, 1], rr[b, i, 2], rr[b, i, 3] = vx, vy, w, a
+                        rr[b, i, 4], rr[b, i, 5], rr[b, i, 6], rr[b, i, 7] = e0, e1, e2, e3
+                        rr[b, i, 8], rr[b, i, 9], rr[b, i, 10], rr[b, i, 11] = u0, u1, fb0, fb1
+                        rr[b, i, 12], rr[b, i, 13], rr[b, i, 14], rr[b, i, 15] = r0, r1, a, w
+                        rr[b, i, 16] = (1.0 if cu else 0.0) + (2.0 if ca else 0.0) + (4.0 if cw else 0.0) \
+                            + (8.0 if outside else 0.0) + (16.0 if bad else 0.0)
+                        if ad is not None:
+                            rr[b, i, 17], rr[b, i, 18] = th, nw
+                    i += 1
+                    if i == n:
+                        i = 0
+                        b += 1
+            if do_book:
+                status = _book_range(lo, hi, X, rr, book, track_var, has_prev or jj > j0, idx, bound, ad)
+                if status != OK:
+                    return status, jj
+            X, Xn = Xn, X
+        return OK, j0 + m
 
     @njit(cache=True, error_model="numpy")
     def threads_for(points, n_threads):
         return n_threads if points >= PARALLEL_FROM and n_threads > 1 else 1
 
-    @njit(cache=True, error_model="numpy")
-    def _rk4_chunk(lo, hi, X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer,
-                   robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc, dsize,
-                   dinit, nbuf, dt, book, chunk, track_var, has_prev, idx, bound, sp, ff, link, cc, halo, ad):
-        """A whole RK4 step for points [lo, hi), X → Xn, then the step's bookkeeping for them
-        (:func:`_book_range`; its status into ``book[5][chunk]``).  A point needs its
-        predecessor (the previous point) at the same stage, so stage s is also evaluated on a
-        halo of 4 − s points below lo: identical values to those the neighbouring chunk computes
-        (each stage has its own buffers), so chunks run a whole step without synchronising.
-        ``halo`` = 0: the chunk is whole batch members (leader-predecessor), no halo."""
-        d1 = 2 * j if d_all.shape[0] > 1 else 0
-        d2 = 2 * j + 1 if d_all.shape[0] > 1 else 0
-        d3 = 2 * j + 2 if d_all.shape[0] > 1 else 0
-        h = 0.5 * dt
-        n = X.shape[1]
-        cacc = False if sp is None else sp[0] == CACC
-        b1 = 3 if halo > 0 else 0
-        b2 = 2 if halo > 0 else 0
-        b3 = 1 if halo > 0 else 0
-        _stage_range(_range_start(lo, b1, n, cacc), hi, X, 0.0, k1, P1, k1, r1, t, 2 * j, pred, ref, d_all, K, BtP,
-                     rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask, taus,
-                     dbuf, dc, dsize, dinit, nbuf, dt, d1, True, use_delay, False, Xn, k1, k2, k3, sp, ff,
-                     link, cc, ad)
-        _stage_range(_range_start(lo, b2, n, cacc), hi, X, h, k1, P2, k2, rs, t + h, 2 * j + 1, pred, ref, d_all, K,
-                     BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask,
-                     taus, dbuf, dc, dsize, dinit, nbuf, dt, d2, False, False, False, Xn, k1, k2, k3, sp, ff,
-                     link, cc, ad)
-        _stage_range(_range_start(lo, b3, n, cacc), hi, X, h, k2, P3, k3, rs, t + h, 2 * j + 1, pred, ref, d_all, K,
-                     BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask,
-                     taus, dbuf, dc, dsize, dinit, nbuf, dt, d2, False, False, False, Xn, k1, k2, k3, sp, ff,
-                     link, cc, ad)
-        _stage_range(_range_start(lo, 0, n, cacc), hi, X, dt, k3, P4, k4, rs, t + dt, 2 * j + 2, pred, ref, d_all, K,
-                     BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, j, use_delay, dmask,
-                     taus, dbuf, dc, dsize, dinit, nbuf, dt, d3, False, False, True, Xn, k1, k2, k3, sp, ff,
-                     link, cc, ad)
-        book[5][chunk] = _book_range(lo, hi, X, r1, book, track_var, has_prev, idx, bound, ad)
-
-    @njit(cache=True, error_model="numpy")
+    @njit(cache=True, inline="always", error_model="numpy")
     def _book_range(lo, hi, X, r1, book, track_var, has_prev, idx, bound, ad):
         """Stage-1 bookkeeping of points [lo, hi) at a step from state X: clip and layer counts,
         the total variation of u, and (``idx`` ≥ 0) record ``idx`` of X and the outputs.  Returns
@@ -477,106 +473,134 @@ if AVAILABLE:
         return status
 
     @njit(cache=True, parallel=True, error_model="numpy")
-    def _rk4_step(X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer, robust,
-                  u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc, dsize, dinit,
-                  nbuf, dt, par, book, track_var, has_prev, idx, bound, sp, ff, link, cc, ad):
-        B, n = X.shape[0], X.shape[1]
+    def _threaded_step(par, members, Xa, Xb, KK, PP, r1, k0, j, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
+                       a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit,
+                       nbuf, dt, book, track_var, has_prev, record_every, bound, sp, ff, link, lc0, ad):
+        """Step k0 + j, Xa → Xb, split into ``par`` contiguous chunks of points, one per thread (whole
+        batch members when ``members``: the leader-predecessor recurrence, no halo; else a halo of
+        3 − s points at stage s); each chunk's status into book[5]."""
+        B, n = Xa.shape[0], Xa.shape[1]
         total = B * n
-        members = False if sp is None else sp[0] == LEADER_PREDECESSOR  # whole batch members (the chain recurrence)
         halo = 0 if members else 3
-        if par > 1:
-            for c in prange(par):
-                if members:
-                    lo, hi = n * (B * c // par), n * (B * (c + 1) // par)
-                else:
-                    lo, hi = total * c // par, total * (c + 1) // par
-                _rk4_chunk(lo, hi, X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs,
-                           t, j, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise,
-                           use_noise, use_delay, dmask, taus, dbuf, dc, dsize, dinit, nbuf, dt, book, c, track_var,
-                           has_prev, idx, bound, sp, ff, link, cc, halo, ad)
-        else:
-            _rk4_chunk(0, total, X, Xn, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho,
-                       layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf,
-                       dc, dsize, dinit, nbuf, dt, book, 0, track_var, has_prev, idx, bound, sp, ff, link, cc, halo, ad)
+        for c in prange(par):
+            if members:
+                lo, hi = n * (B * c // par), n * (B * (c + 1) // par)
+            else:
+                lo, hi = total * c // par, total * (c + 1) // par
+            st, _ = _steps(lo, hi, k0, j, 1, 4, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer, robust,
+                           u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize,
+                           dinit, nbuf, dt, book, True, track_var, has_prev, record_every, bound, sp, ff, link, lc0,
+                           halo, ad)
+            book[5][c] = st
+
+    @njit(cache=True, parallel=True, error_model="numpy")
+    def _threaded_block(par, Xa, Xb, KK, PP, r1, k0, m, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max,
+                        w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit, nbuf, dt,
+                        book, track_var, has_prev, record_every, bound, sp, ff, link, lc0, ad, rows):
+        """The whole block for ``par`` chunks of whole batch members, one per thread: members do not
+        interact, so each thread runs its m steps without waiting for the others (one parallel
+        region per block, not per step: no thread waits at a per-step barrier for one that the
+        machine's load has descheduled).  Each chunk's status into book[5], the row it stopped at
+        into rows."""
+        B, n = Xa.shape[0], Xa.shape[1]
+        for c in prange(par):
+            lo, hi = n * (B * c // par), n * (B * (c + 1) // par)
+            st, row = _steps(lo, hi, k0, 0, m, 4, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer, robust,
+                             u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0,
+                             dsize, dinit, nbuf, dt, book, True, track_var, has_prev, record_every, bound, sp, ff,
+                             link, lc0, 0, ad)
+            book[5][c] = st
+            rows[c] = row
 
     @njit(cache=True, error_model="numpy")
     def run_block(X, k0, m, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
                   noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf,
                   record_every, rec_state, rec_out, counts, variation, prev_u, has_prev, track_var, bound, status,
                   n_threads, sp, ff, link, ad):
-        """Advance X by m RK4 steps (steps k0 … k0+m−1); see the module docstring."""
+        """Advance X by m RK4 steps (steps k0 … k0+m−1); see the module docstring.  One thread: the
+        whole block in one :func:`_steps` call; more threads and at least one batch member each: one
+        parallel region for the block (:func:`_threaded_block`); more threads than members: one
+        parallel region per step (:func:`_threaded_step`, chunks with a halo)."""
         B, n = X.shape[0], X.shape[1]
-        k1 = np.empty_like(X)
-        k2 = np.empty_like(X)
-        k3 = np.empty_like(X)
-        k4 = np.empty_like(X)
         code = 0 if sp is None else sp[0]
         pw = 6 if code >= CACC else X.shape[2]  # x, y, v cos θ, v sin θ (+ the broadcast acceleration)
-        P1, P2, P3, P4 = (np.empty((B, n, pw)), np.empty((B, n, pw)), np.empty((B, n, pw)),
-                          np.empty((B, n, pw)))
+        KK = np.empty((4, B, n, X.shape[2]))  # the four stage derivatives
+        PP = np.empty((4, B, n, pw))  # per stage, what a successor reads
         Xa = X.copy()  # double buffer: chunks read the old state while owners write the new one
         Xb = np.empty_like(X)
-        rw = 17 if ad is None else 19  # adaptive: + Θ̂, ‖w‖
-        r1 = np.empty((B, n, rw))
-        rs = np.empty((B, n, rw))
+        r1 = np.empty((B, n, 17 if ad is None else 19))  # adaptive: + Θ̂, ‖w‖
         par = threads_for(B * n, n_threads)
-        if code == LEADER_PREDECESSOR:
+        members = code == LEADER_PREDECESSOR
+        if members:
             par = min(par, B)  # whole batch members per chunk
         book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(par, dtype=np.int64))
-        for j in range(m):
-            k = k0 + j
-            t = k * dt
-            if use_delay:
-                dcount_arr[0] += 1  # sample k is written by the chunks' stage 1
-            dc = dcount_arr[0]
-            cc = 0
-            if link is not None:
-                link[3][0] += 1  # sample k of the link is written by the chunks' stage 1
-                cc = link[3][0]
-            idx = k // record_every if k % record_every == 0 else -1
-            if par > 1:
-                _rk4_step(Xa, Xb, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP, rho, layer,
-                          robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc,
-                          dsize, dinit, nbuf, dt, par, book, track_var, has_prev[0], idx, bound, sp, ff, link, cc, ad)
-            else:
-                _rk4_chunk(0, B * n, Xa, Xb, k1, k2, k3, k4, P1, P2, P3, P4, r1, rs, t, j, pred, ref, d_all, K, BtP,
-                           rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask,
-                           taus, dbuf, dc, dsize, dinit, nbuf, dt, book, 0, track_var, has_prev[0], idx, bound, sp,
-                           ff, link, cc, 0, ad)
-            if track_var:
-                has_prev[0] = True
-            worst = OK  # a delayed read out of range outranks divergence, whichever chunk saw it
-            for c in range(par):
-                if book[5][c] == DELAY_TOO_FAR or (book[5][c] == DIVERGED and worst == OK):
-                    worst = book[5][c]
-            if worst != OK:
-                status[0] = worst
-                status[1] = k
-                X[:] = Xa
-                return
-            Xa, Xb = Xb, Xa
-        X[:] = Xa
+        dc0 = dcount_arr[0]
+        lc0 = 0 if link is None else link[3][0]
+        worst, row = OK, m
+        if par == 1:
+            worst, row = _steps(0, B * n, k0, 0, m, 4, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer,
+                                robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus,
+                                dbuf, dc0, dsize, dinit, nbuf, dt, book, True, track_var, has_prev[0], record_every,
+                                bound, sp, ff, link, lc0, 0, ad)
+            X[:] = Xa if row % 2 == 0 else Xb
+        elif B >= par:  # whole members per thread for the whole block
+            rows = np.full(par, m, dtype=np.int64)
+            _threaded_block(par, Xa, Xb, KK, PP, r1, k0, m, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
+                            a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize,
+                            dinit, nbuf, dt, book, track_var, has_prev[0], record_every, bound, sp, ff, link, lc0, ad,
+                            rows)
+            for c in range(par):  # the earliest failure; a delayed read out of range outranks divergence
+                st = book[5][c]
+                if st != OK and (worst == OK or rows[c] < row or (rows[c] == row and st == DELAY_TOO_FAR)):
+                    worst, row = st, rows[c]
+            X[:] = Xa if m % 2 == 0 else Xb
+        else:
+            for j in range(m):
+                hp = has_prev[0] or j > 0
+                _threaded_step(par, members, Xa, Xb, KK, PP, r1, k0, j, pred, ref, d_all, K, BtP, rho, layer,
+                               robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus,
+                               dbuf, dc0, dsize, dinit, nbuf, dt, book, track_var, hp,
+                               record_every, bound, sp, ff, link, lc0, ad)
+                for c in range(par):  # a delayed read out of range outranks divergence, whichever chunk saw it
+                    if book[5][c] == DELAY_TOO_FAR or (book[5][c] == DIVERGED and worst == OK):
+                        worst = book[5][c]
+                if worst != OK:
+                    row = j
+                    break
+                Xa, Xb = Xb, Xa
+            X[:] = Xa
+        if worst != OK:
+            status[0] = worst
+            status[1] = k0 + row
+            return
+        if use_delay:
+            dcount_arr[0] = dc0 + m
+        if link is not None:
+            link[3][0] = lc0 + m
+        if track_var and m > 0:
+            has_prev[0] = True
 
     @njit(cache=True, error_model="numpy")
     def final_outputs(X, dt, k, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
                       noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf, rec, sp, ff,
                       link, ad):
         """Outputs at the final instant (the last record), with the delay lines pushed first:
-        stage 1 of the step that would follow, for every point."""
+        stage 1 of the step that would follow, for every point (the same :func:`_steps` code)."""
         B, n = X.shape[0], X.shape[1]
-        if use_delay:
-            dcount_arr[0] += 1
         code = 0 if sp is None else sp[0]
-        cc = 0
+        KK = np.empty((4, B, n, X.shape[2]))
+        PP = np.empty((4, B, n, 6 if code >= CACC else X.shape[2]))
+        book = (np.zeros((4, 1, 1), dtype=np.int64), np.zeros((1, 1)), np.zeros((1, 1, 2)),
+                np.zeros((1, 1, 1, X.shape[2])), np.zeros((1, 1, 1, 1)), np.zeros(1, dtype=np.int64))
+        dc0 = dcount_arr[0]
+        lc0 = 0 if link is None else link[3][0]
+        _steps(0, B * n, k, 0, 1, 1, X, X, KK, PP, rec, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max,
+               w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit, nbuf, dt, book,
+               False, False, False, 1, 1.0, sp, ff, link, lc0, 0, ad)
+        if use_delay:
+            dcount_arr[0] = dc0 + 1
         if link is not None:
-            link[3][0] += 1
-            cc = link[3][0]
-        k1 = np.empty_like(X)
-        P = np.empty((B, n, 6 if code >= CACC else X.shape[2]))
-        _stage_range(0, B * n, X, 0.0, k1, P, k1, rec, k * dt, 0, pred, ref, d_all, K, BtP, rho, layer,
-                     robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, 0, use_delay, dmask, taus, dbuf,
-                     dcount_arr[0], dsize, dinit, nbuf, dt, 0, True, use_delay, False, X, k1, k1, k1, sp, ff,
-                     link, cc, ad)
+            link[3][0] = lc0 + 1
 
 
 def supports(loop) -> bool:
