@@ -35,6 +35,7 @@ import itertools
 import json
 import math
 import multiprocessing
+import os
 import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -220,10 +221,34 @@ def evaluate_point(base: dict, point: dict[str, float], simulate: bool = True) -
             out["certified"] = 0.0  # without simulation an infeasible design is an uncertified point
     except (CortegeError, ValueError) as exc:
         out["status"], out["message"] = type(exc).__name__, str(exc).splitlines()[0][:300]
+    from .simulator import kernel
+
+    out["threads"] = kernel.threads()  # what this worker's simulations could use (points/*.json)
     return out
 
 
 # --------------------------------------------------------------------------- running
+def cores() -> int:
+    """The cores this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
+def worker_threads(workers: int) -> int:
+    """Kernel threads for each of ``workers`` concurrent workers on this machine: cores // workers, at
+    least 1 (more threads than cores make the kernel's threads wait for each other)."""
+    return max(1, cores() // max(1, workers))
+
+
+def set_worker_threads(threads: int) -> None:
+    """A sweep worker's initialiser: the simulation kernel's thread count for this process."""
+    from .simulator import kernel
+
+    kernel.set_threads(threads)
+
+
 class SweepInterrupted(CortegeError):
     """Ctrl-C during a sweep: the finished points are on disk; re-running resumes."""
 
@@ -271,6 +296,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, spec_dir: Path | None = None,
                 raise CortegeError(f"sweep: cannot reach the Dask scheduler {scheduler!r} ({exc}); start one "
                                    "(`dask scheduler`) or leave out --scheduler to run on local processes") from None
             try:
+                info = client.scheduler_info().get("workers", {})
+                client.run(set_worker_threads, worker_threads(max(1, len(info))))
                 futures = {client.submit(evaluate_point, base, p, spec.simulate, pure=False): p for _, p in todo}
                 for fut in dask_completed(futures):
                     save(futures[fut], fut.result())
@@ -282,8 +309,11 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, spec_dir: Path | None = None,
                 for _, p in todo:
                     save(p, evaluate_point(base, p, spec.simulate))
             else:
-                # spawn, not fork: forking after numba's thread pool has started can deadlock the child
-                pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"))
+                # spawn, not fork: forking after numba's thread pool has started can deadlock the child;
+                # each worker gets its share of the cores (oversubscribed kernel threads wait at barriers)
+                n = n or cores()
+                pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
+                                           initializer=set_worker_threads, initargs=(worker_threads(n),))
                 try:
                     futures = {pool.submit(evaluate_point, base, p, spec.simulate): p for _, p in todo}
                     for fut in as_completed(futures):

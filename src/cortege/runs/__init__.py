@@ -34,16 +34,26 @@ def run(source, *, out: str | Path | None = None, figures: bool = True) -> RunRe
               the same files ``cortege run`` writes (the folder is checked before the run starts).
     figures : with ``out``, also write the figures (PNG).
 
+    On a fresh install the compiled kernel is not built yet: a run that numpy finishes sooner than
+    the compilation runs numpy while the kernel compiles in a background process for the next run
+    (:mod:`cortege.simulator.warmup`; ``CORTEGE_BACKGROUND_COMPILE=0`` turns this off).
+
     Returns the run's result (:class:`~cortege.runs.protocol.RunResult`): ``.verdict``,
     ``.dataset``, ``.summary()``, ``.to_pandas()``, ``.plot(name)``, ``.write(out)``.
     Raises :class:`~cortege.errors.ScenarioError` for a scenario that does not validate,
     :class:`~cortege.errors.InfeasibleDesign` when a design has no solution, and
     :class:`~cortege.errors.SimulationDiverged` when the simulation leaves its bound.
     """
+    from ..simulator.integrate import BACKGROUND_COMPILE
+
     scenario = load_scenario(source)
     if out is not None:
         check_output_folder(out, name="out =")
-    result = kind_of(scenario).run(scenario)
+    token = BACKGROUND_COMPILE.set(True)  # a first run: numpy while the kernel compiles, if that is sooner
+    try:
+        result = kind_of(scenario).run(scenario)
+    finally:
+        BACKGROUND_COMPILE.reset(token)
     if out is not None:
         result.write(out, figures=figures)
     return result

@@ -27,10 +27,25 @@ from ..errors import SimulationDiverged
 
 from .history import TOO_FAR, DelayLine, line_size
 from .loops import FILTER_MASKS
+from . import warmup
+from .threads import ThreadPlan
 
 #: default of ``simulate(progress=None)``; a context variable so callers (the CLI) can set it
 #: for everything a command runs without threading a flag through every function
 SHOW_PROGRESS: contextvars.ContextVar[bool] = contextvars.ContextVar("cortege_show_progress", default=False)
+#: set by :func:`cortege.run` (and so the CLI): with ``engine="auto"``, a run whose kernel is not
+#: compiled yet and whose numpy run is expected to take less than :data:`COMPILE_SECONDS` runs numpy
+#: while the kernel compiles in a background process (:mod:`.warmup`) for the runs after it
+BACKGROUND_COMPILE: contextvars.ContextVar[bool] = contextvars.ContextVar("cortege_background_compile",
+                                                                          default=False)
+#: about what compiling the kernel takes on a fresh install (docs/performance.md)
+COMPILE_SECONDS = 8.0
+
+
+def numpy_seconds(steps: int, points: int, noise: bool, delay: bool) -> float:
+    """A pessimistic estimate of the numpy engine's time for ``steps`` steps of ``points`` = batch ×
+    robots (≈ 0.3 ms + 1.5 µs per point per step on a loaded 2-core machine; delay or noise 1.5×)."""
+    return steps * (3e-4 + 1.5e-6 * points) * (1.5 if noise or delay else 1.0)
 
 
 @dataclass(frozen=True)
@@ -64,6 +79,8 @@ class Trajectory:
     wall_time: float = field(default=0.0, compare=False)
     #: which engine ran: "numpy" (the reference) or "numba" (the compiled kernel)
     engine: str = field(default="numpy", compare=False)
+    #: the kernel's steps per thread count (:class:`~.threads.ThreadPlan` chose each block's)
+    threads: dict[int, int] = field(default_factory=dict, compare=False)
 
     @property
     def batch(self) -> int:
@@ -189,7 +206,12 @@ def simulate(
     bar = tqdm(total=n_steps, unit="step", desc="simulate", disable=not show, mininterval=0.5)
     try:
         if engine != "numpy" and kernel.supports(loop):
-            return _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar)
+            background = engine == "auto" and BACKGROUND_COMPILE.get() and warmup.enabled()
+            tr = _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar,
+                                  background)
+            if tr is not None:
+                return tr
+            # the kernel compiles in a background process for later runs; this one runs numpy
         return _simulate_numpy(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar,
                                record_interval)
     finally:
@@ -331,8 +353,11 @@ def _diverged(t: float, what: str) -> SimulationDiverged:
     )
 
 
-def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar) -> Trajectory:
-    """:func:`simulate` through the fused numba kernel (same inputs, same Trajectory)."""
+def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar,
+                     background=False) -> Trajectory | None:
+    """:func:`simulate` through the fused numba kernel (same inputs, same Trajectory).  With
+    ``background``, None — having started nothing but the background compilation — when the kernel
+    is not compiled yet and the numpy engine is expected to be done sooner (the caller runs it)."""
     from . import kernel
     from .loops import PlatoonLoop
 
@@ -418,24 +443,49 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         if not use_delay:
             return np.zeros((times.size, batch))
         tau = np.asarray(delay.evaluate(times), dtype=float)
-        return np.ascontiguousarray(np.broadcast_to(tau.reshape(times.size, -1), (times.size, batch)))
+        # a writable copy: a read-only view (broadcast_to) is another numba type, another compilation
+        return np.array(np.broadcast_to(tau.reshape(times.size, -1), (times.size, batch)), dtype=float, order="C")
 
     start = _time.perf_counter()
     empty_noise = np.zeros((1, batch, n, 4))
-    for k0 in range(0, n_steps, block):
-        m = min(block, n_steps - k0)
+    sp_code = 0 if plain else kernel.POLICY_CODES[spacing.policy]
+    plan = ThreadPlan(kernel.plan_threads(batch, n, kernel.threads(), sp_code))
+    announced, checked = False, set()
+    k0 = 0
+    while k0 < n_steps:
+        par, m = plan.choose(block, n_steps - k0)
         times = (k0 + 0.5 * np.arange(2 * m + 1)) * dt
         ref, d, x_all = exo_arrays(times)
+        if k0 == 0 and background:  # before any noise is drawn: the numpy run must see the same stream
+            probe = (X, k0, m, dt, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2], sat.active,
+                     float(loop.v_min), empty_noise, noise is not None, tau_arrays(times), use_delay, dmask, dbuf,
+                     dcount, dsize, dinit, nbuf, record_every, state_rec, rec_out, counts, variation, prev_u,
+                     has_prev, platoon, float(divergence_bound), status) + ((par,) if par > 1 else ()) + policy(x_all)
+            fn = kernel.run_block_threaded if par > 1 else kernel.run_block
+            if (not kernel.is_ready(fn, probe)
+                    and numpy_seconds(n_steps, batch * n, noise is not None, use_delay) < COMPILE_SECONDS
+                    and warmup.spawn(loop, x0, dt, noise, delay)):
+                kernel.announce_background()
+                return None
         delta = np.ascontiguousarray(noise.block(k0, m)) if noise is not None else empty_noise
-        kernel.run_block(X, k0, m, dt, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2], sat.active,
-                         float(loop.v_min), delta, noise is not None, tau_arrays(times), use_delay, dmask, dbuf, dcount,
-                         dsize, dinit, nbuf, record_every, state_rec, rec_out, counts, variation, prev_u, has_prev,
-                         platoon, float(divergence_bound), status, kernel.threads(), *policy(x_all))
+        args = (X, k0, m, dt, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2], sat.active,
+                float(loop.v_min), delta, noise is not None, tau_arrays(times), use_delay, dmask, dbuf, dcount,
+                dsize, dinit, nbuf, record_every, state_rec, rec_out, counts, variation, prev_u, has_prev,
+                platoon, float(divergence_bound), status) + ((par,) if par > 1 else ()) + policy(x_all)
+        fn = kernel.run_block_threaded if par > 1 else kernel.run_block
+        if fn not in checked:  # once per variant: is_ready types every argument (~50 µs)
+            checked.add(fn)
+            if not announced and not kernel.is_ready(fn, args):
+                announced = kernel.announce_compiling()
+        t0 = _time.perf_counter()
+        fn(*args)
+        plan.record(par, m, _time.perf_counter() - t0)
         if status[0] == kernel.DIVERGED:
             raise _diverged(status[1] * dt, f"non-finite values or a magnitude > {divergence_bound:g}")
         if status[0] == kernel.DELAY_TOO_FAR:
             raise ValueError(TOO_FAR)
         bar.update(m)
+        k0 += m
     t_end = np.array([n_steps * dt])
     ref, d, x_all = exo_arrays(t_end)
     last = np.ascontiguousarray(noise.block(n_steps, 1)) if noise is not None else empty_noise
@@ -463,4 +513,5 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         variation={"u": variation} if platoon else {}, dt=dt, n_steps=n_steps, record_every=record_every,
         wall_time=wall,
         engine="numba",
+        threads={t: k for t, k in sorted(plan.steps_on.items())},
     )

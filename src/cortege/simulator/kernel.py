@@ -68,6 +68,11 @@ HEADWAY, CACC, LEADER_PREDECESSOR = 1, 2, 3
 PARALLEL_FROM = 256
 
 if AVAILABLE:
+    #: constants as the callers of :func:`_steps` pass them: typed int64/bool, not Literal[int](0) —
+    #: numba compiles a function once per argument type, and a literal is a type of its own (each call
+    #: site with different literals was another 5-s compilation of the whole step)
+    I0, I1, I4 = np.int64(0), np.int64(1), np.int64(4)
+    YES, NO = np.bool_(True), np.bool_(False)
 
     @njit(cache=True, inline="always", error_model="numpy")
     def _taps(count, size, dt, s):
@@ -422,10 +427,6 @@ if AVAILABLE:
             X, Xn = Xn, X
         return OK, j0 + m
 
-    @njit(cache=True, error_model="numpy")
-    def threads_for(points, n_threads):
-        return n_threads if points >= PARALLEL_FROM and n_threads > 1 else 1
-
     @njit(cache=True, inline="always", error_model="numpy")
     def _book_range(lo, hi, X, r1, book, track_var, has_prev, idx, bound, ad):
         """Stage-1 bookkeeping of points [lo, hi) at a step from state X: clip and layer counts,
@@ -473,102 +474,54 @@ if AVAILABLE:
         return status
 
     @njit(cache=True, parallel=True, error_model="numpy")
-    def _threaded_step(par, members, Xa, Xb, KK, PP, r1, k0, j, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
-                       a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit,
-                       nbuf, dt, book, track_var, has_prev, record_every, bound, sp, ff, link, lc0, ad):
-        """Step k0 + j, Xa → Xb, split into ``par`` contiguous chunks of points, one per thread (whole
-        batch members when ``members``: the leader-predecessor recurrence, no halo; else a halo of
-        3 − s points at stage s); each chunk's status into book[5]."""
+    def _threaded(par, whole, Xa, Xb, KK, PP, r1, k0, j0, m, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
+                  a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit, nbuf,
+                  dt, book, track_var, has_prev, record_every, bound, sp, ff, link, lc0, ad, rows):
+        """Block rows j0 … j0 + m − 1 split into ``par`` contiguous chunks of points, one per thread;
+        each chunk's status into book[5], the row it stopped at into rows.  ``whole``: chunks of whole
+        batch members, which do not interact, so each thread runs all m steps without waiting for
+        the others (one parallel region per block, not per step: no thread waits at a per-step
+        barrier for one that the machine's load has descheduled; also the leader-predecessor
+        recurrence's split).  Otherwise m = 1 and chunks of points with a halo of 3 − s points
+        at stage s (:func:`_steps`)."""
         B, n = Xa.shape[0], Xa.shape[1]
         total = B * n
-        halo = 0 if members else 3
+        halo = I0 if whole else np.int64(3)
         for c in prange(par):
-            if members:
+            if whole:
                 lo, hi = n * (B * c // par), n * (B * (c + 1) // par)
             else:
                 lo, hi = total * c // par, total * (c + 1) // par
-            st, _ = _steps(lo, hi, k0, j, 1, 4, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer, robust,
-                           u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize,
-                           dinit, nbuf, dt, book, True, track_var, has_prev, record_every, bound, sp, ff, link, lc0,
-                           halo, ad)
-            book[5][c] = st
-
-    @njit(cache=True, parallel=True, error_model="numpy")
-    def _threaded_block(par, Xa, Xb, KK, PP, r1, k0, m, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max,
-                        w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit, nbuf, dt,
-                        book, track_var, has_prev, record_every, bound, sp, ff, link, lc0, ad, rows):
-        """The whole block for ``par`` chunks of whole batch members, one per thread: members do not
-        interact, so each thread runs its m steps without waiting for the others (one parallel
-        region per block, not per step: no thread waits at a per-step barrier for one that the
-        machine's load has descheduled).  Each chunk's status into book[5], the row it stopped at
-        into rows."""
-        B, n = Xa.shape[0], Xa.shape[1]
-        for c in prange(par):
-            lo, hi = n * (B * c // par), n * (B * (c + 1) // par)
-            st, row = _steps(lo, hi, k0, 0, m, 4, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer, robust,
+            st, row = _steps(lo, hi, k0, j0, m, I4, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer, robust,
                              u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0,
-                             dsize, dinit, nbuf, dt, book, True, track_var, has_prev, record_every, bound, sp, ff,
-                             link, lc0, 0, ad)
+                             dsize, dinit, nbuf, dt, book, YES, track_var, has_prev, record_every, bound, sp, ff,
+                             link, lc0, halo, ad)
             book[5][c] = st
             rows[c] = row
 
-    @njit(cache=True, error_model="numpy")
-    def run_block(X, k0, m, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
-                  noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf,
-                  record_every, rec_state, rec_out, counts, variation, prev_u, has_prev, track_var, bound, status,
-                  n_threads, sp, ff, link, ad):
-        """Advance X by m RK4 steps (steps k0 … k0+m−1); see the module docstring.  One thread: the
-        whole block in one :func:`_steps` call; more threads and at least one batch member each: one
-        parallel region for the block (:func:`_threaded_block`); more threads than members: one
-        parallel region per step (:func:`_threaded_step`, chunks with a halo)."""
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _copy(dst, src):
+        """dst[...] = src for two (batch, robot, S) arrays, as a loop: numba's array assignment brings
+        its error-message formatting, ~2 s more compilation."""
+        for b in range(dst.shape[0]):
+            for i in range(dst.shape[1]):
+                for c in range(dst.shape[2]):
+                    dst[b, i, c] = src[b, i, c]
+
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _buffers(X, sp, ad):
+        """A block's work arrays: the four stage derivatives KK, per stage what a successor reads PP
+        (x, y, v cos θ, v sin θ, + the broadcast acceleration), the double-buffered state (chunks
+        read the old state while owners write the new one) and the stage-1 outputs r1."""
         B, n = X.shape[0], X.shape[1]
         code = 0 if sp is None else sp[0]
-        pw = 6 if code >= CACC else X.shape[2]  # x, y, v cos θ, v sin θ (+ the broadcast acceleration)
-        KK = np.empty((4, B, n, X.shape[2]))  # the four stage derivatives
-        PP = np.empty((4, B, n, pw))  # per stage, what a successor reads
-        Xa = X.copy()  # double buffer: chunks read the old state while owners write the new one
-        Xb = np.empty_like(X)
-        r1 = np.empty((B, n, 17 if ad is None else 19))  # adaptive: + Θ̂, ‖w‖
-        par = threads_for(B * n, n_threads)
-        members = code == LEADER_PREDECESSOR
-        if members:
-            par = min(par, B)  # whole batch members per chunk
-        book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(par, dtype=np.int64))
-        dc0 = dcount_arr[0]
-        lc0 = 0 if link is None else link[3][0]
-        worst, row = OK, m
-        if par == 1:
-            worst, row = _steps(0, B * n, k0, 0, m, 4, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer,
-                                robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus,
-                                dbuf, dc0, dsize, dinit, nbuf, dt, book, True, track_var, has_prev[0], record_every,
-                                bound, sp, ff, link, lc0, 0, ad)
-            X[:] = Xa if row % 2 == 0 else Xb
-        elif B >= par:  # whole members per thread for the whole block
-            rows = np.full(par, m, dtype=np.int64)
-            _threaded_block(par, Xa, Xb, KK, PP, r1, k0, m, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
-                            a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize,
-                            dinit, nbuf, dt, book, track_var, has_prev[0], record_every, bound, sp, ff, link, lc0, ad,
-                            rows)
-            for c in range(par):  # the earliest failure; a delayed read out of range outranks divergence
-                st = book[5][c]
-                if st != OK and (worst == OK or rows[c] < row or (rows[c] == row and st == DELAY_TOO_FAR)):
-                    worst, row = st, rows[c]
-            X[:] = Xa if m % 2 == 0 else Xb
-        else:
-            for j in range(m):
-                hp = has_prev[0] or j > 0
-                _threaded_step(par, members, Xa, Xb, KK, PP, r1, k0, j, pred, ref, d_all, K, BtP, rho, layer,
-                               robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus,
-                               dbuf, dc0, dsize, dinit, nbuf, dt, book, track_var, hp,
-                               record_every, bound, sp, ff, link, lc0, ad)
-                for c in range(par):  # a delayed read out of range outranks divergence, whichever chunk saw it
-                    if book[5][c] == DELAY_TOO_FAR or (book[5][c] == DIVERGED and worst == OK):
-                        worst = book[5][c]
-                if worst != OK:
-                    row = j
-                    break
-                Xa, Xb = Xb, Xa
-            X[:] = Xa
+        KK = np.empty((4, B, n, X.shape[2]))
+        PP = np.empty((4, B, n, 6 if code >= CACC else X.shape[2]))
+        return KK, PP, X.copy(), np.empty_like(X), np.empty((B, n, 17 if ad is None else 19))  # adaptive: + Θ̂, ‖w‖
+
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _finish(worst, row, k0, m, status, use_delay, dcount_arr, dc0, link, lc0, track_var, has_prev):
+        """After a block: its status (and the step it stopped at), or the delay lines' counts moved on."""
         if worst != OK:
             status[0] = worst
             status[1] = k0 + row
@@ -579,6 +532,67 @@ if AVAILABLE:
             link[3][0] = lc0 + m
         if track_var and m > 0:
             has_prev[0] = True
+
+    @njit(cache=True, error_model="numpy")
+    def run_block(X, k0, m, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
+                  noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf,
+                  record_every, rec_state, rec_out, counts, variation, prev_u, has_prev, track_var, bound, status,
+                  sp, ff, link, ad):
+        """Advance X by m RK4 steps (steps k0 … k0+m−1) on one thread, the whole block in one
+        :func:`_steps` call; see the module docstring."""
+        B, n = X.shape[0], X.shape[1]
+        KK, PP, Xa, Xb, r1 = _buffers(X, sp, ad)
+        book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(1, dtype=np.int64))
+        dc0 = dcount_arr[0]
+        lc0 = 0 if link is None else link[3][0]
+        worst, row = _steps(I0, B * n, k0, I0, m, I4, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer,
+                            robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus,
+                            dbuf, dc0, dsize, dinit, nbuf, dt, book, YES, track_var, has_prev[0], record_every,
+                            bound, sp, ff, link, lc0, I0, ad)
+        _copy(X, Xa if row % 2 == 0 else Xb)
+        _finish(worst, row, k0, m, status, use_delay, dcount_arr, dc0, link, lc0, track_var, has_prev)
+
+    @njit(cache=True, error_model="numpy")
+    def run_block_threaded(X, k0, m, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat,
+                           v_min, noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf,
+                           record_every, rec_state, rec_out, counts, variation, prev_u, has_prev, track_var, bound,
+                           status, par, sp, ff, link, ad):
+        """:func:`run_block` on ``par`` ≥ 2 threads (:func:`plan_threads`): with at least one batch
+        member per thread (or the leader-predecessor recurrence), one parallel region for the block,
+        whole members per thread; otherwise one parallel region per step, chunks with a halo (see
+        :func:`_threaded`).  A separate function so that a run on one thread never compiles the
+        parallel code."""
+        B, n = X.shape[0], X.shape[1]
+        KK, PP, Xa, Xb, r1 = _buffers(X, sp, ad)
+        book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(par, dtype=np.int64))
+        dc0 = dcount_arr[0]
+        lc0 = 0 if link is None else link[3][0]
+        worst, row = OK, m
+        rows = np.zeros(par, dtype=np.int64)
+        if B >= par:  # whole members per thread for the whole block
+            _threaded(par, YES, Xa, Xb, KK, PP, r1, k0, I0, m, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
+                      a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit,
+                      nbuf, dt, book, track_var, has_prev[0], record_every, bound, sp, ff, link, lc0, ad, rows)
+            for c in range(par):  # the earliest failure; a delayed read out of range outranks divergence
+                st = book[5][c]
+                if st != OK and (worst == OK or rows[c] < row or (rows[c] == row and st == DELAY_TOO_FAR)):
+                    worst, row = st, rows[c]
+            _copy(X, Xa if m % 2 == 0 else Xb)
+        else:  # one chain longer than a thread's share: one parallel region per step
+            for j in range(m):
+                hp = has_prev[0] or j > 0
+                _threaded(par, NO, Xa, Xb, KK, PP, r1, k0, j, I1, pred, ref, d_all, K, BtP, rho, layer, robust,
+                          u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize,
+                          dinit, nbuf, dt, book, track_var, hp, record_every, bound, sp, ff, link, lc0, ad, rows)
+                for c in range(par):  # a delayed read out of range outranks divergence, whichever chunk saw it
+                    if book[5][c] == DELAY_TOO_FAR or (book[5][c] == DIVERGED and worst == OK):
+                        worst = book[5][c]
+                if worst != OK:
+                    row = j
+                    break
+                Xa, Xb = Xb, Xa
+            _copy(X, Xa)
+        _finish(worst, row, k0, m, status, use_delay, dcount_arr, dc0, link, lc0, track_var, has_prev)
 
     @njit(cache=True, error_model="numpy")
     def final_outputs(X, dt, k, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
@@ -594,13 +608,26 @@ if AVAILABLE:
                 np.zeros((1, 1, 1, X.shape[2])), np.zeros((1, 1, 1, 1)), np.zeros(1, dtype=np.int64))
         dc0 = dcount_arr[0]
         lc0 = 0 if link is None else link[3][0]
-        _steps(0, B * n, k, 0, 1, 1, X, X, KK, PP, rec, pred, ref, d_all, K, BtP, rho, layer, robust, u_max, a_max,
-               w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit, nbuf, dt, book,
-               False, False, False, 1, 1.0, sp, ff, link, lc0, 0, ad)
+        _steps(I0, B * n, k, I0, I1, I1, X, X, KK, PP, rec, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
+               a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit, nbuf, dt,
+               book, NO, NO, NO, I1, np.float64(1.0), sp, ff, link, lc0, I0, ad)
         if use_delay:
             dcount_arr[0] = dc0 + 1
         if link is not None:
             link[3][0] = lc0 + 1
+
+
+def threads_for(points: int, n_threads: int) -> int:
+    """Threads worth starting for a step of ``points`` = batch × robots (below PARALLEL_FROM, thread
+    start-up costs more than it saves)."""
+    return n_threads if points >= PARALLEL_FROM and n_threads > 1 else 1
+
+
+def plan_threads(batch: int, robots: int, n_threads: int, policy_code: int = 0) -> int:
+    """Threads for a block: :func:`threads_for`, and for the leader-predecessor recurrence at most one
+    per batch member (its chunks are whole members)."""
+    par = threads_for(batch * robots, n_threads)
+    return min(par, batch) if policy_code == LEADER_PREDECESSOR else par
 
 
 def supports(loop) -> bool:
@@ -611,6 +638,57 @@ def supports(loop) -> bool:
 
     return (AVAILABLE and isinstance(loop, (TrackingLoop, PlatoonLoop)) and getattr(loop, "safety", None) is None
             and not getattr(loop.reference, "per_robot", False))
+
+
+#: what a first run says while the kernel compiles (tests and bench/ look for it)
+COMPILING = "compiling the simulation kernel (once; later runs load it from the cache)"
+
+
+def is_ready(dispatcher, args) -> bool:
+    """Whether calling ``dispatcher(*args)`` runs compiled code without compiling: the signature is
+    compiled in this process or listed in numba's on-disk cache index (looked up, not loaded).
+    Numba internals (``overloads``, the cache's ``_index_key`` and index, as ``Dispatcher.compile``
+    and ``Cache.load_overload`` use them); if they change, True (say nothing rather than something
+    wrong)."""
+    try:
+        sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+        if sig in dispatcher.overloads:
+            return True
+        cache = dispatcher._cache
+        key = cache._index_key(sig, dispatcher.targetctx.codegen())
+        return key in cache._cache_file._load_index()
+    except Exception:  # pragma: no cover - numba internals changed
+        return True
+
+
+def announce_compiling() -> bool:
+    """Say on stderr (and the ``cortege`` logger) that the kernel compiles now; returns True."""
+    import logging
+    import sys
+
+    logging.getLogger("cortege").info(COMPILING)
+    print(f"cortege: {COMPILING} …", file=sys.stderr, flush=True)
+    return True
+
+
+def set_threads(n: int) -> int:
+    """Use at most ``n`` kernel threads in this process (numba's pool keeps its size; capped by it);
+    returns the count now in force."""
+    if not AVAILABLE:
+        return 1
+    numba.set_num_threads(max(1, min(int(n), numba.config.NUMBA_NUM_THREADS)))
+    return numba.get_num_threads()
+
+
+def announce_background() -> None:
+    """Say on stderr (and the ``cortege`` logger) that this run uses numpy while the kernel compiles
+    in a background process (:mod:`.warmup`)."""
+    import logging
+    import sys
+
+    text = f"{COMPILING}: in a background process; this run uses the numpy engine"
+    logging.getLogger("cortege").info(text)
+    print(f"cortege: {text}", file=sys.stderr, flush=True)
 
 
 def threads() -> int:

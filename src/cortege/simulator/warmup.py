@@ -1,0 +1,69 @@
+"""Compile the simulation kernel in a background process, for the runs that come after this one.
+
+A first run on a fresh install would spend ~7 s compiling the kernel (numba, cached on disk
+afterwards) before simulating.  When the numpy engine is expected to finish sooner than that,
+:func:`cortege.simulator.simulate` (``engine="auto"`` inside :func:`cortege.run` and the CLI)
+runs numpy now and hands the loop to :func:`spawn`: a detached ``python -m
+cortege.simulator.warmup FILE`` that simulates a few steps of the same loop with the kernel, which
+compiles exactly the specialisation the next run needs (the same argument types) and writes it to
+numba's cache.  The process outlives the run (its own session: Ctrl-C in the terminal does not stop
+it); it writes nothing else, and a failure there only means the next run compiles in-process.
+Set ``CORTEGE_BACKGROUND_COMPILE=0`` to compile in-process instead (the test suite does).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
+
+#: steps the background process simulates: the thread plan's probes of both thread counts
+#: (:mod:`.threads`: 4 blocks of PROBE_STEPS), so both kernel variants a run may use compile
+STEPS = 160
+
+
+def enabled() -> bool:
+    """False when ``CORTEGE_BACKGROUND_COMPILE=0``."""
+    return os.environ.get("CORTEGE_BACKGROUND_COMPILE", "1").strip() not in ("0", "false", "no", "off")
+
+
+def spawn(loop, x0, dt: float, noise, delay) -> bool:
+    """Start the background compilation for this loop; False if it could not start (nothing
+    picklable, no interpreter) — the caller then compiles in-process."""
+    try:
+        payload = pickle.dumps((loop, x0, float(dt), noise, delay))
+        fd, path = tempfile.mkstemp(prefix="cortege-warmup-", suffix=".pickle")
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(payload)
+        subprocess.Popen([sys.executable, "-m", "cortege.simulator.warmup", path], stdin=subprocess.DEVNULL,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                         env=os.environ | {"CORTEGE_BACKGROUND_COMPILE": "0"})
+        return True
+    except Exception:  # noqa: BLE001 - any failure means: compile in-process instead
+        return False
+
+
+def main(path: str) -> int:
+    """The background process: load the loop, simulate STEPS steps with the kernel, exit."""
+    try:
+        with open(path, "rb") as fh:
+            loop, x0, dt, noise, delay = pickle.load(fh)
+    finally:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+    from .integrate import simulate
+
+    try:
+        simulate(loop, x0, dt=dt, t_final=STEPS * dt, record_interval=STEPS * dt, engine="numba", noise=noise,
+                 delay=delay, progress=False)
+    except Exception:  # noqa: BLE001 - a loop that diverges early still compiled the kernel
+        return 1
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover - run as a separate process
+    sys.exit(main(sys.argv[1]))
