@@ -14,6 +14,7 @@ Carlo of Example 2.2, and the LMI solve times.  ``--policies`` adds the spacing 
 10 batch members × 10³ robots (leader-predecessor's kernel splits threads on members only).
 
     .venv/bin/python bench/bench_simulation.py [--sizes 10 100 1000 10000] [--budget 1.0] [--quick] [--policies]
+    .venv/bin/python bench/bench_simulation.py --targets [--budget 1.0] [--quick]   # = bench/bench_targets.py
 
 Never run as a timed test.
 """
@@ -157,7 +158,18 @@ def main() -> None:
     ap.add_argument("--budget", type=float, default=1.0, help="seconds per measurement")
     ap.add_argument("--quick", action="store_true", help="skip the large target runs")
     ap.add_argument("--policies", action="store_true", help="also time every spacing policy")
+    ap.add_argument("--targets", action="store_true",
+                    help="instead, print issue 14's targets with their ratios and PASS/FAIL (bench/bench_targets.py)")
     args = ap.parse_args()
+    if args.targets:
+        import sys
+        from pathlib import Path
+
+        sys.path.insert(0, str(Path(__file__).parent))
+        import bench_targets
+
+        bench_targets.main(["--budget", str(args.budget)] + (["--quick"] if args.quick else []))
+        return
     print(f"cortege simulation benchmark — numba kernel available: {kernel.AVAILABLE}, threads: {kernel.threads()}")
     if kernel.AVAILABLE:
         lp, x = platoon(3)
