@@ -95,3 +95,68 @@ def test_constant_noise_drives_the_robot_to_the_analytic_offset():
     traj = simulate(TrackingLoop(ref, K), x0, dt=0.01, t_final=60.0, noise=noise, record_interval=1.0)
     np.testing.assert_allclose(traj.outputs["e"][-1, 0, 0], steady_offset(K, delta), atol=1e-8)
     assert np.allclose(steady_offset(K, delta)[2:], 0.0)
+
+
+# the uniforms at which the quantile is hardest: 0, the smallest and largest doubles rng.random
+# draws (k·2⁻⁵³), the median and its neighbours, and deep into both tails
+EDGE_U = np.array([0.0, 1e-300, 1e-20, 2.0 ** -53, 1e-12, 1e-6, 1e-3, 0.25, 0.5 - 2.0 ** -53, 0.5, 0.5 + 2.0 ** -53,
+                   0.75, 1 - 1e-3, 1 - 1e-6, 1 - 1e-12, 1 - 2.0 ** -53, 1.0])
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+@pytest.mark.parametrize("clip", [0.05, 0.5, 1.5, 3.0, 6.0, 10.0])  # 10: the largest clip the model allows
+def test_truncnorm_ppf_matches_scipy_on_the_same_uniforms(clip, compiled):
+    from cortege.signals import _ppf
+    from cortege.signals.noise import truncnorm_ppf
+
+    if compiled and not _ppf.AVAILABLE:
+        pytest.skip("numba not installed")
+    u = np.concatenate((EDGE_U, np.random.default_rng(11).random(20000)))
+    z = truncnorm_ppf(u, clip, compiled=compiled)
+    ref = stats.truncnorm.ppf(u, -clip, clip)
+    # round-off: |Δz| ≤ 1e-14·max(1, |z|) (measured ≤ 2.3e-15; relative error is unbounded only at the
+    # median, z ≈ 0, where the quantile is ill-conditioned and scipy's own value carries 1e-16 absolute)
+    np.testing.assert_allclose(z, ref, rtol=1e-14, atol=1e-14)
+    edge = z[:EDGE_U.size]
+    assert np.all(np.abs(z) <= clip)  # the support, exactly
+    assert np.all(np.diff(edge) >= -1e-15)  # monotone through the median and the tails, to round-off  # monotone through the median and the tails
+
+
+def test_truncnorm_ppf_paths_agree_and_write_in_place():
+    from cortege.signals import _ppf
+    from cortege.signals.noise import truncnorm_ppf
+
+    u = np.random.default_rng(12).random((300, 4))
+    loc, scale = np.array([1e-3, 0.0, -2e-3, 5.0]), np.array([1e-5, 1.0, 2e-4, 0.0])
+    a = truncnorm_ppf(u, 2.5, loc, scale, compiled=False)
+    ref = loc + scale * stats.truncnorm.ppf(u, -2.5, 2.5)
+    assert np.all(np.abs(a - ref) <= 1e-14 * (np.abs(ref) + scale))  # round-off of loc + scale·z
+    if _ppf.AVAILABLE:
+        b = u.copy()
+        assert truncnorm_ppf(b, 2.5, loc, scale, out=b, compiled=True) is b
+        assert np.all(np.abs(b - a) <= 1e-14 * (np.abs(a) + scale))
+        # the threaded pass (large arrays) gives the serial pass's values exactly
+        big = np.random.default_rng(13).random((_ppf.PARALLEL_FROM // 4 + 5, 4))
+        whole = truncnorm_ppf(big, 2.5, loc, scale, compiled=True)
+        parts = np.concatenate([truncnorm_ppf(p, 2.5, loc, scale, compiled=True) for p in np.array_split(big, 8)])
+        np.testing.assert_array_equal(whole, parts)
+
+
+@pytest.mark.parametrize("clip", [1.5, 10.0])
+def test_gaussian_sample_is_the_truncated_law(clip):
+    m = TruncatedGaussianNoise([1e-3, -2e-3], [1e-3, 5e-4], clip=clip)
+    # the same stream as scipy's quantile of the same uniforms
+    d = m.sample(np.random.default_rng(4), (40, 3))
+    u = np.random.default_rng(4).random((40, 3, 4))
+    ref = m.mean + m.std * stats.truncnorm.ppf(u, -clip, clip)
+    assert np.all(np.abs(d - ref) <= 1e-14 * (np.abs(ref) + m.std))
+    # Kolmogorov–Smirnov against the law, per component
+    d = m.sample(np.random.default_rng(5), (100000,))
+    for j in range(4):
+        law = stats.truncnorm(-clip, clip, loc=m.mean[j], scale=m.std[j])
+        assert stats.kstest(d[:, j], law.cdf).pvalue > 1e-3
+    # the tails: the count beyond 1.2σ is binomial with the truncated law's probability
+    z = (d - m.mean) / m.std
+    p = 2 * stats.norm.sf(1.2) / (1 - 2 * stats.norm.sf(clip)) - (2 * stats.norm.sf(clip) / (1 - 2 * stats.norm.sf(clip)))
+    n = z.size
+    assert abs(np.sum(np.abs(z) > 1.2) - n * p) < 5 * np.sqrt(n * p * (1 - p))

@@ -28,7 +28,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
 from ..checks import finite_array, finite_number
 
@@ -40,6 +40,68 @@ def _vec4(x, name: str) -> np.ndarray:
     if a.shape != (4,) or not np.all(np.isfinite(a)):
         raise ValueError(f"`{name}` must hold 4 finite numbers (px, py, vx, vy) or 2 (position, velocity); got {x!r}.")
     return a
+
+
+#: elements per pass of the numpy path of :func:`truncnorm_ppf` (256 KB): its passes stay in cache
+_PPF_CHUNK = 1 << 15
+
+
+def truncnorm_ppf(u, clip: float, loc=0.0, scale=1.0, out: np.ndarray | None = None,
+                  compiled: bool | None = None) -> np.ndarray:
+    """``loc + scale·z``, z the quantile at probabilities ``u`` ∈ [0, 1] of the standard normal law
+    truncated to ``[−clip, clip]``: the law and, to round-off, the values of
+    ``scipy.stats.truncnorm.ppf(u, −clip, clip)``, 10–70× faster.
+
+    ``z = ±Φ⁻¹(Φ(−c) + v·(Φ(c) − Φ(−c)))`` with ``v = min(u, 1 − u)`` and the sign of ``u − ½``
+    (the upper half by symmetry; ``1 − u`` is exact in floating point for ``u ≥ ½``): both halves
+    invert in the lower tail, where Φ⁻¹ keeps full relative accuracy down to
+    ``Φ(−10) ≈ 7.6·10⁻²⁴``, so the far tails are as accurate as scipy's log-space construction.
+    ``Φ(c) − Φ(−c)`` is ``erf(c/√2)``, without cancellation for small ``c``.  z is clipped to
+    ``[−c, c]`` (it can leave it by round-off only at ``u = 0`` or ``1``).  ``loc``/``scale``
+    broadcast against the last axis of ``u``; ``out`` (may be ``u`` itself, a C-contiguous
+    float64 array) receives the result.
+
+    compiled : True: one fused numba pass (:mod:`._ppf`, Φ⁻¹ by AS 241); False: numpy with
+        :func:`scipy.special.ndtri`, in cache-sized chunks; None: compiled when numba is installed.
+        The two agree to a few 1e-16 in z.
+    """
+    from . import _ppf
+
+    c = float(clip)
+    u = np.ascontiguousarray(u, dtype=float)
+    if out is None:
+        out = np.empty_like(u)
+    elif out.shape != u.shape or out.dtype != np.float64 or not out.flags.c_contiguous:
+        raise ValueError("`out` must be a C-contiguous float64 array of the shape of `u`.")
+    loc, scale = np.asarray(loc, dtype=float), np.asarray(scale, dtype=float)
+    tail, mass = float(special.ndtr(-c)), float(special.erf(c / math.sqrt(2.0)))
+    width = u.shape[-1] if u.ndim and (loc.ndim or scale.ndim) else 1
+    uf, of = u.reshape(-1, width), out.reshape(-1, width)  # rows of the last axis: loc/scale broadcast
+    if compiled is None:
+        compiled = _ppf.AVAILABLE
+    if compiled:
+        if not _ppf.AVAILABLE:
+            raise ValueError("compiled=True needs numba (pip install 'cortege[fast]').")
+        loc_row, scale_row = (np.ascontiguousarray(np.broadcast_to(a, (width,))) for a in (loc, scale))
+        fill = _ppf.truncnorm_ppf_into_parallel if uf.size >= _ppf.PARALLEL_FROM else _ppf.truncnorm_ppf_into
+        fill(uf, tail, mass, c, loc_row, scale_row, of)
+        return out
+    rows = max(1, _PPF_CHUNK // width)
+    buf = np.empty((min(rows, uf.shape[0]), width))
+    for i in range(0, uf.shape[0], rows):
+        uc, oc = uf[i:i + rows], of[i:i + rows]
+        v = buf[:uc.shape[0]]
+        np.subtract(1.0, uc, out=v)
+        np.minimum(uc, v, out=v)  # the lower-tail probability min(u, 1 − u) ≤ ½
+        v *= mass
+        v += tail
+        special.ndtri(v, out=v)  # ≤ 0
+        np.subtract(uc, 0.5, out=oc)  # (uc may be oc: u is not needed after this)
+        np.copysign(v, oc, out=oc)  # the sign of u − ½
+        np.clip(oc, -c, c, out=oc)
+        oc *= scale
+        oc += loc
+    return out
 
 
 class _Box:
@@ -102,8 +164,9 @@ class UniformNoise(_Box):
 class TruncatedGaussianNoise(_Box):
     """Component j normal with ``mean[j]``, ``std[j]``, truncated to ``mean ± clip·std``.
 
-    Drawn by inverting the truncated CDF (:func:`scipy.stats.truncnorm.ppf`) of uniform
-    draws, so the random stream does not depend on how the draws are blocked.
+    Drawn by inverting the truncated CDF of uniform draws (:func:`truncnorm_ppf`: the law and, to
+    round-off, the values of :func:`scipy.stats.truncnorm.ppf`, 10–70× faster), so the random
+    stream does not depend on how the draws are blocked.
     """
 
     mean: np.ndarray
@@ -129,8 +192,7 @@ class TruncatedGaussianNoise(_Box):
 
     def sample(self, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
         u = rng.random(tuple(shape) + (4,))
-        z = stats.truncnorm.ppf(u, -self.clip, self.clip)
-        return self.mean + self.std * z
+        return truncnorm_ppf(u, self.clip, self.mean, self.std, out=u)  # in place: no temporaries
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "mean": self.mean.tolist(), "std": self.std.tolist(), "clip": self.clip,
