@@ -20,9 +20,14 @@ mathematics.  The names are loaded on first use, so ``import cortege`` (and the 
 from __future__ import annotations
 
 import importlib
+import logging
 
 from ._version import __version__
 from .errors import CortegeError, InfeasibleDesign, ScenarioError, SimulationDiverged, SolverFailure
+
+# library logging: quiet unless the application configures logging (logging.basicConfig, or a
+# handler on "cortege")
+logging.getLogger("cortege").addHandler(logging.NullHandler())
 
 #: public name → the module that defines it
 _LAZY = {

@@ -74,8 +74,10 @@ def run(scenario: str, out: Path | None, no_figures: bool, as_json: bool) -> Non
     sc = load_scenario(scenario)
     out = out or Path("runs") / sc.name
     check_output_folder(out)
+    # progress for long runs, on a terminal (a tqdm bar) or not (a plain line every few seconds,
+    # cortege.progress); short runs stay quiet either way
     long_run = sc.simulation.n_steps * sc.simulation.batch * sc.n_robots > 5_000_000
-    SHOW_PROGRESS.set(bool(long_run and sys.stderr.isatty()))
+    SHOW_PROGRESS.set(bool(long_run))
     if not as_json:
         for line in sc.advisories():
             click.echo(f"cortege: warning: {line}", err=True)

@@ -174,8 +174,9 @@ def simulate(
     engine : ``"numpy"`` (the reference), ``"numba"`` (the fused kernel of :mod:`.kernel`;
         needs the ``fast`` extra), or ``"auto"`` (numba when installed and the loop is
         supported).  Both give the same result to round-off.
-    progress : show a progress bar (tqdm, on stderr) over the steps; None: the value of
-        :data:`SHOW_PROGRESS` (the CLI turns it on for long runs on a terminal).
+    progress : report progress over the steps (:mod:`cortege.progress`: a tqdm bar on a terminal,
+        else a line on stderr every 5 s); None: the value of :data:`SHOW_PROGRESS` (the CLI turns it
+        on for long runs).
     """
     x0 = np.asarray(x0, dtype=float)
     size = int(getattr(loop, "state_size", 4))
@@ -200,10 +201,10 @@ def simulate(
         raise ValueError("the numba engine needs numba installed (pip install 'cortege[fast]') and a tracking or "
                          "platoon loop with one shared reference and no safety filter; use "
                          "engine='numpy' (or 'auto').")
-    from tqdm import tqdm
+    from ..progress import progress as progress_reporter
 
     show = SHOW_PROGRESS.get() if progress is None else progress
-    bar = tqdm(total=n_steps, unit="step", desc="simulate", disable=not show, mininterval=0.5)
+    bar = progress_reporter(n_steps, "simulate", unit="step", show=show)
     try:
         if engine != "numpy" and kernel.supports(loop):
             background = engine == "auto" and BACKGROUND_COMPILE.get() and warmup.enabled()
