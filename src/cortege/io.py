@@ -26,6 +26,33 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
+#: elements of one slab of the run.nc writer (8 MB of float64) and of :func:`norm_last` (512 KB: it
+#: reads its slab once per component, so the slab stays in cache)
+SLAB = 1 << 20
+NORM_SLAB = 1 << 16
+
+
+def norm_last(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(a, axis=-1)`` bit for bit — √(((a₀² + a₁²) + a₂²) + …), the order numpy's
+    reduction adds in — in slabs along the first axis, so that no temporary of ``a``'s size is made
+    (numpy squares the whole array first) and it runs ~10× faster on a short last axis."""
+    a = np.asarray(a, dtype=float)
+    if a.ndim < 2 or a.shape[-1] == 0 or a.size == 0:
+        return np.linalg.norm(a, axis=-1)
+    out = np.empty(a.shape[:-1])
+    rows = max(1, NORM_SLAB // max(1, a[0].size))
+    sq = np.empty((min(rows, a.shape[0]),) + a.shape[1:-1])
+    for i in range(0, a.shape[0], rows):
+        c, o = a[i:i + rows], out[i:i + rows]
+        np.multiply(c[..., 0], c[..., 0], out=o)
+        for k in range(1, a.shape[-1]):
+            s = sq[:c.shape[0]]
+            np.multiply(c[..., k], c[..., k], out=s)
+            o += s
+        np.sqrt(o, out=o)
+    return out
+
+
 def to_dataset(traj: Trajectory, ref_pos: np.ndarray | None = None, attrs: dict | None = None) -> xr.Dataset:
     """The recorded run as an ``xarray.Dataset`` with coordinates time, batch and robot.
 
@@ -63,14 +90,14 @@ def to_dataset(traj: Trajectory, ref_pos: np.ndarray | None = None, attrs: dict 
         e = out["e"]
         for i, name in enumerate(("ex", "ey", "evx", "evy")):
             data[name] = (dims, e[..., i], {"units": "m" if i < 2 else "m/s"})
-        data["e_norm"] = (dims, np.linalg.norm(e, axis=-1), {"long_name": "norm of the tracking error e"})
+        data["e_norm"] = (dims, norm_last(e), {"long_name": "norm of the tracking error e"})
     if "u" in out:
         u = out["u"]
         data["ux"] = (dims, u[..., 0], {"units": "m/s2"})
         data["uy"] = (dims, u[..., 1], {"units": "m/s2"})
-        data["u_norm"] = (dims, np.linalg.norm(u, axis=-1), {"units": "m/s2", "long_name": "norm of u"})
+        data["u_norm"] = (dims, norm_last(u), {"units": "m/s2", "long_name": "norm of u"})
     if "u_fb" in out:
-        data["u_fb_norm"] = (dims, np.linalg.norm(out["u_fb"], axis=-1), {"units": "m/s2", "long_name": "norm of Ke"})
+        data["u_fb_norm"] = (dims, norm_last(out["u_fb"]), {"units": "m/s2", "long_name": "norm of Ke"})
     if "w_norm" in out:  # an adaptive robust gain: what Θ̂ integrates
         data["w_norm"] = (dims, out["w_norm"][..., 0], {
             "units": "m/s2", "long_name": "norm of B^T P e as measured (the adaptive gain's rate input)"})
@@ -78,7 +105,7 @@ def to_dataset(traj: Trajectory, ref_pos: np.ndarray | None = None, attrs: dict 
         for k, axis in enumerate("xy"):
             data[f"u{axis}_nominal"] = (dims, out["u_nominal"][..., k], {
                 "units": "m/s2", "long_name": f"the control law's u_{axis}, before the safety filter"})
-        data["u_correction_norm"] = (dims, np.linalg.norm(out["u_correction"], axis=-1), {
+        data["u_correction_norm"] = (dims, norm_last(out["u_correction"]), {
             "units": "m/s2", "long_name": "norm of the safety filter's change of u (filtered - nominal)"})
     if "inputs" in out:
         data["a"] = (dims, out["inputs"][..., 0], {"units": "m/s2"})
@@ -148,7 +175,85 @@ def write_dataset(path: str | Path, ds: xr.Dataset, missing: tuple[str, ...] = (
             var.attrs["missing_value_meaning"] = "NaN: not applicable at this point (see `status`)"
         elif not np.all(np.isfinite(values)):
             raise ValueError(f"refusing to write non-finite values of `{name}` to {path}")
-    return write_atomic(path, lambda p: ds.to_netcdf(p, engine="scipy", format="NETCDF3_64BIT"))
+    return write_atomic(path, lambda p: write_netcdf3(ds, p))
+
+
+def write_netcdf3(ds: xr.Dataset, path: str | Path) -> None:
+    """``ds.to_netcdf(path, engine="scipy", format="NETCDF3_64BIT")``, the same bytes, in bounded memory.
+
+    scipy's NetCDF 3 writer keeps a big-endian copy of every variable in memory until the file is
+    closed (it writes the whole file at once), so ``to_netcdf`` holds the dataset twice — for a
+    batch run, as much again as the recorded samples.  Here xarray encodes and lays out the file
+    as usual (:class:`_StreamingStore`), but each variable's data is written from the dataset's
+    own array, a slab at a time, when scipy reaches it.  That uses scipy's private writer methods;
+    if a scipy release lacks them, the plain ``to_netcdf`` writes the file (same bytes, more memory)."""
+    from scipy.io._netcdf import netcdf_file
+
+    if not all(hasattr(netcdf_file, m) for m in ("_write_var_data", "_pack_begin", "_write_var_padding")):
+        ds.to_netcdf(path, engine="scipy", format="NETCDF3_64BIT")  # pragma: no cover - scipy changed
+        return
+    unlimited = ds.encoding.get("unlimited_dims")
+    with open(path, "wb") as f:
+        store = _StreamingStore(f, mode="w", format="NETCDF3_64BIT")
+        try:
+            ds.dump_to_store(store, unlimited_dims=unlimited)
+        finally:
+            store.close()  # scipy writes the header and (through _write_var_data) the data now
+
+
+class _Deferred:
+    """The write target of one variable: remembers the array xarray assigns instead of copying it."""
+
+    def __init__(self, sources: dict, name: str) -> None:
+        self.sources, self.name = sources, name
+
+    def __setitem__(self, key, value) -> None:
+        if key is not Ellipsis:
+            raise NotImplementedError("run.nc variables are written whole")
+        self.sources[self.name] = value
+
+
+class _StreamingStore(xr.backends.ScipyDataStore):
+    """A ScipyDataStore whose fixed-size variables hold no data: scipy's variable gets a zero-stride
+    placeholder of the right shape and type (all its header needs), and the data is written from
+    the source array, in slabs, converted to big-endian exactly as scipy's own assignment would."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.sources: dict = {}
+        nc = self.ds
+        fallback = nc._write_var_data
+
+        def write_var_data(name: str) -> None:
+            var = nc.variables[name]
+            src = self.sources.get(name)
+            if src is None:
+                return fallback(name)
+            here = nc.fp.tell()  # what scipy's _write_var_data does first: the variable's begin offset
+            nc.fp.seek(var._begin)
+            nc._pack_begin(here)
+            nc.fp.seek(here)
+            src = np.asarray(src)
+            big = var.data.dtype
+            if src.ndim == 0:
+                nc.fp.write(np.asarray(src, dtype=big).tobytes())
+            else:
+                rows = max(1, SLAB // max(1, src[0].size))
+                for i in range(0, src.shape[0], rows):
+                    nc.fp.write(np.ascontiguousarray(src[i:i + rows], dtype=big).tobytes())
+            nc._write_var_padding(var, var._vsize - src.size * var.itemsize())
+
+        # an instance attribute (scipy calls self._write_var_data(name)); through __dict__, since
+        # netcdf_file.__setattr__ would also make it a global attribute of the file
+        nc.__dict__["_write_var_data"] = write_var_data
+
+    def prepare_variable(self, name, variable, *args, **kwargs):
+        target, data = super().prepare_variable(name, variable, *args, **kwargs)
+        var = self.ds.variables[name]
+        if var.isrec or getattr(data, "shape", None) != var.data.shape:
+            return target, data  # a record variable (unlimited dimension): scipy's own, in-memory path
+        var.__dict__["data"] = np.broadcast_to(np.zeros((), var.data.dtype), var.data.shape)  # frees scipy's copy
+        return _Deferred(self.sources, name), data
 
 
 def summary_header(scenario) -> dict:

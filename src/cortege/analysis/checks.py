@@ -18,7 +18,7 @@ import xarray as xr
 
 from . import verdict as V
 from .comparison import error_from_level, feedback_gain_bound, finite_or_none, lyapunov_comparison, noise_terms
-from .metrics import distribution
+from .metrics import distribution, min_abs
 
 __all__ = [
     "DelayedChecks", "DelayedRobotCheck", "NoiseCheck", "PlatoonChecks", "PlatoonNoiseCheck", "PlatoonNoiseRobot",
@@ -306,11 +306,9 @@ def platoon_checks(ds: xr.Dataset, design, trajectory, scenario, member_index: n
     """
     batch = ds.sizes["batch"]
     idx = np.zeros(batch, dtype=int) if member_index is None else np.asarray(member_index)
-    env_e, env_p = design.envelopes(per_member=True)  # (T, m, n)
-    env_e, env_p = env_e[:, idx], env_p[:, idx]  # (T, batch, n)
-    e = ds["e_norm"].values  # (T, batch, n)
-    ep = np.hypot(ds["ex"], ds["ey"]).values
-    u = ds["u_norm"].values
+    env_e, env_p = design.envelopes(per_member=True)  # (T, m, n): member b's is [:, idx[b]]
+    dims = ("time", "batch", "robot")
+    e, ex, ey, u = (ds[n].transpose(*dims).values for n in ("e_norm", "ex", "ey", "u_norm"))  # (T, batch, n)
     window = _window(ds, scenario.simulation.steady_state_fraction)
     offsets = scenario.build_offsets()
     scales = [V.formation_scale(offsets, scenario.design.mu1)] + \
@@ -338,12 +336,14 @@ def platoon_checks(ds: xr.Dataset, design, trajectory, scenario, member_index: n
                        "the followers are certified for string stability (and decay) only")
         if i > 0 and adaptive is not None:
             why.append(ADAPTIVE_REASON)
-        steady = float(env_e[window, :, i].max())
-        env_row = V.check("‖e(t)‖ within the certified envelope", lk.robot, e[..., i], env_e[..., i], reasons=why,
+        # one robot at a time: temporaries of (T, batch), not of the whole recording
+        env_ei, env_pi = env_e[:, idx, i], env_p[:, idx, i]  # (T, batch)
+        steady = float(env_ei[window].max())
+        env_row = V.check("‖e(t)‖ within the certified envelope", lk.robot, e[..., i], env_ei, reasons=why,
                           scale=scales[i], shown=steady, unit=" m")
-        steady_p = float(env_p[window, :, i].max())
-        pos_row = V.check("‖e_p(t)‖ within the certified envelope", lk.robot, ep[..., i], env_p[..., i], reasons=why,
-                          scale=scales[i], shown=steady_p, unit=" m")
+        steady_p = float(env_pi[window].max())
+        pos_row = V.check("‖e_p(t)‖ within the certified envelope", lk.robot, np.hypot(ex[..., i], ey[..., i]),
+                          env_pi, reasons=why, scale=scales[i], shown=steady_p, unit=" m")
         own = [] if lk.valid or not cert.certified else [
             f"the 'thesis' ρ rule needs sup V < 1 for Theorem 3.2 (ii); its comparison bound gives sup W = "
             f"{lk.level_sup:.3g}"]
@@ -355,7 +355,7 @@ def platoon_checks(ds: xr.Dataset, design, trajectory, scenario, member_index: n
             lk.robot, lk.rho, lk.input_bound, lk.thesis_input_bound, env_row, pos_row, input_row, steady,
             None if i == 0 or outside is None else float(outside[:, i].sum() / steps),
             float(trajectory.variation["u"][:, i].max() / (trajectory.n_steps * trajectory.dt))))
-    return PlatoonChecks(tuple(robots), float(np.abs(ds["v"].values).min()),
+    return PlatoonChecks(tuple(robots), min_abs(ds["v"].values),
                          any(int(c.sum()) > 0 for k, c in trajectory.counts.items() if k != "outside_layer"),
                          bool(member_index is not None and np.unique(idx).size > 1))
 
@@ -411,8 +411,9 @@ def platoon_noise_check(ds: xr.Dataset, design, steady_state_fraction: float,
     t = ds["time"].values
     window = _window(ds, steady_state_fraction)
     _, env_p = design.envelopes()
-    ep = np.hypot(ds["ex"].values, ds["ey"].values)  # (T, batch, n)
-    steady = ep[window].max(axis=0)  # (batch, n)
+    dims = ("time", "batch", "robot")
+    ex, ey = (ds[n].transpose(*dims).values[window] for n in ("ex", "ey"))  # the window only
+    steady = np.hypot(ex, ey).max(axis=0)  # (batch, n)
     robots = []
     for i, lk in enumerate(design.links):
         bound = float(env_p[window, i].max())
@@ -537,7 +538,7 @@ def delayed_checks(ds: xr.Dataset, certification, trajectory, scenario, switchin
             switching=switching is not None, radius_4_29=sw.get("radius_4_29"), average_dwell=average,
             radius_4_34=sw["radius_4_34"] if ok else None, vacuous_above=scale))
     return DelayedChecks(tuple(robots), any(int(c.sum()) > 0 for c in trajectory.counts.values()),
-                         float(np.abs(ds["v"].values).min()), bool(np.unique(dc.member_index).size > 1))
+                         min_abs(ds["v"].values), bool(np.unique(dc.member_index).size > 1))
 
 
 def restarted_envelope_rows(ds, certificate, report: SafetyReport, v_min: float, reasons=()) -> list:

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .metrics import min_abs
 from .safety import intervention_reason
 
 #: Relative allowance of a comparison (round-off of a bound evaluated in float64).
@@ -258,7 +259,7 @@ def run_reasons(trajectory, v_min: float, speed) -> list[str]:
     was active; ``speed`` the recorded speeds v (any shape; between recorded samples the floor
     may have been reached unseen: record more often to be sure).
     """
-    min_speed = float(np.abs(np.asarray(speed, dtype=float)).min())
+    min_speed = min_abs(speed)
     out = []
     steps = max(1, trajectory.n_steps * trajectory.batch)
     for name in ("u_max", "a_max", "omega_max"):
