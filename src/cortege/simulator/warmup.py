@@ -3,8 +3,8 @@
 A first run on a fresh install would spend ~7 s compiling the kernel (numba, cached on disk
 afterwards) before simulating.  When the numpy engine is expected to finish sooner than that,
 :func:`cortege.simulator.simulate` (``engine="auto"`` inside :func:`cortege.run` and the CLI)
-runs numpy now and hands the loop to :func:`spawn`: a detached ``python -m
-cortege.simulator.warmup FILE`` that simulates a few steps of the same loop with the kernel, which
+runs numpy now and hands the loop to :func:`spawn`: a detached ``python -m cortege.simulator
+FILE`` (:mod:`cortege.simulator.__main__`) that simulates a few steps of the same loop with the kernel, which
 compiles exactly the specialisation the next run needs (the same argument types) and writes it to
 numba's cache.  The process outlives the run (its own session: Ctrl-C in the terminal does not stop
 it); it writes nothing else, and a failure there only means the next run compiles in-process.
@@ -37,7 +37,7 @@ def spawn(loop, x0, dt: float, noise, delay) -> bool:
         fd, path = tempfile.mkstemp(prefix="cortege-warmup-", suffix=".pickle")
         with os.fdopen(fd, "wb") as fh:
             fh.write(payload)
-        subprocess.Popen([sys.executable, "-m", "cortege.simulator.warmup", path], stdin=subprocess.DEVNULL,
+        subprocess.Popen([sys.executable, "-m", "cortege.simulator", path], stdin=subprocess.DEVNULL,
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
                          env=os.environ | {"CORTEGE_BACKGROUND_COMPILE": "0"})
         return True
@@ -45,25 +45,13 @@ def spawn(loop, x0, dt: float, noise, delay) -> bool:
         return False
 
 
-def main(path: str) -> int:
-    """The background process: load the loop, simulate STEPS steps with the kernel, exit."""
+def load(path: str):
+    """The background process's payload (loop, x0, dt, noise, delay); the file is removed."""
     try:
         with open(path, "rb") as fh:
-            loop, x0, dt, noise, delay = pickle.load(fh)
+            return pickle.load(fh)
     finally:
         try:
             os.unlink(path)
         except OSError:
             pass
-    from .integrate import simulate
-
-    try:
-        simulate(loop, x0, dt=dt, t_final=STEPS * dt, record_interval=STEPS * dt, engine="numba", noise=noise,
-                 delay=delay, progress=False)
-    except Exception:  # noqa: BLE001 - a loop that diverges early still compiled the kernel
-        return 1
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover - run as a separate process
-    sys.exit(main(sys.argv[1]))

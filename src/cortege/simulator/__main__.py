@@ -1,0 +1,24 @@
+"""``python -m cortege.simulator FILE``: the background kernel compilation of :mod:`.warmup` — simulate
+:data:`.warmup.STEPS` steps of the pickled loop with the kernel (which compiles and caches exactly the
+specialisation the next run needs), then exit."""
+
+from __future__ import annotations
+
+import sys
+
+from .integrate import simulate
+from .warmup import STEPS, load
+
+
+def main(path: str) -> int:
+    loop, x0, dt, noise, delay = load(path)
+    try:
+        simulate(loop, x0, dt=dt, t_final=STEPS * dt, record_interval=STEPS * dt, engine="numba", noise=noise,
+                 delay=delay, progress=False)
+    except Exception:  # noqa: BLE001 - a loop that diverges early has still compiled the kernel
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1]))
