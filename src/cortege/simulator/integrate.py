@@ -38,6 +38,8 @@ SHOW_PROGRESS: contextvars.ContextVar[bool] = contextvars.ContextVar("cortege_sh
 #: while the kernel compiles in a background process (:mod:`.warmup`) for the runs after it
 BACKGROUND_COMPILE: contextvars.ContextVar[bool] = contextvars.ContextVar("cortege_background_compile",
                                                                           default=False)
+#: the kernel's longest block, and its robot-steps per block for small runs (_simulate_kernel)
+KERNEL_BLOCK_STEPS, KERNEL_BLOCK_POINTS = 16384, 1 << 16
 #: about what compiling the kernel takes on a fresh install (docs/performance.md)
 COMPILE_SECONDS = 8.0
 
@@ -416,6 +418,9 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     else:
         dsize, dbuf, dinit, nbuf = 1, np.zeros((1, 1, 1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 1, 1, 1))
     dcount = np.zeros(1, dtype=np.int64)
+    # small runs: longer blocks (each block costs ~10 µs of Python; the results do not depend on it),
+    # at most KERNEL_BLOCK_POINTS robot-steps each so the block's exogenous arrays and noise stay small
+    block = max(block, min(KERNEL_BLOCK_STEPS, KERNEL_BLOCK_POINTS // max(1, batch * n)))
     if noise is not None:
         block = max(1, min(block, (1 << 22) // max(1, batch * n * 4)))
 

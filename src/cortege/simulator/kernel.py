@@ -131,15 +131,6 @@ if AVAILABLE:
             return X[b, i, 4], X[b, i, 5]
         return X[b, i, 4] + a * KK[sk, b, i, 4], X[b, i, 5] + a * KK[sk, b, i, 5]
 
-    @njit(cache=True, inline="always", error_model="numpy")
-    def _range_start(lo, back, n, cacc):
-        """First point of a stage pass: ``back`` halo points below lo and, for cacc, never robot 2
-        (its predecessor's broadcast is the leader's law, so the pass starts at the leader)."""
-        st = max(lo - back, 0)
-        if cacc and st % n == 1:
-            st -= 1
-        return st
-
     @njit(cache=True, error_model="numpy")
     def _steps(lo, hi, k0, j0, m, nst, Xa, Xb, KK, PP, rr, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
                a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit, nbuf, dt,
@@ -169,6 +160,7 @@ if AVAILABLE:
         block runs in this one call (no call per step or stage: each would pass ~50 arrays, whose
         reference counting cost ~2 µs per step)."""
         n = Xa.shape[1]
+        counts, variation, prev_u, rec_state, rec_out = book[0], book[1], book[2], book[3], book[4]  # once
         if sp is None:  # the thesis's loop
             code, hw, lp_c1, g, x_all = 0, 0.0, 0.0, rho, d_all  # g, x_all never read
         else:
@@ -184,12 +176,24 @@ if AVAILABLE:
         h = 0.5 * dt
         dt6 = dt / 6.0
         X, Xn = Xa, Xb
+        # integer bookkeeping stepped along, not divided out per step and stage (a 64-bit division is
+        # ~40 cycles; fourteen of them per step were most of the kernel's fixed cost per step)
+        b_lo = lo // n
+        i_lo = lo - b_lo * n
+        slot = (dc0 + j0) % dsize  # the delay line's slot of sample k, written at stage 1 of step k
+        cslot = (lc0 + j0) % csize  # likewise the link's
+        next_rec = k0 + j0 + (record_every - (k0 + j0) % record_every) % record_every  # next recorded step
+        rec_idx = next_rec // record_every
         for jj in range(j0, j0 + m):
             k = k0 + jj
             tk = k * dt
-            dcount = dc0 + jj + 1  # sample k of the delay line is written at stage 1 of step k
+            dcount = dc0 + jj + 1  # samples in the delay line once step k's is written
             ccount = lc0 + jj + 1  # likewise the link's
-            idx = k // record_every if do_book and k % record_every == 0 else -1
+            idx = -1
+            if do_book and k == next_rec:
+                idx = rec_idx
+                rec_idx += 1
+                next_rec += record_every
             for sg in range(nst):
                 sk = sg - 1 if sg > 0 else 0
                 ak = 0.0 if sg == 0 else (h if sg < 3 else dt)
@@ -199,23 +203,31 @@ if AVAILABLE:
                 full = sg == 0
                 push = full and use_delay
                 combine = sg == 3
-                ls = _range_start(lo, 3 - sg if halo > 0 else 0, n, cacc)
+                # the pass's first point (b, i): ``back`` halo points below lo and, for cacc, never robot 2
+                # (its predecessor's broadcast is the leader's law, so the pass starts at the leader)
+                back = 3 - sg if halo > 0 else 0
+                ls = lo - back
+                if ls <= 0:
+                    ls, b, i = 0, 0, 0
+                else:
+                    b, i = b_lo, i_lo - back
+                    while i < 0:
+                        i += n
+                        b -= 1
+                if cacc and i == 1:
+                    ls, i = ls - 1, 0
                 if sp is not None:
                     xr = x_all[d_row if x_all.shape[0] > 1 else 0]
                 else:
                     xr = d_all[0]  # never read
-                cslot = (ccount - 1) % csize
                 cmode, cs0, cs1, cs2, cs3, cg0, cg1, cg2, cg3 = 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0
                 if link is not None:  # θ is one constant: the link's taps are the same for every point
                     cmode, cs0, cs1, cs2, cs3, cg0, cg1, cg2, cg3 = _taps(ccount, csize, dt, t - theta)
                 rp0, rp1, rv0, rv1, ra0, ra1 = ref[jx, 0], ref[jx, 1], ref[jx, 2], ref[jx, 3], ref[jx, 4], ref[jx, 5]
                 d = d_all[d_row]
-                slot = (dcount - 1) % dsize
-                b = ls // n  # (b, i) of point q = b·n + i, stepped without a division per point
-                i = ls - b * n
                 if i > 0 and pred[i] >= 0:  # the first point's predecessor (the neighbouring range has the same values)
                     _stage_point(X, ak, KK, sk, PP, sg, b, i - 1)
-                    if cacc:  # a follower (_range_start): its broadcast is its own filter state (+ d̈)
+                    if cacc:  # a follower (see the pass start above): its broadcast is its own filter state (+ d̈)
                         c0_, c1_ = _filter_point(X, ak, KK, sk, b, i - 1)
                         if ff is not None:
                             c0_, c1_ = c0_ + xr[i - 1, 2], c1_ + xr[i - 1, 3]
@@ -421,24 +433,25 @@ if AVAILABLE:
                         i = 0
                         b += 1
             if do_book:
-                status = _book_range(lo, hi, X, rr, book, track_var, has_prev or jj > j0, idx, bound, ad)
+                status = _book_range(lo, hi, b_lo, i_lo, X, rr, counts, variation, prev_u, rec_state, rec_out, track_var,
+                                     has_prev or jj > j0, idx, bound, ad)
                 if status != OK:
                     return status, jj
             X, Xn = Xn, X
+            slot = slot + 1 if slot + 1 < dsize else 0
+            cslot = cslot + 1 if cslot + 1 < csize else 0
         return OK, j0 + m
 
     @njit(cache=True, inline="always", error_model="numpy")
-    def _book_range(lo, hi, X, r1, book, track_var, has_prev, idx, bound, ad):
-        """Stage-1 bookkeeping of points [lo, hi) at a step from state X: clip and layer counts,
-        the total variation of u, and (``idx`` ≥ 0) record ``idx`` of X and the outputs.  Returns
+    def _book_range(lo, hi, b_lo, i_lo, X, r1, counts, variation, prev_u, rec_state, rec_out, track_var, has_prev,
+                    idx, bound, ad):
+        """Stage-1 bookkeeping of points [lo, hi) — point lo is (b_lo, i_lo) — at a step from state X:
+        clip and layer counts, the total variation of u, and (``idx`` ≥ 0) record ``idx`` of X and the outputs.  Returns
         DELAY_TOO_FAR if a delayed read fell outside the line, DIVERGED if a recorded value is
-        non-finite or beyond ``bound``, else OK.  ``book`` = (counts, variation, prev_u, rec_state,
-        rec_out, chunk status)."""
-        counts, variation, prev_u, rec_state, rec_out = book[0], book[1], book[2], book[3], book[4]
+        non-finite or beyond ``bound``, else OK."""
         n = X.shape[1]
         status = OK
-        b = lo // n
-        i = lo - b * n
+        b, i = b_lo, i_lo
         for _ in range(lo, hi):
             flags = int(r1[b, i, 16])
             if flags & 16:
