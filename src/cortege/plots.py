@@ -147,6 +147,47 @@ def noise_monte_carlo(ds: xr.Dataset, certificate, noise, title: str, robot: int
     return fig
 
 
+#: lines with more points than this are thinned before drawing (:func:`thin_lines`)
+MAX_LINE_POINTS = 20_000
+
+
+def thin_indices(x: np.ndarray, y: np.ndarray, buckets: int) -> np.ndarray:
+    """Indices of a line's points that draw the same picture at ``buckets`` columns: in each of
+    ``buckets`` consecutive runs of points the first, the last and those with the least and the
+    largest x and y (the M4 aggregation of Jugel et al., VLDB 2014, with x kept too so that planar
+    paths keep their extent), in their original order.  Every bucket's extremes survive, so no
+    peak of a time series and no turn of a path is lost.  Non-finite values are kept as they are
+    (matplotlib breaks the line there)."""
+    n = x.size
+    if n <= 4 * buckets:
+        return np.arange(n)
+    edges = np.linspace(0, n, buckets + 1).astype(np.int64)
+    keep = [edges[:-1], edges[1:] - 1]
+    for v in (x, y):
+        finite = np.where(np.isfinite(v), v, np.nan)
+        for pick in (np.fmin.reduceat, np.fmax.reduceat):
+            ext = pick(np.nan_to_num(finite, nan=np.inf if pick is np.fmin.reduceat else -np.inf), edges[:-1])
+            hit = np.flatnonzero(finite == np.repeat(ext, np.diff(edges)))
+            first = np.unique(np.searchsorted(edges, hit, side="right") - 1, return_index=True)[1]
+            keep.append(hit[first])
+    keep.append(np.flatnonzero(~(np.isfinite(x) & np.isfinite(y))))
+    return np.unique(np.concatenate(keep))
+
+
+def thin_lines(fig, max_points: int = MAX_LINE_POINTS):
+    """``fig`` with every line of more than ``max_points`` points thinned by :func:`thin_indices`
+    to about that many: a figure is ~700 pixels wide, and matplotlib's ``loc="best"`` legend
+    placement and drawing cost time in proportion to the points (a 10⁶-sample run spent 12 s of
+    its 16 s of figures placing legends).  Returns ``fig``."""
+    for ax in fig.axes:
+        for line in ax.get_lines():
+            x, y = (np.asarray(a, dtype=float) for a in line.get_data())
+            if x.size > max_points and x.shape == y.shape:
+                idx = thin_indices(x, y, max_points // 6)
+                line.set_data(x[idx], y[idx])
+    return fig
+
+
 def save_figure(fig, path: str | Path) -> Path:
     """Write ``fig`` as PNG atomically."""
     return write_atomic(path, lambda p: fig.savefig(p, format="png", dpi=110))

@@ -134,7 +134,7 @@ class RunResult:
         unknown = sorted(set(only or ()) - set(makers))
         if unknown:
             raise ValueError(f"no figure {unknown[0]!r} in a {self.scenario.kind} run; choose from {', '.join(makers)}")
-        return {name: draw() for name, draw in makers.items() if only is None or name in only}
+        return {name: plots.thin_lines(draw()) for name, draw in makers.items() if only is None or name in only}
 
     def plot(self, name: str | None = None):
         """One figure by name (the file ``name.png`` that :meth:`write` writes), or all of them as
