@@ -408,7 +408,7 @@ def wait_for_background(timeout: float = 300.0) -> float:
     """Seconds until no background kernel compilation (python -m cortege.simulator, cortege.simulator.warmup) is running."""
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < timeout:
-        if subprocess.run(["pgrep", "-f", "-m cortege.simulator "], capture_output=True).returncode != 0:
+        if subprocess.run(["pgrep", "-f", "--", "cortege.simulator /.*cortege-warmup"], capture_output=True).returncode != 0:
             break
         time.sleep(0.25)
     return time.perf_counter() - t0

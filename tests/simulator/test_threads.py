@@ -14,7 +14,8 @@ from cortege.signals.formation import ConstantOffsets, column, predecessor_offse
 from cortege.signals.noise import NoiseStream, UniformNoise
 from cortege.signals.references import Ramp
 from cortege.simulator import PlatoonLoop, kernel, simulate
-from cortege.simulator.threads import FIRST_INTERVAL, LONGEST_INTERVAL, PROBE_STEPS, ThreadPlan
+from cortege.simulator import threads
+from cortege.simulator.threads import FIRST_INTERVAL, LONGEST_INTERVAL, PROBE_SHARE, PROBE_STEPS, ThreadPlan
 
 
 def _drive(plan: ThreadPlan, cost: dict[int, float], blocks: int, block: int = 256) -> list[tuple[int, int]]:
@@ -43,14 +44,20 @@ def test_the_faster_candidate_runs_the_full_blocks(fast):
     assert [m for _, m in seen[:4]] == [PROBE_STEPS] * 4
     full = [par for par, m in seen[4:] if m == 256]
     assert set(full) == {fast}
-    # the slower one is re-probed ever more rarely: intervals 4, 8, 16, 32, 64, 64, …
+    # the slower one is re-probed ever more rarely: the interval doubles from 4 up to 64 blocks, and
+    # is never shorter than what keeps the probes' cost at PROBE_SHARE (18× slower: 23 blocks)
+    affordable = math.ceil(18 * PROBE_STEPS / (PROBE_SHARE * 256))
+    expected, gap = [], FIRST_INTERVAL
+    for _ in range(5):
+        expected.append(gap)
+        gap = max(min(2 * gap, LONGEST_INTERVAL), affordable)
     probes = [k for k, (par, m) in enumerate(seen[4:]) if par == slow]
     gaps = np.diff([-1] + probes) - 1
-    assert list(gaps[:5]) == [FIRST_INTERVAL * 2**k for k in range(5)]
-    assert max(gaps) == LONGEST_INTERVAL
-    # what the probes cost: a bounded share of the run
-    wasted = sum(cost[slow] * m for par, m in seen[4:] if par == slow)
-    assert wasted / sum(cost[p] * m for p, m in seen[4:]) < 0.1
+    assert list(gaps[:5]) == expected == [4, 23, 46, 64, 64]
+    # what the probes cost once the interval has grown: at most PROBE_SHARE of the time
+    late = seen[4 + probes[2]:]
+    wasted = sum(cost[slow] * m for par, m in late if par == slow)
+    assert wasted / sum(cost[p] * m for p, m in late) <= PROBE_SHARE
 
 
 def test_a_change_of_load_switches_the_choice_back():
@@ -61,6 +68,19 @@ def test_a_change_of_load_switches_the_choice_back():
     assert seen[-1] == (1, 256) or seen[-1][1] == PROBE_STEPS
     assert sum(m for par, m in seen[-100:] if par == 2) < 3 * PROBE_STEPS
     assert sum(plan.steps_on.values()) == sum(m for _, m in first + seen)
+
+
+def test_plans_persist_per_size_class_within_the_process():
+    """Short simulations of one size share what they learnt: no fresh probes in each."""
+    threads.forget()
+    a = threads.plan_for(2, 1000)
+    _drive(a, {1: 1e-6, 2: 18e-6}, 10)
+    assert threads.plan_for(2, 1023) is a and threads.plan_for(2, 600) is a  # same power of two
+    assert threads.plan_for(2, 1024) is not a and threads.plan_for(4, 1000) is not a
+    assert a.choose(256, 10**9)[0] == 1  # trained: the next run starts on its choice
+    assert threads.plan_for(1, 1000).most == 1
+    threads.forget()
+    assert threads.plan_for(2, 1000) is not a
 
 
 def test_a_margin_keeps_the_choice_under_noise():
@@ -105,6 +125,7 @@ def test_kernel_is_bit_identical_on_one_and_two_threads_and_matches_numpy(batch,
         finally:
             kernel.set_threads(before)
 
+    threads.forget()  # a fresh plan probes both thread counts
     one, two, ref = go("numba", 1), go("numba", 2), go("numpy")
     assert set(one.threads) == {1} and 2 in two.threads  # the plan probed (and maybe kept) two threads
     for name in one.outputs:

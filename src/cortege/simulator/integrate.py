@@ -28,7 +28,7 @@ from ..errors import SimulationDiverged
 from .history import TOO_FAR, DelayLine, line_size
 from .loops import FILTER_MASKS
 from . import warmup
-from .threads import ThreadPlan
+from .threads import plan_for
 
 #: default of ``simulate(progress=None)``; a context variable so callers (the CLI) can set it
 #: for everything a command runs without threading a flag through every function
@@ -81,7 +81,7 @@ class Trajectory:
     wall_time: float = field(default=0.0, compare=False)
     #: which engine ran: "numpy" (the reference) or "numba" (the compiled kernel)
     engine: str = field(default="numpy", compare=False)
-    #: the kernel's steps per thread count (:class:`~.threads.ThreadPlan` chose each block's)
+    #: the kernel's steps per thread count (:func:`~.threads.plan_for` chose each block's)
     threads: dict[int, int] = field(default_factory=dict, compare=False)
 
     @property
@@ -455,7 +455,8 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     start = _time.perf_counter()
     empty_noise = np.zeros((1, batch, n, 4))
     sp_code = 0 if plain else kernel.POLICY_CODES[spacing.policy]
-    plan = ThreadPlan(kernel.plan_threads(batch, n, kernel.threads(), sp_code))
+    plan = plan_for(kernel.plan_threads(batch, n, kernel.threads(), sp_code), batch * n)
+    used: dict[int, int] = {}  # this run's steps per thread count
     announced, checked = False, set()
     k0 = 0
     while k0 < n_steps:
@@ -486,6 +487,7 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         t0 = _time.perf_counter()
         fn(*args)
         plan.record(par, m, _time.perf_counter() - t0)
+        used[par] = used.get(par, 0) + m
         if status[0] == kernel.DIVERGED:
             raise _diverged(status[1] * dt, f"non-finite values or a magnitude > {divergence_bound:g}")
         if status[0] == kernel.DELAY_TOO_FAR:
@@ -519,5 +521,5 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         variation={"u": variation} if platoon else {}, dt=dt, n_steps=n_steps, record_every=record_every,
         wall_time=wall,
         engine="numba",
-        threads={t: k for t, k in sorted(plan.steps_on.items())},
+        threads=dict(sorted(used.items())),
     )

@@ -8,18 +8,24 @@ the blocks it hands out: it runs short probe blocks on both candidates (1 thread
 step can use, :func:`cortege.simulator.kernel.plan_threads`), keeps a moving average of the time
 per step of each, runs full blocks on the faster, and re-probes the other every few blocks (an
 interval that doubles while the choice holds, so a losing candidate costs a bounded share of the
-run).  The kernel's results do not depend on the thread count (every chunking computes each
+run).  :func:`plan_for` keeps one plan per thread count and size class for the process, so that
+many short simulations (a notebook's loop, a sweep worker) learn once instead of probing afresh in
+each.  The kernel's results do not depend on the thread count (every chunking computes each
 point's operations in the same order), so switching between blocks changes nothing but time.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 #: steps in a probe block (long enough to time, short enough that a collapsed candidate is cheap)
-PROBE_STEPS = 32
+PROBE_STEPS = 16
 #: re-probe interval bounds, in blocks
 FIRST_INTERVAL, LONGEST_INTERVAL = 4, 64
+#: at most this share of the time goes to probing a losing candidate: a candidate that lost by far
+#: (a collapsed barrier) is re-probed that much more rarely, beyond LONGEST_INTERVAL if need be
+PROBE_SHARE = 0.05
 #: the other candidate must be this much faster to take over (noise on a shared machine)
 SWITCH_MARGIN = 0.9
 
@@ -40,6 +46,7 @@ class ThreadPlan:
     _best: int = 1
     _interval: int = FIRST_INTERVAL
     _since: int = 0
+    _block: int = 256  # the full block of the last choose()
 
     def __post_init__(self) -> None:
         if self.most > 1:  # untimed warm-up of each, then one timed probe of each
@@ -47,6 +54,7 @@ class ThreadPlan:
 
     def choose(self, block: int, left: int) -> tuple[int, int]:
         """Threads and steps for the next block (``left`` steps remain, ``block`` is a full block)."""
+        self._block = block
         if self.most <= 1:
             return 1, min(block, left)
         if self._queue:
@@ -79,7 +87,15 @@ class ThreadPlan:
         if self._faster() != self._best:
             self._best, self._interval = threads, FIRST_INTERVAL
         else:
-            self._interval = min(2 * self._interval, LONGEST_INTERVAL)
+            self._interval = max(min(2 * self._interval, LONGEST_INTERVAL), self._affordable())
+
+    def _affordable(self) -> int:
+        """The fewest blocks between probes for which probing the loser costs at most PROBE_SHARE
+        of the time (its probe's time against the blocks' on the best)."""
+        loser, best = self.ema.get(self._other()), self.ema.get(self._best)
+        if not loser or not best:
+            return FIRST_INTERVAL
+        return math.ceil(loser * self.probe_steps / (PROBE_SHARE * best * max(1, self._block)))
 
     def _update(self, threads: int, per_step: float) -> None:
         old = self.ema.get(threads)
@@ -93,3 +109,25 @@ class ThreadPlan:
         if self._best == 1:
             return self.most if most < SWITCH_MARGIN * one else 1
         return 1 if one < SWITCH_MARGIN * most else self.most
+
+
+#: the process's plans, by (most threads, points rounded to a power of two)
+_PLANS: dict[tuple[int, int], ThreadPlan] = {}
+
+
+def plan_for(most: int, points: int) -> ThreadPlan:
+    """The process's :class:`ThreadPlan` for steps of ``points`` points on up to ``most`` threads:
+    the one earlier simulations of that size trained (its averages, choice and re-probe schedule
+    carry over), or a new one."""
+    if most <= 1:
+        return ThreadPlan(1)
+    key = (int(most), int(points).bit_length())
+    plan = _PLANS.get(key)
+    if plan is None:
+        plan = _PLANS[key] = ThreadPlan(int(most))
+    return plan
+
+
+def forget() -> None:
+    """Drop the process's plans (the next simulations probe afresh)."""
+    _PLANS.clear()
