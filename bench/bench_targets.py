@@ -440,7 +440,8 @@ def target_e(args) -> None:
         report("e", f"first run / later run: {mode}",
                f"first {first.wall:.1f} s ({engines[0]}, simulation {sims[0]:.1f} s), later {later.wall:.1f} s "
                f"({engines[1]}, simulation {sims[1]:.1f} s); background compilation done {waited:.1f} s after "
-               "the first run", ratio, "<= 2", judge(ratio <= 2))
+               "the first run", ratio, "<= 2" if not extra else "",
+               judge(ratio <= 2) if not extra else "INFO")  # the target is the default; in-process: what it saves
         on1, on2 = notice in first.err, notice in later.err
         report("e", f"stderr says '{notice}'",
                f"first run: {'yes' if on1 else 'no'}, later run: {'yes' if on2 else 'no'}", goal="first only",
