@@ -53,3 +53,17 @@ def test_thin_lines_thins_only_long_lines_and_keeps_their_range():
     assert 1_000 < xs.size <= 20_000
     assert ys.max() == y.max() and ys.min() == y.min() and xs[0] == t[0] and xs[-1] == t[-1]
     assert short_line.get_data()[0].size == 100
+
+
+def test_marker_only_lines_are_left_whole_and_gaps_keep_their_edges():
+    fig = Figure()
+    ax = fig.subplots()
+    t = np.arange(50_000.0)
+    (dots,) = ax.plot(t, np.sin(t), ".", ls="none")
+    y = np.sin(t / 100)
+    y[20_000:20_010] = np.nan
+    (line,) = ax.plot(t, y)
+    thin_lines(fig, max_points=6_000)
+    assert dots.get_data()[0].size == t.size
+    xs = line.get_data()[0]
+    assert xs.size < t.size and {19_999.0, 20_010.0} <= set(xs)  # the last point before, the first after

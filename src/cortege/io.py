@@ -187,9 +187,12 @@ def write_netcdf3(ds: xr.Dataset, path: str | Path) -> None:
     as usual (:class:`_StreamingStore`), but each variable's data is written from the dataset's
     own array, a slab at a time, when scipy reaches it.  That uses scipy's private writer methods;
     if a scipy release lacks them, the plain ``to_netcdf`` writes the file (same bytes, more memory)."""
-    from scipy.io._netcdf import netcdf_file
-
-    if not all(hasattr(netcdf_file, m) for m in ("_write_var_data", "_pack_begin", "_write_var_padding")):
+    try:
+        from scipy.io._netcdf import netcdf_file
+    except ImportError:  # pragma: no cover - scipy moved it
+        netcdf_file = None
+    if netcdf_file is None or not all(hasattr(netcdf_file, m) for m in ("_write_var_data", "_pack_begin",
+                                                                        "_write_var_padding")):
         ds.to_netcdf(path, engine="scipy", format="NETCDF3_64BIT")  # pragma: no cover - scipy changed
         return
     unlimited = ds.encoding.get("unlimited_dims")

@@ -170,7 +170,8 @@ def thin_indices(x: np.ndarray, y: np.ndarray, buckets: int) -> np.ndarray:
             hit = np.flatnonzero(finite == np.repeat(ext, np.diff(edges)))
             first = np.unique(np.searchsorted(edges, hit, side="right") - 1, return_index=True)[1]
             keep.append(hit[first])
-    keep.append(np.flatnonzero(~(np.isfinite(x) & np.isfinite(y))))
+    gaps = np.flatnonzero(~(np.isfinite(x) & np.isfinite(y)))
+    keep += [gaps, np.clip(gaps - 1, 0, n - 1), np.clip(gaps + 1, 0, n - 1)]  # a gap and the points around it
     return np.unique(np.concatenate(keep))
 
 
@@ -178,12 +179,16 @@ def thin_lines(fig, max_points: int = MAX_LINE_POINTS):
     """``fig`` with every line of more than ``max_points`` points thinned by :func:`thin_indices`
     to about that many: a figure is ~700 pixels wide, and matplotlib's ``loc="best"`` legend
     placement and drawing cost time in proportion to the points (a 10⁶-sample run spent 12 s of
-    its 16 s of figures placing legends).  Returns ``fig``."""
+    its 16 s of figures placing legends).  Marker-only lines are left whole.  A figure thinned so is
+    exact at its size; zoomed in far, it shows the buckets' extremes joined (the data are in the
+    run's dataset).  Returns ``fig``."""
     for ax in fig.axes:
         for line in ax.get_lines():
+            if line.get_linestyle() in ("None", "", " ", "none"):
+                continue  # markers only: every point is drawn on its own, none may go
             x, y = (np.asarray(a, dtype=float) for a in line.get_data())
             if x.size > max_points and x.shape == y.shape:
-                idx = thin_indices(x, y, max_points // 6)
+                idx = thin_indices(x, y, max(1, max_points // 6))
                 line.set_data(x[idx], y[idx])
     return fig
 

@@ -28,7 +28,7 @@ def _count(n: float, total: float) -> str:
 
 
 def _duration(s: float) -> str:
-    s = max(0.0, s)
+    s = float(round(max(0.0, s)))  # whole seconds first: 119.6 s is "2 min 00 s", not "1 min 60 s"
     if s < 100:
         return f"{s:.0f} s"
     if s < 6000:

@@ -199,13 +199,18 @@ def point_key(point: dict[str, float]) -> str:
 
 
 # --------------------------------------------------------------------------- evaluation
-def evaluate_point(base: dict, point: dict[str, float], simulate: bool = True) -> dict:
+def evaluate_point(base: dict, point: dict[str, float], simulate: bool = True, threads: int | None = None) -> dict:
     """Design, certify and (optionally) simulate the base scenario at one point, through its
-    run kind's ``sweep_point`` (:class:`cortege.runs.protocol.RunKind`).
+    run kind's ``sweep_point`` (:class:`cortege.runs.protocol.RunKind`); with ``threads``, the
+    simulation kernel's thread count in the calling thread first (numba's is per thread).
 
     Never raises for a bad point: an invalid or infeasible point is a result
     (``status``) like any other, so a sweep maps the whole region.
     """
+    from .simulator import kernel
+
+    if threads is not None:
+        kernel.set_threads(threads)
     data = copy.deepcopy(base)
     for name, value in point.items():
         _set(data, name, value)
@@ -221,8 +226,6 @@ def evaluate_point(base: dict, point: dict[str, float], simulate: bool = True) -
             out["certified"] = 0.0  # without simulation an infeasible design is an uncertified point
     except (CortegeError, ValueError) as exc:
         out["status"], out["message"] = type(exc).__name__, str(exc).splitlines()[0][:300]
-    from .simulator import kernel
-
     out["threads"] = kernel.threads()  # what this worker's simulations could use (points/*.json)
     return out
 
@@ -240,13 +243,6 @@ def worker_threads(workers: int) -> int:
     """Kernel threads for each of ``workers`` concurrent workers on this machine: cores // workers, at
     least 1 (more threads than cores make the kernel's threads wait for each other)."""
     return max(1, cores() // max(1, workers))
-
-
-def set_worker_threads(threads: int) -> None:
-    """A sweep worker's initialiser: the simulation kernel's thread count for this process."""
-    from .simulator import kernel
-
-    kernel.set_threads(threads)
 
 
 class SweepInterrupted(CortegeError):
@@ -296,9 +292,12 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, spec_dir: Path | None = None,
                 raise CortegeError(f"sweep: cannot reach the Dask scheduler {scheduler!r} ({exc}); start one "
                                    "(`dask scheduler`) or leave out --scheduler to run on local processes") from None
             try:
+                # numba's thread count is per thread: each task sets its own (cores over the cluster's task
+                # slots, as for a cluster on this machine)
                 info = client.scheduler_info().get("workers", {})
-                client.run(set_worker_threads, worker_threads(max(1, len(info))))
-                futures = {client.submit(evaluate_point, base, p, spec.simulate, pure=False): p for _, p in todo}
+                slots = sum(int(w.get("nthreads", 1)) for w in info.values()) or 1
+                futures = {client.submit(evaluate_point, base, p, spec.simulate, worker_threads(slots), pure=False): p
+                           for _, p in todo}
                 for fut in dask_completed(futures):
                     save(futures[fut], fut.result())
             finally:
@@ -310,12 +309,12 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, spec_dir: Path | None = None,
                     save(p, evaluate_point(base, p, spec.simulate))
             else:
                 # spawn, not fork: forking after numba's thread pool has started can deadlock the child;
-                # each worker gets its share of the cores (oversubscribed kernel threads wait at barriers)
+                # each task gets its worker's share of the cores (evaluate_point's `threads`)
                 n = n or cores()
-                pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
-                                           initializer=set_worker_threads, initargs=(worker_threads(n),))
+                pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"))
                 try:
-                    futures = {pool.submit(evaluate_point, base, p, spec.simulate): p for _, p in todo}
+                    futures = {pool.submit(evaluate_point, base, p, spec.simulate, worker_threads(n)): p
+                               for _, p in todo}
                     for fut in as_completed(futures):
                         save(futures[fut], fut.result())
                 except BaseException:  # Ctrl-C included: drop the queue, keep what is saved

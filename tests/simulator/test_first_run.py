@@ -74,3 +74,34 @@ def test_in_process_compilation_is_announced(tmp_path):
     first, s1 = _run(tmp_path, "one", background=False)
     assert kernel.COMPILING in first.stderr and "background" not in first.stderr
     assert s1["simulation"]["engine"] == "numba"
+
+
+def test_one_background_attempt_per_specialisation_then_in_process(tmp_path, monkeypatch):
+    """Concurrent first runs start one compilation; an attempt that left no kernel after
+    IN_PROGRESS_S means the next run compiles in-process rather than fall back to numpy again; a
+    process that cannot start leaves no payload behind."""
+    import subprocess as sp
+    import tempfile
+
+    from cortege.simulator import warmup
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    started = []
+    monkeypatch.setattr(sp, "Popen", lambda cmd, **kw: started.append(cmd))
+    args = ({"a": 1}, np.zeros((1, 2, 4)), 0.01, None, None)
+    assert warmup.spawn(*args, key="sig-1") is True and len(started) == 1
+    assert started[0][1:3] == ["-m", "cortege.simulator"] and Path(started[0][3]).exists()
+    assert warmup.spawn(*args, key="sig-1") is True and len(started) == 1  # in progress: not twice
+    marker = warmup._marker("sig-1")
+    old = time.time() - warmup.IN_PROGRESS_S - 1
+    os.utime(marker, (old, old))
+    assert warmup.spawn(*args, key="sig-1") is False and len(started) == 1  # it failed: in-process now
+    assert warmup.spawn(*args, key="sig-2") is True and len(started) == 2  # another specialisation
+
+    def refuse(cmd, **kw):
+        raise OSError("no interpreter")
+
+    monkeypatch.setattr(sp, "Popen", refuse)
+    before = set(tmp_path.glob("cortege-warmup-*.pickle"))
+    assert warmup.spawn(*args, key="sig-3") is False
+    assert set(tmp_path.glob("cortege-warmup-*.pickle")) == before and not warmup._marker("sig-3").exists()

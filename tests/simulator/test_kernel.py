@@ -115,7 +115,12 @@ def test_kernel_parallel_path_agrees_with_numpy_on_a_long_chain():
     loop, x0 = platoon(n)
     x0 = x0.copy()
     x0[0, 1:, 1] += 0.01 * np.sin(np.arange(1, n))  # off formation: every robot has work to do
-    runs = [simulate(loop, x0, dt=0.01, t_final=5.0, record_interval=0.5, engine=e) for e in ("numpy", "numba")]
+    from cortege.simulator import threads
+
+    with threads.forced(kernel.threads()):  # the threaded code (the plan would pick by timing)
+        runs = [simulate(loop, x0, dt=0.01, t_final=5.0, record_interval=0.5, engine=e) for e in ("numpy", "numba")]
+    if kernel.threads() > 1:
+        assert set(runs[1].threads) == {kernel.threads()}
     assert _rel(runs[1].state, runs[0].state) < 1e-12
     for name in runs[0].outputs:
         assert _rel(runs[1].outputs[name], runs[0].outputs[name]) < 1e-12, name
@@ -137,8 +142,13 @@ def test_kernel_parallel_path_with_delay_and_noise():
     x0 = x0.copy()
     x0[0, 1:, 1] += 0.01 * np.cos(np.arange(1, n))
     nz = UniformNoise([-1e-3] * 4, [1e-3] * 4)
-    runs = [simulate(loop, x0, dt=0.01, t_final=4.0, record_interval=0.5, delay=SinusoidalDelay(0.15, 0.1, 2.0),
-                     noise=NoiseStream(nz, np.random.default_rng(1), (1, n)), engine=e) for e in ("numpy", "numba")]
+    from cortege.simulator import threads
+
+    with threads.forced(kernel.threads()):  # the threaded code (the plan would pick by timing)
+        runs = [simulate(loop, x0, dt=0.01, t_final=4.0, record_interval=0.5, delay=SinusoidalDelay(0.15, 0.1, 2.0),
+                         noise=NoiseStream(nz, np.random.default_rng(1), (1, n)), engine=e) for e in ("numpy", "numba")]
+    if kernel.threads() > 1:
+        assert set(runs[1].threads) == {kernel.threads()}
     assert _rel(runs[1].state, runs[0].state) < 1e-12
     for name in runs[0].outputs:
         assert _rel(runs[1].outputs[name], runs[0].outputs[name]) < 1e-12, name

@@ -47,10 +47,17 @@ def _rel(a, b):
 
 def _both(loop, x0, seed=None, **kw):
     """(numpy run, numba run), each with a fresh NoiseStream of the same seed (None: no noise)."""
+    from cortege.simulator import threads
+
     shape = x0.shape[:2]
-    runs = [simulate(loop, x0, noise=None if seed is None else NoiseStream(NOISE, np.random.default_rng(seed), shape),
-                     engine=e, **kw) for e in ("numpy", "numba")]
+    runs = []
+    for e in ("numpy", "numba"):
+        with threads.forced(kernel.threads()):  # the threaded code where the step can use it
+            runs.append(simulate(loop, x0, noise=None if seed is None else NoiseStream(NOISE, np.random.default_rng(
+                seed), shape), engine=e, **kw))
     assert runs[0].engine == "numpy" and runs[1].engine == "numba"
+    if kernel.plan_threads(*shape, kernel.threads()) > 1:
+        assert set(runs[1].threads) == {kernel.plan_threads(*shape, kernel.threads())}
     return runs
 
 

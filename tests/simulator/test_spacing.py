@@ -111,8 +111,17 @@ def _agree(ref, fast):
 
 
 def _both(loop, x0, noise=None, **kw):
-    """The numpy and numba runs (a fresh noise stream each)."""
-    return [simulate(loop, x0, noise=None if noise is None else noise(), engine=e, **kw) for e in ("numpy", "numba")]
+    """The numpy and numba runs (a fresh noise stream each); the kernel on every thread it has where
+    the step can use threads (the plan would pick by timing: the threaded code must run here)."""
+    from cortege.simulator import threads
+
+    ref = simulate(loop, x0, noise=None if noise is None else noise(), engine="numpy", **kw)
+    with threads.forced(kernel.threads()):
+        fast = simulate(loop, x0, noise=None if noise is None else noise(), engine="numba", **kw)
+    if kernel.plan_threads(*x0.shape[:2], kernel.threads(), kernel.POLICY_CODES[loop.spacing.policy]) > 1:
+        assert set(fast.threads) == {kernel.plan_threads(*x0.shape[:2], kernel.threads(),
+                                                         kernel.POLICY_CODES[loop.spacing.policy])}
+    return [ref, fast]
 
 
 # --------------------------------------------------------------------------- numpy against the kernel

@@ -40,9 +40,9 @@ def test_the_faster_candidate_runs_the_full_blocks(fast):
     cost = {fast: 1e-6, slow: 18e-6}  # the collapse seen with more threads than cores
     plan = ThreadPlan(2)
     seen = _drive(plan, cost, 300)
-    # the first four blocks are probes (two untimed warm-ups, two timed), then the faster one
-    assert [m for _, m in seen[:4]] == [PROBE_STEPS] * 4
-    full = [par for par, m in seen[4:] if m == 256]
+    # the first two blocks are timed probes of each, then the faster one runs the full blocks
+    assert [m for _, m in seen[:2]] == [PROBE_STEPS] * 2 and seen[2][1] == 256
+    full = [par for par, m in seen[2:] if m == 256]
     assert set(full) == {fast}
     # the slower one is re-probed ever more rarely: the interval doubles from 4 up to 64 blocks, and
     # is never shorter than what keeps the probes' cost at PROBE_SHARE (18× slower: 23 blocks)
@@ -51,11 +51,11 @@ def test_the_faster_candidate_runs_the_full_blocks(fast):
     for _ in range(5):
         expected.append(gap)
         gap = max(min(2 * gap, LONGEST_INTERVAL), affordable)
-    probes = [k for k, (par, m) in enumerate(seen[4:]) if par == slow]
+    probes = [k for k, (par, m) in enumerate(seen[2:]) if par == slow]
     gaps = np.diff([-1] + probes) - 1
     assert list(gaps[:5]) == expected == [4, 23, 46, 64, 64]
     # what the probes cost once the interval has grown: at most PROBE_SHARE of the time
-    late = seen[4 + probes[2]:]
+    late = seen[2 + probes[2]:]
     wasted = sum(cost[slow] * m for par, m in late if par == slow)
     assert wasted / sum(cost[p] * m for p, m in late) <= PROBE_SHARE
 
@@ -87,7 +87,7 @@ def test_a_margin_keeps_the_choice_under_noise():
     """A candidate must be 10 % faster to take over: equal costs stay on one thread."""
     plan = ThreadPlan(2)
     seen = _drive(plan, {1: 1e-6, 2: 0.95e-6}, 100)
-    assert {par for par, m in seen[4:] if m == 256} == {1}
+    assert {par for par, m in seen[2:] if m == 256} == {1}
 
 
 # --------------------------------------------------------------------------- kernel: threads change nothing
@@ -115,19 +115,13 @@ def test_kernel_is_bit_identical_on_one_and_two_threads_and_matches_numpy(batch,
     nz = UniformNoise([-1e-3] * 4, [1e-3] * 4)
     delay = SinusoidalDelay(0.15, 0.1, 2.0)
 
-    def go(engine, threads=None):
-        before = kernel.threads()
-        if threads is not None:
-            kernel.set_threads(threads)
-        try:
+    def go(engine, count=1):
+        with threads.forced(count):
             return simulate(loop, x0, dt=0.01, t_final=3.0, record_interval=0.05, engine=engine, delay=delay,
                             noise=NoiseStream(nz, np.random.default_rng(3), (batch, n)))
-        finally:
-            kernel.set_threads(before)
 
-    threads.forget()  # a fresh plan probes both thread counts
     one, two, ref = go("numba", 1), go("numba", 2), go("numpy")
-    assert set(one.threads) == {1} and 2 in two.threads  # the plan probed (and maybe kept) two threads
+    assert set(one.threads) == {1} and set(two.threads) == {2}
     for name in one.outputs:
         assert np.array_equal(one.outputs[name], two.outputs[name]), name
         np.testing.assert_allclose(one.outputs[name], ref.outputs[name], rtol=1e-12, atol=1e-12)
@@ -151,9 +145,44 @@ def test_a_batch_diverging_on_threads_reports_the_earliest_member_like_numpy():
     x0[1, 99, 3] = 25.0
     messages = {}
     for engine in ("numpy", "numba"):
-        with pytest.raises(SimulationDiverged) as err:
+        with pytest.raises(SimulationDiverged) as err, threads.forced(2):
             simulate(loop, x0, dt=0.01, t_final=4.0, record_interval=0.01, engine=engine, divergence_bound=60.0)
         messages[engine] = str(err.value).split(" (")[0]
     assert messages["numpy"] == messages["numba"]
     t = float(messages["numpy"].split("t = ")[1].split(" s")[0])
     assert 0.2 < t < 1.0, messages  # after 0.27 s at 40 m/s (decelerating), before member 1 at 25 m/s
+
+
+def test_an_untimed_block_repeats_its_probe_and_counts_nothing():
+    """The first call of a kernel variant may compile it: its time must not train the plan."""
+    plan = ThreadPlan(2)
+    par, m = plan.choose(256, 10**9)
+    plan.record(par, m, 5.0, timed=False)  # 5 s of compilation
+    assert plan.ema == {} and plan.choose(256, 10**9) == (par, m)  # the same probe again
+    _drive(plan, {1: 1e-6, 2: 0.5e-6}, 20)
+    assert plan.ema[2] < 1e-5 and plan.choose(256, 10**9)[0] == 2
+
+
+def test_the_choice_is_reconsidered_when_it_gets_much_slower():
+    plan = ThreadPlan(2)
+    _drive(plan, {1: 2e-6, 2: 1e-6}, 10)  # two threads chosen
+    plan._interval = 10**6  # as if the other had been silenced for long
+    seen = _drive(plan, {1: 2e-6, 2: 30e-6}, 6)  # the machine filled up: two threads collapse
+    assert seen[1] == (1, PROBE_STEPS)  # the other is probed at once, not after 10⁶ blocks
+    assert [par for par, m in seen[2:] if m == 256] == [1] * 4 and plan._best == 1
+
+
+def test_a_probe_interval_never_exceeds_four_times_the_longest():
+    plan = ThreadPlan(2)
+    _drive(plan, {1: 1e-6, 2: 1.0}, 50)  # two threads 10⁶× slower
+    assert plan._interval <= 4 * LONGEST_INTERVAL
+
+
+def test_forced_plans_and_a_bad_block_are_refused():
+    loop, x = _platoon(5)
+    with threads.forced(1):
+        tr = simulate(loop, x[None], dt=0.01, t_final=0.5, engine="numpy")
+    assert tr.threads == {}  # numpy has no thread plan
+    for bad in (0, -3, 2.5):
+        with pytest.raises(ValueError, match="`block` must be a whole number"):
+            simulate(loop, x[None], dt=0.01, t_final=0.5, block=bad)

@@ -11,8 +11,8 @@ from .warmup import STEPS, load
 
 
 def main(path: str) -> int:
-    loop, x0, dt, noise, delay = load(path)
     try:
+        loop, x0, dt, noise, delay = load(path)
         simulate(loop, x0, dt=dt, t_final=STEPS * dt, record_interval=STEPS * dt, engine="numba", noise=noise,
                  delay=delay, progress=False)
     except Exception:  # noqa: BLE001 - a loop that diverges early has still compiled the kernel

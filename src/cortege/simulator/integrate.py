@@ -195,6 +195,8 @@ def simulate(
         raise ValueError(
             f"`t_final` = {t_final!r} must be a whole multiple of `record_interval` = {record_interval!r}."
         )
+    if not isinstance(block, (int, np.integer)) or block < 1:
+        raise ValueError(f"`block` must be a whole number of steps ≥ 1; got {block!r}.")
     if engine not in ("auto", "numpy", "numba"):
         raise ValueError(f"`engine` must be 'auto', 'numpy' or 'numba'; got {engine!r}.")
     from . import kernel
@@ -455,7 +457,8 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     start = _time.perf_counter()
     empty_noise = np.zeros((1, batch, n, 4))
     sp_code = 0 if plain else kernel.POLICY_CODES[spacing.policy]
-    plan = plan_for(kernel.plan_threads(batch, n, kernel.threads(), sp_code), batch * n)
+    variant = (sp_code, bool(ff), use_comm, ad is not None, noise is not None, use_delay, platoon)
+    plan = plan_for(kernel.plan_threads(batch, n, kernel.threads(), sp_code), batch * n, variant)
     used: dict[int, int] = {}  # this run's steps per thread count
     announced, checked = False, set()
     k0 = 0
@@ -471,7 +474,7 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
             fn = kernel.run_block_threaded if par > 1 else kernel.run_block
             if (not kernel.is_ready(fn, probe)
                     and numpy_seconds(n_steps, batch * n, noise is not None, use_delay) < COMPILE_SECONDS
-                    and warmup.spawn(loop, x0, dt, noise, delay)):
+                    and warmup.spawn(loop, x0, dt, noise, delay, key=repr(tuple(fn.typeof_pyval(a) for a in probe)))):
                 kernel.announce_background()
                 return None
         delta = np.ascontiguousarray(noise.block(k0, m)) if noise is not None else empty_noise
@@ -480,13 +483,14 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
                 dsize, dinit, nbuf, record_every, state_rec, rec_out, counts, variation, prev_u, has_prev,
                 platoon, float(divergence_bound), status) + ((par,) if par > 1 else ()) + policy(x_all)
         fn = kernel.run_block_threaded if par > 1 else kernel.run_block
-        if fn not in checked:  # once per variant: is_ready types every argument (~50 µs)
+        first = fn not in checked  # its first call may load or compile it: not a measurement
+        if first:  # once per variant: is_ready types every argument (~50 µs)
             checked.add(fn)
             if not announced and not kernel.is_ready(fn, args):
                 announced = kernel.announce_compiling()
         t0 = _time.perf_counter()
         fn(*args)
-        plan.record(par, m, _time.perf_counter() - t0)
+        plan.record(par, m, _time.perf_counter() - t0, timed=not first)
         used[par] = used.get(par, 0) + m
         if status[0] == kernel.DIVERGED:
             raise _diverged(status[1] * dt, f"non-finite values or a magnitude > {divergence_bound:g}")

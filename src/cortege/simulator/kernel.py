@@ -12,12 +12,14 @@ exogenous signal), decimated recording, counts and the total variation of u.
 Each RK4 stage is one pass over the points q = b·n + i (robot i of batch member b): the
 stage state and its trig, the error, the delay-line push (stage 1) and read, the law, and
 (stage 4) the RK4 update; the delay taps are computed once per batch member, since each
-member has one delay.  Above ``PARALLEL_FROM`` points the points are split into one
-contiguous chunk per thread, and each thread runs a whole RK4 step and its bookkeeping
-(counts, variation, recording) for its chunk: a follower needs its predecessor at the
-same stage, so stage s is also evaluated on a halo of 4 − s points below the chunk
-(identical values in per-stage buffers), and the state is double-buffered — one parallel
-region per step (below ``PARALLEL_FROM``, or with one thread, the step is called directly).
+member has one delay.  A whole block of steps is one call of :func:`_steps` (the stages a
+loop inside it).  On more than one thread (:func:`run_block_threaded`; from ``PARALLEL_FROM``
+points, when :mod:`.threads` measures that threads pay) the points are split into one
+contiguous chunk per thread: with at least one batch member per thread, whole members, each
+thread running the whole block; otherwise one parallel region per step, each thread running
+a whole RK4 step and its bookkeeping (counts, variation, recording) for its chunk — a follower
+needs its predecessor at the same stage, so stage s is also evaluated on a halo of 4 − s points
+below the chunk (identical values in per-stage buffers), and the state is double-buffered.
 
 Spacing policies (:class:`cortege.spacing.SpacingPolicy`, ``sp`` below): ``headway`` adds h·v to
 the position error; ``cacc`` carries the filter state uᵢ in state components 4, 5 and its broadcast
@@ -675,7 +677,8 @@ def is_ready(dispatcher, args) -> bool:
 
 
 def announce_compiling() -> bool:
-    """Say on stderr (and the ``cortege`` logger) that the kernel compiles now; returns True."""
+    """Say on stderr (and the ``cortege`` logger) that the kernel compiles now; returns True.  The one
+    line the library prints itself, once per machine: a silent pause of seconds reads as a hang."""
     import logging
     import sys
 

@@ -13,11 +13,15 @@ Set ``CORTEGE_BACKGROUND_COMPILE=0`` to compile in-process instead (the test sui
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import os
 import pickle
 import subprocess
 import sys
 import tempfile
+import time
+from pathlib import Path
 
 #: steps the background process simulates: the thread plan's probes of both thread counts
 #: (:mod:`.threads`: 4 blocks of PROBE_STEPS), so both kernel variants a run may use compile
@@ -29,9 +33,35 @@ def enabled() -> bool:
     return os.environ.get("CORTEGE_BACKGROUND_COMPILE", "1").strip() not in ("0", "false", "no", "off")
 
 
-def spawn(loop, x0, dt: float, noise, delay) -> bool:
-    """Start the background compilation for this loop; False if it could not start (nothing
-    picklable, no interpreter) — the caller then compiles in-process."""
+#: a background attempt younger than this [s] is taken as still compiling; an older one that left
+#: no compiled kernel behind has failed, and the next run compiles in-process
+IN_PROGRESS_S = 120.0
+
+
+def _marker(key: str) -> Path:
+    """The file that records a background attempt for this kernel specialisation (its argument types,
+    the kernel source's stamp, numba's cache folder), for every process on the machine."""
+    from . import kernel
+
+    stamp = os.stat(kernel.__file__).st_mtime_ns
+    cache = os.environ.get("NUMBA_CACHE_DIR", "")
+    digest = hashlib.sha1(f"{key}|{stamp}|{cache}|{sys.executable}".encode()).hexdigest()[:16]
+    return Path(tempfile.gettempdir()) / f"cortege-warmup-{digest}.started"
+
+
+def spawn(loop, x0, dt: float, noise, delay, key: str = "") -> bool:
+    """Start the background compilation for this loop, or find one started less than
+    IN_PROGRESS_S ago for the same specialisation ``key`` (by this or another process): True —
+    the caller runs numpy now.  False — the caller compiles in-process — when an earlier attempt
+    is older and has not produced the kernel (it failed), or nothing could be started."""
+    marker = _marker(key)
+    try:
+        age = time.time() - marker.stat().st_mtime
+    except OSError:
+        age = None
+    if age is not None:
+        return age < IN_PROGRESS_S
+    path = None
     try:
         payload = pickle.dumps((loop, x0, float(dt), noise, delay))
         fd, path = tempfile.mkstemp(prefix="cortege-warmup-", suffix=".pickle")
@@ -40,8 +70,12 @@ def spawn(loop, x0, dt: float, noise, delay) -> bool:
         subprocess.Popen([sys.executable, "-m", "cortege.simulator", path], stdin=subprocess.DEVNULL,
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
                          env=os.environ | {"CORTEGE_BACKGROUND_COMPILE": "0"})
+        marker.touch()
         return True
     except Exception:  # noqa: BLE001 - any failure means: compile in-process instead
+        if path is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(path)
         return False
 
 
@@ -51,7 +85,5 @@ def load(path: str):
         with open(path, "rb") as fh:
             return pickle.load(fh)
     finally:
-        try:
+        with contextlib.suppress(OSError):
             os.unlink(path)
-        except OSError:
-            pass
