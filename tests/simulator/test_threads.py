@@ -167,7 +167,7 @@ def test_the_choice_is_reconsidered_when_it_gets_much_slower():
     plan = ThreadPlan(2)
     _drive(plan, {1: 2e-6, 2: 1e-6}, 10)  # two threads chosen
     plan._interval = 10**6  # as if the other had been silenced for long
-    seen = _drive(plan, {1: 2e-6, 2: 30e-6}, 6)  # the machine filled up: two threads collapse
+    seen = _drive(plan, {1: 2e-6, 2: 30e-6}, 6)  # the machine filled up: two threads collapse (30×)
     assert seen[1] == (1, PROBE_STEPS)  # the other is probed at once, not after 10⁶ blocks
     assert [par for par, m in seen[2:] if m == 256] == [1] * 4 and plan._best == 1
 

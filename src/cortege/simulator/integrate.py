@@ -483,14 +483,15 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
                 dsize, dinit, nbuf, record_every, state_rec, rec_out, counts, variation, prev_u, has_prev,
                 platoon, float(divergence_bound), status) + ((par,) if par > 1 else ()) + policy(x_all)
         fn = kernel.run_block_threaded if par > 1 else kernel.run_block
-        first = fn not in checked  # its first call may load or compile it: not a measurement
-        if first:  # once per variant: is_ready types every argument (~50 µs)
+        timed = True
+        if fn not in checked:  # once per variant and run (typing every argument costs ~50 µs)
             checked.add(fn)
+            timed = kernel.is_loaded(fn, args)  # else this call loads or compiles it: not a measurement
             if not announced and not kernel.is_ready(fn, args):
                 announced = kernel.announce_compiling()
         t0 = _time.perf_counter()
         fn(*args)
-        plan.record(par, m, _time.perf_counter() - t0, timed=not first)
+        plan.record(par, m, _time.perf_counter() - t0, timed=timed)
         used[par] = used.get(par, 0) + m
         if status[0] == kernel.DIVERGED:
             raise _diverged(status[1] * dt, f"non-finite values or a magnitude > {divergence_bound:g}")

@@ -676,6 +676,15 @@ def is_ready(dispatcher, args) -> bool:
         return True
 
 
+def is_loaded(dispatcher, args) -> bool:
+    """Whether ``dispatcher(*args)`` is compiled in this process already (a call neither compiles nor
+    loads from the disk cache, so its time is the kernel's); False if numba's internals changed."""
+    try:
+        return tuple(dispatcher.typeof_pyval(a) for a in args) in dispatcher.overloads
+    except Exception:  # pragma: no cover - numba internals changed
+        return False
+
+
 def announce_compiling() -> bool:
     """Say on stderr (and the ``cortege`` logger) that the kernel compiles now; returns True.  The one
     line the library prints itself, once per machine: a silent pause of seconds reads as a hang."""

@@ -30,8 +30,9 @@ FIRST_INTERVAL, LONGEST_INTERVAL = 4, 64
 PROBE_SHARE = 0.05
 #: the other candidate must be this much faster to take over (noise on a shared machine)
 SWITCH_MARGIN = 0.9
-#: the chosen candidate this much slower than when it was chosen: probe the other at once
-WORSE = 2.0
+#: the chosen candidate this much slower than when it was chosen: probe the other at once (a
+#: collapse is 10–40×; two runs sharing the cores slow each other by up to 2×, which must not trigger it)
+WORSE = 4.0
 
 
 @dataclass
