@@ -576,7 +576,9 @@ if AVAILABLE:
         member per thread (or the leader-predecessor recurrence), one parallel region for the block,
         whole members per thread; otherwise one parallel region per step, chunks with a halo (see
         :func:`_threaded`).  A separate function so that a run on one thread never compiles the
-        parallel code."""
+        parallel code.  After a failure with whole members per thread, the members of the threads
+        that did not fail have run on to the block's end: ``X`` and the records are not one instant's
+        (the caller raises; the status and step are the earliest failure's)."""
         B, n = X.shape[0], X.shape[1]
         KK, PP, Xa, Xb, r1 = _buffers(X, sp, ad)
         book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(par, dtype=np.int64))
