@@ -45,7 +45,7 @@ def test_the_faster_candidate_runs_the_full_blocks(fast):
     full = [par for par, m in seen[2:] if m == 256]
     assert set(full) == {fast}
     # the slower one is re-probed ever more rarely: the interval doubles from 4 up to 64 blocks, and
-    # is never shorter than what keeps the probes' cost at PROBE_SHARE (18× slower: 23 blocks)
+    # is never shorter than what keeps the probes' cost at PROBE_SHARE (18× slower: 57 blocks)
     affordable = math.ceil(18 * PROBE_STEPS / (PROBE_SHARE * 256))
     expected, gap = [], FIRST_INTERVAL
     for _ in range(5):
@@ -53,7 +53,7 @@ def test_the_faster_candidate_runs_the_full_blocks(fast):
         gap = max(min(2 * gap, LONGEST_INTERVAL), affordable)
     probes = [k for k, (par, m) in enumerate(seen[2:]) if par == slow]
     gaps = np.diff([-1] + probes) - 1
-    assert list(gaps[:5]) == expected == [4, 23, 46, 64, 64]
+    assert list(gaps[:5]) == expected == [4, 57, 64, 64, 64]
     # what the probes cost once the interval has grown: at most PROBE_SHARE of the time
     late = seen[2 + probes[2]:]
     wasted = sum(cost[slow] * m for par, m in late if par == slow)

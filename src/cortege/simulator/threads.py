@@ -25,9 +25,10 @@ from dataclasses import dataclass, field
 PROBE_STEPS = 16
 #: re-probe interval bounds, in blocks
 FIRST_INTERVAL, LONGEST_INTERVAL = 4, 64
-#: at most this share of the time goes to probing a losing candidate: a candidate that lost by far
+#: at most this share of the time goes to probing a losing candidate (5 % left two concurrent runs at
+#: 0.77–0.85 of single-threaded ones, 2 % at 0.91–0.95): a candidate that lost by far
 #: (a collapsed barrier) is re-probed that much more rarely, beyond LONGEST_INTERVAL if need be
-PROBE_SHARE = 0.05
+PROBE_SHARE = 0.02
 #: the other candidate must be this much faster to take over (noise on a shared machine)
 SWITCH_MARGIN = 0.9
 #: the chosen candidate this much slower than when it was chosen: probe the other at once (a
