@@ -25,9 +25,9 @@ import numpy as np
 from ..checks import finite_array, finite_number
 from ..errors import SimulationDiverged
 
+from . import warmup
 from .history import TOO_FAR, DelayLine, line_size
 from .loops import FILTER_MASKS
-from . import warmup
 from .threads import plan_for
 
 #: default of ``simulate(progress=None)``; a context variable so callers (the CLI) can set it
