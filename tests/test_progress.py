@@ -52,8 +52,23 @@ def test_a_run_that_stops_early_says_where():
     clock.t += 60
     bar.close()
     bar.close()  # closing twice writes once
-    assert out.getvalue().splitlines() == ["simulate: 25 % (250/1000 steps, 90 s elapsed, ~4 min 30 s left)",
+    # no estimate yet: the rate is measured from the first update on
+    assert out.getvalue().splitlines() == ["simulate: 25 % (250/1000 steps, 90 s elapsed)",
                                            "simulate: stopped at 25 % (250/1000 steps, 2 min 30 s elapsed)"]
+
+
+def test_a_slow_start_does_not_inflate_the_estimate():
+    """A first block that included a compilation (16 steps in 9 s) must not make the estimate of
+    what is left hours long: it is the rate since the first update."""
+    clock, out = FakeClock(), io.StringIO()
+    bar = PlainProgress(480_000, "simulate", stream=out, clock=clock, interval=5.0)
+    clock.t += 9
+    bar.update(16)
+    clock.t += 5
+    bar.update(100_000)  # 20 000 steps/s since the first update
+    lines = out.getvalue().splitlines()
+    assert lines[0] == "simulate: 0 % (16/4.8e5 steps, 9 s elapsed)"
+    assert lines[1] == "simulate: 20 % (1.0e5/4.8e5 steps, 14 s elapsed, ~19 s left)"
 
 
 def test_with_real_time_and_a_small_interval(capsys):

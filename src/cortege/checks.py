@@ -6,6 +6,10 @@ import math
 
 import numpy as np
 
+#: Largest number of recorded floats a run may allocate (8 bytes each: 2 GiB); the scenario layer
+#: and :func:`cortege.simulator.simulate` both refuse more, before any work starts.
+MAX_RECORDED_VALUES = 2**28
+
 
 def _requirement(minimum: float | None, strict: bool) -> str:
     return "finite" if minimum is None else f"finite and {'>' if strict else '≥'} {minimum:g}"

@@ -20,8 +20,8 @@ INTERVAL = 5.0
 
 
 def _count(n: float, total: float) -> str:
-    """Counts as integers up to 10⁴, else as 4.1e6."""
-    if total < 10_000:
+    """Counts as integers below 10⁴ (and any count below 10⁴ of a larger total), else as 4.1e6."""
+    if total < 10_000 or n < 10_000:
         return f"{int(n)}"
     mantissa, exponent = f"{n:.1e}".split("e")
     return f"{mantissa}e{int(exponent)}"
@@ -58,11 +58,15 @@ class PlainProgress(_Silent):
     """Off a terminal: a line on ``stream`` at most every ``interval`` seconds (see the module)."""
 
     def __init__(self, total: int, desc: str, unit: str = "step", *, interval: float = INTERVAL,
-                 stream=None, clock=time.monotonic) -> None:
+                 stream=None, clock=time.monotonic, initial: int = 0) -> None:
         self.total, self.desc, self.unit = int(total), desc, unit
         self.interval, self.stream, self.clock = float(interval), stream, clock
-        self.n = 0
+        self.n = int(initial)
         self.start = self.clock()
+        # the rate is measured from the first update on: what precedes it (a compilation, a first
+        # slow call) would make the estimate of what is left absurd ("~78 h" for a 30-s run)
+        self._t0: float | None = None
+        self._n0 = self.n
         self._next = self.start + self.interval
         self.lines = 0  # lines written so far
         self._closed = False
@@ -75,6 +79,8 @@ class PlainProgress(_Silent):
     def update(self, n: int = 1) -> None:
         self.n += n
         now = self.clock()
+        if self._t0 is None:
+            self._t0, self._n0 = now, self.n
         if now < self._next or self._closed:
             return
         self._next = now + self.interval
@@ -83,8 +89,9 @@ class PlainProgress(_Silent):
         pct = 100 * done // self.total if self.total else 100  # floor: 100 % only when done
         text = f"{pct} % ({_count(done, self.total)}/{_count(self.total, self.total)} {self.unit}s, " \
                f"{_duration(elapsed)} elapsed"
-        if 0 < done < self.total:
-            text += f", ~{_duration(elapsed * (self.total - done) / done)} left"
+        if done < self.total and self.n > self._n0 and now > self._t0:
+            rate = (self.n - self._n0) / (now - self._t0)
+            text += f", ~{_duration((self.total - done) / rate)} left"
         self._write(text + ")")
 
     def close(self) -> None:
@@ -102,10 +109,11 @@ class PlainProgress(_Silent):
 
 
 def progress(total: int, desc: str, unit: str = "step", show: bool = True, *, interval: float = INTERVAL,
-             stream=None, clock=time.monotonic, tty: bool | None = None):
+             stream=None, clock=time.monotonic, tty: bool | None = None, initial: int = 0):
     """A progress reporter over ``total`` units: ``update(n)`` after n more, ``close()`` at the end.
 
     show     : False: report nothing.
+    initial  : units already done (a resumed sweep's saved points).
     stream   : where to write (default: ``sys.stderr`` at the time of writing).
     tty      : whether ``stream`` is a terminal (default: ``stream.isatty()``); a terminal gets a
                tqdm bar (redrawn at most every 0.5 s), anything else :class:`PlainProgress` lines
@@ -122,8 +130,8 @@ def progress(total: int, desc: str, unit: str = "step", show: bool = True, *, in
     if tty:
         from tqdm import tqdm
 
-        return tqdm(total=total, unit=unit, desc=desc, mininterval=0.5, file=out)
-    return PlainProgress(total, desc, unit, interval=interval, stream=stream, clock=clock)
+        return tqdm(total=total, unit=unit, desc=desc, mininterval=0.5, file=out, initial=initial)
+    return PlainProgress(total, desc, unit, interval=interval, stream=stream, clock=clock, initial=initial)
 
 
 __all__ = ["INTERVAL", "PlainProgress", "progress"]

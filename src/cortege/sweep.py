@@ -258,9 +258,11 @@ class SweepResult:
 
 
 def _progress(total: int, initial: int, enabled: bool):
-    from tqdm import tqdm
+    """The sweep's progress over points (:mod:`cortege.progress`: a bar on a terminal, else a line
+    every few seconds)."""
+    from .progress import progress
 
-    return tqdm(total=total, initial=initial, unit="point", disable=not enabled, desc="sweep")
+    return progress(total, "sweep", unit="point", show=enabled, initial=initial)
 
 
 def run_sweep(spec: SweepSpec, out: str | Path, *, spec_dir: Path | None = None, scheduler: str | None = None,

@@ -89,19 +89,20 @@ def test_one_background_attempt_per_specialisation_then_in_process(tmp_path, mon
     started = []
     monkeypatch.setattr(sp, "Popen", lambda cmd, **kw: started.append(cmd))
     args = ({"a": 1}, np.zeros((1, 2, 4)), 0.01, None, None)
-    assert warmup.spawn(*args, key="sig-1") is True and len(started) == 1
+    assert warmup.spawn(*args, key="sig-1") == "started" and len(started) == 1
     assert started[0][1:3] == ["-m", "cortege.simulator"] and Path(started[0][3]).exists()
-    assert warmup.spawn(*args, key="sig-1") is True and len(started) == 1  # in progress: not twice
+    assert started[0][4] == str(warmup._marker("sig-1"))  # the child removes it when it succeeds
+    assert warmup.spawn(*args, key="sig-1") == "running" and len(started) == 1  # in progress: not twice
     marker = warmup._marker("sig-1")
     old = time.time() - warmup.IN_PROGRESS_S - 1
     os.utime(marker, (old, old))
-    assert warmup.spawn(*args, key="sig-1") is False and len(started) == 1  # it failed: in-process now
-    assert warmup.spawn(*args, key="sig-2") is True and len(started) == 2  # another specialisation
+    assert warmup.spawn(*args, key="sig-1") == "" and len(started) == 1  # it failed: in-process now
+    assert warmup.spawn(*args, key="sig-2") == "started" and len(started) == 2  # another specialisation
 
     def refuse(cmd, **kw):
         raise OSError("no interpreter")
 
     monkeypatch.setattr(sp, "Popen", refuse)
     before = set(tmp_path.glob("cortege-warmup-*.pickle"))
-    assert warmup.spawn(*args, key="sig-3") is False
+    assert warmup.spawn(*args, key="sig-3") == ""
     assert set(tmp_path.glob("cortege-warmup-*.pickle")) == before and not warmup._marker("sig-3").exists()

@@ -14,8 +14,8 @@ from typing import Annotated, Any
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 from pydantic_core import PydanticCustomError
 
-#: Largest number of recorded floats a run may allocate (8 bytes each: 2 GiB).
-MAX_RECORDED_VALUES = 2**28
+from ..checks import MAX_RECORDED_VALUES  # noqa: F401 - re-exported: the limit's one place is cortege.checks
+
 #: Largest number of integration steps a scenario may ask for.
 MAX_STEPS = 10**9
 

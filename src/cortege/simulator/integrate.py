@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..checks import finite_array, finite_number
+from ..checks import MAX_RECORDED_VALUES, finite_array, finite_number
 from ..errors import SimulationDiverged
 
 from . import warmup
@@ -195,7 +195,13 @@ def simulate(
         raise ValueError(
             f"`t_final` = {t_final!r} must be a whole multiple of `record_interval` = {record_interval!r}."
         )
-    if not isinstance(block, (int, np.integer)) or block < 1:
+    n_rec = n_steps // record_every + 1
+    values = n_rec * x0.shape[0] * x0.shape[1] * (x0.shape[2] + sum(getattr(loop, "output_sizes", {}).values()))
+    if values > MAX_RECORDED_VALUES:
+        raise ValueError(f"the recorded samples would need {values * 8 / 2**30:.1f} GiB (the limit is "
+                         f"{MAX_RECORDED_VALUES * 8 / 2**30:.0f} GiB); raise `record_interval`, or lower the batch or "
+                         "the number of robots.")
+    if isinstance(block, bool) or not isinstance(block, (int, np.integer)) or block < 1:
         raise ValueError(f"`block` must be a whole number of steps ≥ 1; got {block!r}.")
     if engine not in ("auto", "numpy", "numba"):
         raise ValueError(f"`engine` must be 'auto', 'numpy' or 'numba'; got {engine!r}.")
@@ -473,10 +479,11 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
                      has_prev, platoon, float(divergence_bound), status) + ((par,) if par > 1 else ()) + policy(x_all)
             fn = kernel.run_block_threaded if par > 1 else kernel.run_block
             if (not kernel.is_ready(fn, probe)
-                    and numpy_seconds(n_steps, batch * n, noise is not None, use_delay) < COMPILE_SECONDS
-                    and warmup.spawn(loop, x0, dt, noise, delay, key=repr(tuple(fn.typeof_pyval(a) for a in probe)))):
-                kernel.announce_background()
-                return None
+                    and numpy_seconds(n_steps, batch * n, noise is not None, use_delay) < COMPILE_SECONDS):
+                state = warmup.spawn(loop, x0, dt, noise, delay, key=repr(tuple(fn.typeof_pyval(a) for a in probe)))
+                if state:
+                    kernel.announce_background(state)
+                    return None
         delta = np.ascontiguousarray(noise.block(k0, m)) if noise is not None else empty_noise
         args = (X, k0, m, dt, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2], sat.active,
                 float(loop.v_min), delta, noise is not None, tau_arrays(times), use_delay, dmask, dbuf, dcount,

@@ -707,13 +707,18 @@ def set_threads(n: int) -> int:
     return numba.get_num_threads()
 
 
-def announce_background() -> None:
+def announce_background(state: str = "started") -> None:
     """Say on stderr (and the ``cortege`` logger) that this run uses numpy while the kernel compiles
-    in a background process (:mod:`.warmup`)."""
+    in a background process (:mod:`.warmup`) — one this run ``"started"``, or one still ``"running"``
+    from an earlier run."""
     import logging
     import sys
 
-    text = f"{COMPILING}: in a background process; this run uses the numpy engine"
+    same = "this run uses the numpy engine (the same results, to round-off)"
+    if state == "running":
+        text = f"the simulation kernel is still compiling in a background process started by an earlier run; {same}"
+    else:
+        text = f"{COMPILING}: in a background process; {same}"
     logging.getLogger("cortege").info(text)
     print(f"cortege: {text}", file=sys.stderr, flush=True)
 

@@ -49,34 +49,36 @@ def _marker(key: str) -> Path:
     return Path(tempfile.gettempdir()) / f"cortege-warmup-{digest}.started"
 
 
-def spawn(loop, x0, dt: float, noise, delay, key: str = "") -> bool:
-    """Start the background compilation for this loop, or find one started less than
-    IN_PROGRESS_S ago for the same specialisation ``key`` (by this or another process): True —
-    the caller runs numpy now.  False — the caller compiles in-process — when an earlier attempt
-    is older and has not produced the kernel (it failed), or nothing could be started."""
+def spawn(loop, x0, dt: float, noise, delay, key: str = "") -> str:
+    """Start the background compilation for this loop (``"started"``), or find one started less
+    than IN_PROGRESS_S ago for the same specialisation ``key`` by this or another process
+    (``"running"``): the caller runs numpy now.  ``""`` — the caller compiles in-process — when an
+    earlier attempt is older and has not produced the kernel (it failed), or nothing could be
+    started."""
     marker = _marker(key)
     try:
         age = time.time() - marker.stat().st_mtime
     except OSError:
         age = None
     if age is not None:
-        return age < IN_PROGRESS_S
+        return "running" if age < IN_PROGRESS_S else ""
     path = None
     try:
         payload = pickle.dumps((loop, x0, float(dt), noise, delay))
         fd, path = tempfile.mkstemp(prefix="cortege-warmup-", suffix=".pickle")
         with os.fdopen(fd, "wb") as fh:
             fh.write(payload)
-        subprocess.Popen([sys.executable, "-m", "cortege.simulator", path], stdin=subprocess.DEVNULL,
+        marker.touch()
+        subprocess.Popen([sys.executable, "-m", "cortege.simulator", path, str(marker)], stdin=subprocess.DEVNULL,
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
                          env=os.environ | {"CORTEGE_BACKGROUND_COMPILE": "0"})
-        marker.touch()
-        return True
+        return "started"
     except Exception:  # noqa: BLE001 - any failure means: compile in-process instead
-        if path is not None:
-            with contextlib.suppress(OSError):
-                os.unlink(path)
-        return False
+        for leftover in (path, marker):
+            if leftover is not None:
+                with contextlib.suppress(OSError):
+                    os.unlink(leftover)
+        return ""
 
 
 def load(path: str):
