@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-#: Largest number of recorded floats a run may allocate (8 bytes each: 2 GiB); the scenario layer
-#: and :func:`cortege.simulator.simulate` both refuse more, before any work starts.
+#: Largest number of recorded floats a scenario's run may allocate (8 bytes each: 2 GiB), refused
+#: before any work starts; :func:`cortege.simulator.simulate` refuses twice this (its own count).
 MAX_RECORDED_VALUES = 2**28
 
 

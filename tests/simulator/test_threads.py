@@ -187,5 +187,5 @@ def test_forced_plans_and_a_bad_block_are_refused():
         with pytest.raises(ValueError, match="`block` must be a whole number"):
             simulate(loop, x[None], dt=0.01, t_final=0.5, block=bad)
     # a horizon whose recording would not fit: refused before anything is allocated
-    with pytest.raises(ValueError, match=r"recorded samples would need 59.6 GiB \(the limit is 2 GiB\); raise `record_interval`"):
+    with pytest.raises(ValueError, match=r"recorded samples would need 59.6 GiB \(the limit is 4 GiB\); raise `record_interval`"):
         simulate(loop, x[None], dt=0.01, t_final=1e6)

@@ -197,10 +197,12 @@ def simulate(
         )
     n_rec = n_steps // record_every + 1
     values = n_rec * x0.shape[0] * x0.shape[1] * (x0.shape[2] + sum(getattr(loop, "output_sizes", {}).values()))
-    if values > MAX_RECORDED_VALUES:
+    # twice the scenario layer's limit: it counts 16-20 values per sample, a loop records at most 20,
+    # so whatever a scenario may ask for (and the safety filter's every-step comparison run) fits
+    if values > 2 * MAX_RECORDED_VALUES:
         raise ValueError(f"the recorded samples would need {values * 8 / 2**30:.1f} GiB (the limit is "
-                         f"{MAX_RECORDED_VALUES * 8 / 2**30:.0f} GiB); raise `record_interval`, or lower the batch or "
-                         "the number of robots.")
+                         f"{2 * MAX_RECORDED_VALUES * 8 / 2**30:.0f} GiB); raise `record_interval`, or lower the batch "
+                         "or the number of robots.")
     if isinstance(block, bool) or not isinstance(block, (int, np.integer)) or block < 1:
         raise ValueError(f"`block` must be a whole number of steps ≥ 1; got {block!r}.")
     if engine not in ("auto", "numpy", "numba"):
