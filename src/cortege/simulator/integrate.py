@@ -469,34 +469,36 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     plan = plan_for(kernel.plan_threads(batch, n, kernel.threads(), sp_code), batch * n, variant)
     used: dict[int, int] = {}  # this run's steps per thread count
     announced, checked = False, set()
+
+    def block_args(k0, m, ref, d, delta, times, par, x_all):
+        """run_block's (or run_block_threaded's, with ``par``) arguments for steps k0 … k0+m−1."""
+        return (X, k0, m, dt, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2], sat.active,
+                float(loop.v_min), delta, noise is not None, tau_arrays(times), use_delay, dmask, dbuf, dcount,
+                dsize, dinit, nbuf, record_every, state_rec, rec_out, counts, variation, prev_u, has_prev,
+                platoon, float(divergence_bound), status) + ((par,) if par > 1 else ()) + policy(x_all)
+
     k0 = 0
     while k0 < n_steps:
         par, m = plan.choose(block, n_steps - k0)
+        fn = kernel.run_block_threaded if par > 1 else kernel.run_block
         times = (k0 + 0.5 * np.arange(2 * m + 1)) * dt
         ref, d, x_all = exo_arrays(times)
         if k0 == 0 and background:  # before any noise is drawn: the numpy run must see the same stream
-            probe = (X, k0, m, dt, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2], sat.active,
-                     float(loop.v_min), empty_noise, noise is not None, tau_arrays(times), use_delay, dmask, dbuf,
-                     dcount, dsize, dinit, nbuf, record_every, state_rec, rec_out, counts, variation, prev_u,
-                     has_prev, platoon, float(divergence_bound), status) + ((par,) if par > 1 else ()) + policy(x_all)
-            fn = kernel.run_block_threaded if par > 1 else kernel.run_block
-            if (not kernel.is_ready(fn, probe)
+            sig = kernel.signature(fn, block_args(k0, m, ref, d, empty_noise, times, par, x_all))
+            if (not kernel.is_ready(fn, sig)
                     and numpy_seconds(n_steps, batch * n, noise is not None, use_delay) < COMPILE_SECONDS):
-                state = warmup.spawn(loop, x0, dt, noise, delay, key=repr(tuple(fn.typeof_pyval(a) for a in probe)))
+                state = warmup.spawn(loop, x0, dt, noise, delay, key=repr(sig))
                 if state:
                     kernel.announce_background(state)
                     return None
         delta = np.ascontiguousarray(noise.block(k0, m)) if noise is not None else empty_noise
-        args = (X, k0, m, dt, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2], sat.active,
-                float(loop.v_min), delta, noise is not None, tau_arrays(times), use_delay, dmask, dbuf, dcount,
-                dsize, dinit, nbuf, record_every, state_rec, rec_out, counts, variation, prev_u, has_prev,
-                platoon, float(divergence_bound), status) + ((par,) if par > 1 else ()) + policy(x_all)
-        fn = kernel.run_block_threaded if par > 1 else kernel.run_block
+        args = block_args(k0, m, ref, d, delta, times, par, x_all)
         timed = True
-        if fn not in checked:  # once per variant and run (typing every argument costs ~50 µs)
+        if fn not in checked:  # once per variant and run
             checked.add(fn)
-            timed = kernel.is_loaded(fn, args)  # else this call loads or compiles it: not a measurement
-            if not announced and not kernel.is_ready(fn, args):
+            sig = kernel.signature(fn, args)
+            timed = kernel.is_loaded(fn, sig)  # else this call loads or compiles it: not a measurement
+            if not announced and not kernel.is_ready(fn, sig):
                 announced = kernel.announce_compiling()
         t0 = _time.perf_counter()
         fn(*args)

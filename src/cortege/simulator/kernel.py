@@ -661,14 +661,25 @@ def supports(loop) -> bool:
 COMPILING = "compiling the simulation kernel (once; later runs load it from the cache)"
 
 
-def is_ready(dispatcher, args) -> bool:
-    """Whether calling ``dispatcher(*args)`` runs compiled code without compiling: the signature is
-    compiled in this process or listed in numba's on-disk cache index (looked up, not loaded).
-    Numba internals (``overloads``, the cache's ``_index_key`` and index, as ``Dispatcher.compile``
-    and ``Cache.load_overload`` use them); if they change, True (say nothing rather than something
-    wrong)."""
+def signature(dispatcher, args) -> tuple | None:
+    """The argument types numba dispatches ``dispatcher(*args)`` on (typing ~50 arguments takes
+    ~50 µs: compute it once and ask :func:`is_ready` / :func:`is_loaded`); None if numba's
+    internals changed."""
     try:
-        sig = tuple(dispatcher.typeof_pyval(a) for a in args)
+        return tuple(dispatcher.typeof_pyval(a) for a in args)
+    except Exception:  # pragma: no cover - numba internals changed
+        return None
+
+
+def is_ready(dispatcher, sig) -> bool:
+    """Whether calling ``dispatcher`` with argument types ``sig`` (:func:`signature`) runs compiled
+    code without compiling: compiled in this process or listed in numba's on-disk cache index
+    (looked up, not loaded).  Numba internals (``overloads``, the cache's ``_index_key`` and index,
+    as ``Dispatcher.compile`` and ``Cache.load_overload`` use them); if they change, True (say
+    nothing rather than something wrong)."""
+    if sig is None:
+        return True
+    try:
         if sig in dispatcher.overloads:
             return True
         cache = dispatcher._cache
@@ -678,13 +689,10 @@ def is_ready(dispatcher, args) -> bool:
         return True
 
 
-def is_loaded(dispatcher, args) -> bool:
-    """Whether ``dispatcher(*args)`` is compiled in this process already (a call neither compiles nor
-    loads from the disk cache, so its time is the kernel's); False if numba's internals changed."""
-    try:
-        return tuple(dispatcher.typeof_pyval(a) for a in args) in dispatcher.overloads
-    except Exception:  # pragma: no cover - numba internals changed
-        return False
+def is_loaded(dispatcher, sig) -> bool:
+    """Whether ``dispatcher`` is compiled for argument types ``sig`` in this process already (a call
+    neither compiles nor loads from the disk cache, so its time is the kernel's); False if unknown."""
+    return sig is not None and sig in dispatcher.overloads
 
 
 def announce_compiling() -> bool:
