@@ -49,6 +49,9 @@ _LAZY = {
     "Circle": "cortege.safety",
     "Wall": "cortege.safety",
     "AdaptiveGain": "cortege.control",
+    # driving kinematic (v, ω) robots and other simulators: IR-SIM, the Robotarium (docs/bridge.md)
+    "controller": "cortege.bridge",
+    "Controller": "cortege.bridge",
     # Theorems 2.1, 2.2
     "TrackingSpec": "cortege.design.tracking",
     "design_tracking": "cortege.design.tracking",
