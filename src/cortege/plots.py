@@ -2,7 +2,12 @@
 
 Each function returns a ``matplotlib.figure.Figure`` made without pyplot (so figures live only
 as long as they are referenced, and a notebook shows what it is given); :func:`save_figure` writes
-it atomically.  The tracking figures are the equivalents of the thesis's Figs 2.3–2.12.
+it atomically.  The tracking figures are the equivalents of the thesis's Figs 2.3–2.12, the platoon
+figures of Figs 3.2–3.9 and 4.1–4.6, with :func:`formation_frame` beyond them (the formation seen
+from the leader, against its target shape).  Every legend names a robot as the dataset's ``robot``
+coordinate numbers it (:func:`robot_label`: robot 1 is a platoon's leader), in one colour per
+robot (:func:`robot_colour`), and every reference is drawn dashed above the paths
+(:data:`REFERENCE_STYLE`).
 """
 
 from __future__ import annotations
@@ -30,13 +35,66 @@ def _nominal(ds: xr.Dataset, name: str) -> np.ndarray:
     return ds[name].isel(batch=0).values  # (time, robot)
 
 
+# --------------------------------------------------------------------------- robots and the reference
+#: how every figure draws a reference: dashed, black (no robot's colour), above the robots' paths
+#: (matplotlib draws lines at zorder 2), so a robot tracking it closely does not hide it
+REFERENCE_STYLE = {"color": "k", "linestyle": (0, (5, 3)), "linewidth": 1.1, "zorder": 3}
+#: robots' paths are drawn at this zorder, below the reference and the snapshots
+PATH_ZORDER = 2.0
+#: formation snapshots (markers joined by links) are drawn above paths and reference
+SNAPSHOT_ZORDER = 4.0
+
+
+def robot_numbers(ds: xr.Dataset) -> np.ndarray:
+    """The robots' numbers as the dataset's ``robot`` coordinate has them (1..N, robot 1 the
+    leader of a platoon): every label of every figure uses these."""
+    if "robot" in ds.coords:
+        return np.asarray(ds["robot"].values).astype(int)
+    return np.arange(1, ds.sizes["robot"] + 1)
+
+
+def _has_leader(ds: xr.Dataset) -> bool:
+    """A platoon's dataset (it records the desired offsets ``dx, dy``): its first robot leads."""
+    return "dx" in ds and "dy" in ds
+
+
+def robot_label(ds: xr.Dataset, i: int) -> str:
+    """``"robot k"`` for the robot at index ``i`` of the ``robot`` axis (k its number in the
+    dataset), ``"robot k (leader)"`` for a platoon's first robot."""
+    k = int(robot_numbers(ds)[i])
+    return f"robot {k} (leader)" if i == 0 and _has_leader(ds) else f"robot {k}"
+
+
+def robot_colour(i: int) -> str:
+    """The colour of the robot at index ``i`` in every figure (matplotlib's cycle, C0 for the first)."""
+    return f"C{i % 10}"
+
+
+def draw_reference(ax, ds: xr.Dataset, label: str = "reference", axis: str | None = None) -> list:
+    """Draw the recorded reference on ``ax`` with :data:`REFERENCE_STYLE` (above the paths): the
+    planar path (``axis`` None) or its ``axis`` component ('x' or 'y') over time.  A team's
+    reference (one per robot: dims (time, robot)) is one line per robot with one legend entry.
+    Returns the lines drawn (gid ``"reference"``)."""
+    T = ds.sizes["time"]
+    if axis is None:
+        xs, ys = ds["x_ref"].values.reshape(T, -1), ds["y_ref"].values.reshape(T, -1)
+    else:
+        ys = ds[f"{axis}_ref"].values.reshape(T, -1)
+        xs = np.broadcast_to(ds["time"].values[:, None], ys.shape)
+    return [ax.plot(xs[:, r], ys[:, r], label=label if r == 0 else "_nolegend_", gid="reference",
+                    **REFERENCE_STYLE)[0] for r in range(ys.shape[1])]
+
+
 def axis_tracking(ds: xr.Dataset, axis: str, title: str):
     """Position along ``axis`` ('x' or 'y') against the reference (Figs 2.3/2.4, 2.8/2.9)."""
     fig, ax = _figure(title)
     t = ds["time"].values
-    ax.plot(t, ds[f"{axis}_ref"].values, "k--", lw=1.2, label=f"{axis}_r (reference)")
-    for r, series in enumerate(_nominal(ds, axis).T, start=1):
-        ax.plot(t, series, lw=1.4, label=f"{axis} (robot {r})" if series is not None else None)
+    series = _nominal(ds, axis)
+    named = _legend_indices(series.shape[1])
+    for r in range(series.shape[1]):
+        ax.plot(t, series[:, r], lw=1.4, color=robot_colour(r), zorder=PATH_ZORDER,
+                label=f"{axis} ({robot_label(ds, r)})" if r in named else "_nolegend_")
+    draw_reference(ax, ds, f"{axis}_r (reference)", axis=axis)
     ax.set_xlabel("t [s]")
     ax.set_ylabel(f"{axis} [m]")
     ax.legend(fontsize=8)
@@ -73,13 +131,17 @@ def velocity_error(ds: xr.Dataset, title: str):
 
 
 def planar_path(ds: xr.Dataset, title: str):
-    """The path in the plane with the reference (Figs 2.6, 2.11)."""
+    """The path in the plane with the reference drawn above it (Figs 2.6, 2.11); a team of more
+    than :data:`LEGEND_ROBOTS` names a few robots in the legend."""
     fig, ax = _figure(title)
-    ax.plot(ds["x_ref"].values, ds["y_ref"].values, "k--", lw=1.2, label="reference")
     x, y = _nominal(ds, "x"), _nominal(ds, "y")
+    named = _legend_indices(x.shape[1])
     for r in range(x.shape[1]):
-        ax.plot(x[:, r], y[:, r], lw=1.4, label=f"robot {r + 1}")
-        ax.plot(x[0, r], y[0, r], "o", ms=5, color="C3")
+        ax.plot(x[:, r], y[:, r], lw=1.4, color=robot_colour(r), zorder=PATH_ZORDER,
+                label=robot_label(ds, r) if r in named else "_nolegend_")
+        ax.plot(x[0, r], y[0, r], "o", ms=5, color=robot_colour(r), zorder=SNAPSHOT_ZORDER)
+    draw_reference(ax, ds)
+    ax.plot([], [], "o", ms=5, color="0.4", label="start")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
@@ -199,15 +261,35 @@ def save_figure(fig, path: str | Path) -> Path:
 
 
 # --------------------------------------------------------------------------- platoons
+#: a formation smaller than this fraction of its path's extent is drawn enlarged too, to scale,
+#: in a row of snapshot panels under the path (a 2 m triangle on a 140 m ramp is a dot)
+INSET_BELOW = 0.1
+#: at most this many robots get a legend entry each; longer chains name a few (robot 1, 2, the
+#: middle one and the last) and write every m-th robot's number beside its marker
+LEGEND_ROBOTS = 8
+
+
+def _legend_indices(n: int) -> list[int]:
+    return list(range(n)) if n <= LEGEND_ROBOTS else sorted({0, 1, n // 2, n - 1})
+
+
+def _thinned(x: np.ndarray, y: np.ndarray, max_points: int = MAX_LINE_POINTS) -> np.ndarray:
+    """(points, 2) of one robot's line, thinned by :func:`thin_indices` when longer than
+    ``max_points`` (line collections are not reached by :func:`thin_lines`)."""
+    idx = thin_indices(x, y, max(1, max_points // 6)) if x.size > max_points else slice(None)
+    return np.column_stack((x[idx], y[idx]))
+
+
 def relative_position(ds: xr.Dataset, axis: str, title: str):
-    """pᵢ − pᵢ₋₁ along ``axis`` for every follower against dⁱ (Figs 3.2/3.3, 3.7)."""
+    """pᵢ − pᵢ₋₁ along ``axis`` for every follower against dⁱ (Figs 3.2/3.3, 3.7); robots 2–6."""
     fig, ax = _figure(title)
     t = ds["time"].values
     p = _nominal(ds, axis)
     d = ds[f"d{axis}"].values
+    k = robot_numbers(ds)
     for i in range(1, min(p.shape[1], 6)):
-        (line,) = ax.plot(t, p[:, i] - p[:, i - 1], lw=1.4, label=f"{axis}{i + 1} − {axis}{i}")
-        ax.plot(t, d[:, i], "--", color=line.get_color(), lw=1.0, label=f"d{axis} of robot {i + 1}")
+        ax.plot(t, p[:, i] - p[:, i - 1], lw=1.4, color=robot_colour(i), label=f"{axis}{k[i]} − {axis}{k[i - 1]}")
+        ax.plot(t, d[:, i], "--", color=robot_colour(i), lw=1.0, label=f"d{axis} of robot {k[i]}")
     ax.set_xlabel("t [s]")
     ax.set_ylabel(f"relative {axis} [m]")
     ax.legend(fontsize=7, ncol=2)
@@ -215,12 +297,13 @@ def relative_position(ds: xr.Dataset, axis: str, title: str):
 
 
 def follower_velocity_error(ds: xr.Dataset, title: str):
-    """e_v of each follower (Figs 3.4, 3.8)."""
+    """e_v of each follower (Figs 3.4, 3.8); robots 2–6."""
     fig, ax = _figure(title)
     t = ds["time"].values
     for i in range(1, min(ds.sizes["robot"], 6)):
-        ax.plot(t, _nominal(ds, "evx")[:, i], lw=1.2, label=f"e_vx robot {i + 1}")
-        ax.plot(t, _nominal(ds, "evy")[:, i], lw=1.2, ls=":", label=f"e_vy robot {i + 1}")
+        who = robot_label(ds, i)
+        ax.plot(t, _nominal(ds, "evx")[:, i], lw=1.2, color=robot_colour(i), label=f"e_vx {who}")
+        ax.plot(t, _nominal(ds, "evy")[:, i], lw=1.2, ls=":", color=robot_colour(i), label=f"e_vy {who}")
     ax.axhline(0.0, color="k", lw=0.6)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("velocity error [m/s]")
@@ -228,32 +311,175 @@ def follower_velocity_error(ds: xr.Dataset, title: str):
     return fig
 
 
-def formation_motion(ds: xr.Dataset, title: str, instants: int = 5):
-    """Paths of all robots with markers and headings at a few instants (Figs 3.5, 3.9)."""
-    fig, ax = _figure(title)
-    x, y, th = _nominal(ds, "x"), _nominal(ds, "y"), _nominal(ds, "theta")
-    n = x.shape[1]
-    ax.plot(ds["x_ref"].values, ds["y_ref"].values, "k--", lw=1.0, label="leader reference")
-    colours = ["C3"] + [f"C{r % 9 + (r % 9 >= 3)}" for r in range(1, n)]
-    if n <= 6:
+def _draw_snapshot(ax, px, py, heading, arrow: float, gid: str, target=None, size: float = 18.0):
+    """One formation at one instant on ``ax``: links joining each robot to its predecessor, a
+    marker per robot in its colour (gid ``gid``), the target places as hollow circles joined by
+    dotted links (``target`` (robot, 2) in the world frame, optional) and heading arrows of
+    ``arrow`` data units (0: none)."""
+    n = px.size
+    colours = [robot_colour(r) for r in range(n)]
+    if target is not None:
+        ax.plot(target[:, 0], target[:, 1], ls=(0, (1.5, 1.5)), color="0.45", lw=0.8, zorder=SNAPSHOT_ZORDER,
+                gid=f"{gid}-target-links")
+        ax.scatter(target[:, 0], target[:, 1], s=3.2 * size, facecolors="none", edgecolors="0.35", linewidths=0.8,
+                   zorder=SNAPSHOT_ZORDER, gid=f"{gid}-target")
+    ax.plot(px, py, "-", color="0.2", lw=0.9, zorder=SNAPSHOT_ZORDER, gid=f"{gid}-links")
+    ax.scatter(px, py, s=size, c=colours, edgecolors="k", linewidths=0.4, zorder=SNAPSHOT_ZORDER + 0.5, gid=gid)
+    if arrow > 0:
+        ax.quiver(px, py, np.cos(heading), np.sin(heading), angles="xy", scale_units="xy", scale=1.0 / arrow,
+                  width=0.006, color=colours, zorder=SNAPSHOT_ZORDER + 0.6)
+
+
+def formation_motion(ds: xr.Dataset, title: str, instants: int = 4, target: np.ndarray | None = None,
+                     member: int = 0):
+    """Paths of all robots, the reference above them, and the formation at ``instants`` instants
+    (first and last included): markers in each robot's colour joined by links to their
+    predecessors, drawn to scale on the path; when the formation is smaller than
+    :data:`INSET_BELOW` of the path, also enlarged (one scale for all, so a shrinking shape shows)
+    in a row of snapshot panels with the target places and headings (Figs 3.5, 3.9, 4.3, 4.6).
+
+    target : shape (time, robot, 2), target positions relative to the leader in the world frame
+        (default: the dataset's offsets chained, :func:`cortege.analysis.formation_view.formation_targets`;
+        none for a dataset without offsets)."""
+    from .analysis.formation_view import formation_targets
+
+    if instants < 1:
+        raise ValueError(f"`instants` must be at least 1; got {instants!r}")
+    t = ds["time"].values
+    x, y, th = (ds[n].isel(batch=member).values for n in ("x", "y", "theta"))
+    T, n = x.shape
+    if target is None and _has_leader(ds):
+        target = formation_targets(ds, member)
+    idx = np.unique(np.linspace(0, T - 1, instants).round().astype(int))
+    places = [np.column_stack((x[k], y[k])) for k in idx]
+    goals = [None if target is None else places[j][:1] + target[k] for j, k in enumerate(idx)]
+    pts = [np.vstack([p] + ([] if g is None else [g])) for p, g in zip(places, goals)]
+    shape = max(float(np.ptp(q, axis=0).max()) for q in pts)
+    path = max(float(np.nanmax(np.ptp(np.column_stack((x.ravel(), y.ravel())), axis=0))), 1e-9)
+    insets = n > 1 and shape < INSET_BELOW * path
+    long_legend = n > 4 and n <= LEGEND_ROBOTS
+    fig = Figure(figsize=(6.4, (6.4 if insets else 4.2) + (0.9 if long_legend else 0.0)), layout="constrained")
+    if insets:
+        grid = fig.add_gridspec(2, idx.size, height_ratios=[3.0, 1.3])
+        ax = fig.add_subplot(grid[0, :])
+        panels = [fig.add_subplot(grid[1, j]) for j in range(idx.size)]
+    else:
+        ax, panels = fig.subplots(), []
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, alpha=0.3)
+    numbers = robot_numbers(ds)
+    if n <= LEGEND_ROBOTS:
         for r in range(n):
-            ax.plot(x[:, r], y[:, r], lw=1.3, color=colours[r], label="leader" if r == 0 else f"robot {r + 1}")
-    else:  # one artist for the whole column: a line per robot costs ≈ 1 ms each to build and draw
-        ax.add_collection(LineCollection(np.stack((x.T, y.T), axis=-1), colors=colours, linewidths=0.9 if n > 10 else 1.3))
+            ax.plot(x[:, r], y[:, r], lw=1.3, color=robot_colour(r), zorder=PATH_ZORDER, label=robot_label(ds, r))
+    else:  # one artist for the followers: a line per robot costs ≈ 1 ms each to build and draw
+        ax.plot(x[:, 0], y[:, 0], lw=1.3, color=robot_colour(0), zorder=PATH_ZORDER, label=robot_label(ds, 0))
+        ax.add_collection(LineCollection([_thinned(x[:, r], y[:, r]) for r in range(1, n)],
+                                         colors=[robot_colour(r) for r in range(1, n)], zorder=PATH_ZORDER,
+                                         linewidths=0.9 if n > 10 else 1.3, gid="paths",
+                                         label=f"robots {numbers[1]}–{numbers[-1]}"))
         ax.autoscale_view()
-    idx = np.linspace(0, x.shape[0] - 1, instants).astype(int)
-    span = max(np.ptp(x), np.ptp(y), 1e-6)
-    for k in idx:
-        ax.plot(x[k], y[k], "-", color="0.5", lw=0.6)
-        if n > 12:  # markers only: arrows of a long column hide each other
-            ax.plot(x[k], y[k], ".", color="k", ms=2)
-            continue
-        ax.quiver(x[k], y[k], np.cos(th[k]), np.sin(th[k]), angles="xy", scale_units="xy", scale=25 / span,
-                  width=0.004, color=["C3"] + ["k"] * (n - 1))
+    draw_reference(ax, ds, "reference (the leader's)")
+    links = [np.hypot(*np.diff(p, axis=0).T) for p in places if p.shape[0] > 1]
+    spacing = float(np.median(np.concatenate(links))) if links else 0.0
+    arrow = 0.0 if insets or n > 12 else min(0.04 * path, 0.45 * spacing if spacing > 0 else 0.04 * path)
+    on_path = target is not None and not insets and n <= 12  # hollow target circles would bury a long column
+    for j, k in enumerate(idx):
+        _draw_snapshot(ax, x[k], y[k], th[k], arrow, "snapshot", goals[j] if on_path else None)
+        ax.annotate(f"t = {t[k]:.4g} s", (x[k, 0], y[k, 0]), xytext=(4, 4), textcoords="offset points", fontsize=7,
+                    zorder=SNAPSHOT_ZORDER + 1)
+    ax.plot([], [], "o-", color="0.2", ms=4, lw=0.9, label="formation at the marked instants")
+    if on_path:
+        ax.plot([], [], "o", ms=7, mfc="none", mec="0.35", label="target places")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.legend(fontsize=7)
+    if long_legend:  # below the path, not over it
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3)
+    else:
+        ax.legend(fontsize=7)
+    half = 0.5 * shape * 1.25 + 1e-9
+    for j, (k, panel) in enumerate(zip(idx, panels)):
+        c = 0.5 * (pts[j].min(axis=0) + pts[j].max(axis=0))
+        _draw_snapshot(panel, x[k], y[k], th[k], 0.4 * spacing if n <= 12 else 0.0, "snapshot-panel", goals[j],
+                       size=22.0)
+        panel.set_xlim(c[0] - half, c[0] + half)
+        panel.set_ylim(c[1] - half, c[1] + half)
+        panel.set_aspect("equal", adjustable="box")
+        panel.set_title(f"t = {t[k]:.4g} s", fontsize=8)
+        panel.tick_params(labelsize=6)
+        panel.grid(True, alpha=0.3)
+        panel.set_gid("snapshot-panel")
+    if panels:
+        panels[0].set_ylabel("to scale [m]", fontsize=7)
+    return fig
+
+
+def formation_frame(ds: xr.Dataset, title: str, target: np.ndarray | None = None, member: int = 0,
+                    window: float = 0.5, frame: str = "reference"):
+    """The formation in the moving frame (:func:`cortege.analysis.formation_view.formation_view`):
+    every robot's position relative to the leader, turned into the reference's heading frame
+    (x ahead, y to the left), over the last ``window`` of the run (traces) and at its end
+    (markers joined to their predecessors), with the target shape (the desired offsets chained,
+    hollow circles); beside it, each follower's distance from its target place (max over the
+    window and at the end, log scale).  A target shape that is a line (a column: 20 times longer
+    than wide) is drawn with the cross axis stretched, which the axis label says; otherwise
+    both axes have the same scale."""
+    from matplotlib.ticker import MaxNLocator
+
+    from .analysis.formation_view import formation_view
+
+    view = formation_view(ds, member, target, window, frame)
+    n = view.actual.shape[1]
+    fig = Figure(figsize=(9.6, 4.2), layout="constrained")
+    ax, dev_ax = fig.subplots(1, 2, width_ratios=[3, 2])
+    fig.suptitle(title, fontsize=10)
+    for a in (ax, dev_ax):
+        a.grid(True, alpha=0.3)
+    goal, here = view.target[-1], view.actual[-1]
+    t0, t1 = view.time[0], view.time[-1]
+    ax.plot(goal[:, 0], goal[:, 1], ls=(0, (3, 2)), color="0.45", lw=1.0, zorder=3, gid="target-links")
+    ax.plot(goal[:, 0], goal[:, 1], "o", ls="none", ms=11 if n <= 12 else 6, mfc="none", mec="0.3", mew=1.0, zorder=3,
+            gid="target", label="target shape (offsets dⁱ chained)")
+    scale = max(float(np.ptp(np.vstack((view.target.reshape(-1, 2), view.actual.reshape(-1, 2))), axis=0).max()), 1e-9)
+    if float(np.ptp(view.target, axis=0).max()) > 1e-6 * scale:  # the target itself moves in the window
+        ax.add_collection(LineCollection([_thinned(view.target[:, r, 0], view.target[:, r, 1]) for r in range(n)],
+                                         colors="0.6", linewidths=0.7, linestyles="dotted", zorder=2,
+                                         gid="target-traces", label="target over the window"))
+    ax.add_collection(LineCollection([_thinned(view.actual[:, r, 0], view.actual[:, r, 1]) for r in range(n)],
+                                     colors=[robot_colour(r) for r in range(n)], linewidths=0.8, alpha=0.7, zorder=2,
+                                     gid="traces", label=f"positions over t ∈ [{t0:.4g}, {t1:.4g}] s"))
+    ax.plot(here[:, 0], here[:, 1], "-", color="0.2", lw=0.8, zorder=4, gid="links")
+    named = _legend_indices(n)
+    for r in range(n):
+        ax.plot(here[r, 0], here[r, 1], "o", ms=6 if n <= 12 else 3.5, color=robot_colour(r), mec="k", mew=0.4,
+                zorder=5, gid="robot", label=robot_label(ds, r) + f" at t = {t1:.4g} s" if r in named else "_nolegend_")
+    if n > LEGEND_ROBOTS:
+        every = int(np.ceil(n / LEGEND_ROBOTS))
+        for r in range(0, n, every):
+            ax.annotate(str(view.robots[r]), here[r], xytext=(0, 5), textcoords="offset points", fontsize=6,
+                        ha="center", zorder=6)
+    ax.autoscale_view()
+    extent = np.ptp(np.vstack((goal, here)), axis=0)
+    line_shape = extent[1] < extent[0] / 20 or extent[0] < extent[1] / 20
+    heading = "the reference's heading" if view.frame == "reference" else "the leader's heading"
+    ax.set_xlabel(f"ahead, along {heading} [m]")
+    ax.set_ylabel("to the left [m]" + (" (stretched: not to scale)" if line_shape else ""))
+    if not line_shape:
+        ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(f"relative to robot {view.robots[0]}, in the frame of {heading}", fontsize=8)
+    ax.legend(fontsize=7, loc="best")
+    dev = view.deviation()[:, 1:]
+    k = view.robots[1:]
+    floor = max(1e-12, 1e-9 * scale)
+    dev_ax.semilogy(k, np.maximum(dev.max(axis=0), floor), "o-", ms=3, lw=1.0, color="C3", gid="deviation-max",
+                    label=f"max over t ∈ [{t0:.4g}, {t1:.4g}] s")
+    dev_ax.semilogy(k, np.maximum(dev[-1], floor), "s--", ms=3, lw=0.9, color="0.3", gid="deviation-final",
+                    label=f"at t = {t1:.4g} s")
+    dev_ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    dev_ax.set_xlabel("robot k")
+    dev_ax.set_ylabel("‖qₖ − qₖ*‖ [m]")
+    dev_ax.set_title("distance from the target place", fontsize=8)
+    dev_ax.legend(fontsize=7)
     return fig
 
 
@@ -265,8 +491,8 @@ def input_norms(ds: xr.Dataset, bounds: np.ndarray, title: str):
     n = u.shape[1]
     show = range(n) if n <= 6 else [0, 1, n // 2, n - 1]
     for r in show:
-        (line,) = ax.plot(t, u[:, r], lw=1.2, label=f"‖u‖ {'leader' if r == 0 else f'robot {r + 1}'}")
-        ax.axhline(bounds[r], color=line.get_color(), ls="--", lw=0.8)
+        ax.plot(t, u[:, r], lw=1.2, color=robot_colour(r), label=f"‖u‖ {robot_label(ds, r)}")
+        ax.axhline(bounds[r], color=robot_colour(r), ls="--", lw=0.8)
     ax.set_yscale("log")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("[m/s²] (dashed: guaranteed bound)")
@@ -282,8 +508,8 @@ def follower_errors(ds: xr.Dataset, envelope_p: np.ndarray, title: str):
     n = ep.shape[1]
     show = range(n) if n <= 6 else [0, 1, n // 2, n - 1]
     for r in show:
-        (line,) = ax.semilogy(t, np.maximum(ep[:, r], 1e-16), lw=1.2, label=f"{'leader' if r == 0 else f'robot {r + 1}'}")
-        ax.semilogy(t, np.maximum(envelope_p[:, r], 1e-16), "--", color=line.get_color(), lw=0.9)
+        ax.semilogy(t, np.maximum(ep[:, r], 1e-16), lw=1.2, color=robot_colour(r), label=robot_label(ds, r))
+        ax.semilogy(t, np.maximum(envelope_p[:, r], 1e-16), "--", color=robot_colour(r), lw=0.9)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("‖e_p‖ [m] (dashed: certified bound)")
     ax.legend(fontsize=7)
@@ -326,10 +552,11 @@ def platoon_noise(ds: xr.Dataset, envelope_p: np.ndarray, claimed: float | None,
     n = ep.shape[1]
     floor = 1e-9
     for i in (range(n) if n <= 6 else [0, 1, n // 2, n - 1]):
-        who = "leader" if i == 0 else f"follower {i}"
-        ax.semilogy(t, np.maximum(ep[:, i], floor), color=f"C{i}", lw=1.2,
+        who = robot_label(ds, i)
+        ax.semilogy(t, np.maximum(ep[:, i], floor), color=robot_colour(i), lw=1.2,
                     label=f"{who}: max over {ds.sizes['batch']} runs")
-        ax.semilogy(t, np.maximum(envelope_p[:, i], floor), color=f"C{i}", ls="--", lw=0.9, label=f"{who}: certified")
+        ax.semilogy(t, np.maximum(envelope_p[:, i], floor), color=robot_colour(i), ls="--", lw=0.9,
+                    label=f"{who}: certified")
     if claimed is not None:
         ax.axhline(claimed, color="k", ls=":", label=f"Remark 3.3 as stated = {claimed:.3g}")
     ax.set_xlabel("t [s]")
@@ -346,11 +573,12 @@ def error_against_envelope(ds: xr.Dataset, envelope: np.ndarray, radii: np.ndarr
     e = ds["e_norm"].values.max(axis=1)
     floor = 1e-9
     for i in range(min(e.shape[1], 6)):
-        who = "leader" if i == 0 else f"robot {i + 1}"
-        ax.semilogy(t, np.maximum(e[:, i], floor), color=f"C{i}", lw=1.2, label=f"{who}: ‖e‖ simulated")
-        ax.semilogy(t, np.maximum(envelope[:, i], floor), color=f"C{i}", ls="--", lw=0.9, label=f"{who}: certified")
+        who = robot_label(ds, i)
+        ax.semilogy(t, np.maximum(e[:, i], floor), color=robot_colour(i), lw=1.2, label=f"{who}: ‖e‖ simulated")
+        ax.semilogy(t, np.maximum(envelope[:, i], floor), color=robot_colour(i), ls="--", lw=0.9,
+                    label=f"{who}: certified")
         if i > 0 and radii[i] > 0:
-            ax.axhline(radii[i], color=f"C{i}", ls=":", lw=0.9, label=f"{who}: radius (4.14) = {radii[i]:.3g}")
+            ax.axhline(radii[i], color=robot_colour(i), ls=":", lw=0.9, label=f"{who}: radius (4.14) = {radii[i]:.3g}")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("‖e‖")
     ax.legend(fontsize=7, ncol=2)
@@ -547,10 +775,10 @@ def adaptive_gain(ds: xr.Dataset, summary: dict, title: str):
     t = ds["time"].values
     th = _nominal(ds, "theta_hat")
     for i in range(1, th.shape[1]):
-        line, = ax.plot(t, th[:, i], lw=1.4, label=f"Θ̂ robot {i + 1}")
+        ax.plot(t, th[:, i], lw=1.4, color=robot_colour(i), label=f"Θ̂ {robot_label(ds, i)}")
         if summary.get("bound") and summary["bound"][i] is not None:
-            ax.axhline(summary["bound"][i], color=line.get_color(), ls="--", lw=0.8)
-        ax.axhline(summary["predecessor_u_max"][i], color=line.get_color(), ls=":", lw=0.8)
+            ax.axhline(summary["bound"][i], color=robot_colour(i), ls="--", lw=0.8)
+        ax.axhline(summary["predecessor_u_max"][i], color=robot_colour(i), ls=":", lw=0.8)
     ax.plot([], [], "k--", lw=0.8, label="σ-law bound")
     ax.plot([], [], "k:", lw=0.8, label="predecessor's max ‖u‖")
     ax.set_xlabel("t [s]")

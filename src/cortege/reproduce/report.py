@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io import dumps, write_atomic
+from ..report_html import write_reproduction_report
 
 VERDICTS = ("matched", "differs", "beyond")
 
@@ -95,8 +96,12 @@ def _markdown(reports: list[ExampleReport]) -> str:
 
 
 def write_report(out: Path, reports: list[ExampleReport]) -> None:
-    """Write ``report.md`` and ``report.json`` for the given example reports, atomically."""
+    """Write ``report.md``, ``report.json`` and ``report.html`` (the same, self-contained, with every
+    figure each example wrote embedded: :func:`cortege.report_html.write_reproduction_report`) for
+    the given example reports, each atomically."""
+    out = Path(out)
     text = _markdown(reports)
     write_atomic(out / "report.md", lambda p: p.write_text(text, encoding="utf-8"))
     payload = dumps({"examples": [r.to_dict() for r in reports]})
     write_atomic(out / "report.json", lambda p: p.write_text(payload + "\n", encoding="utf-8"))
+    write_reproduction_report(out, reports)

@@ -118,6 +118,8 @@ class DelayRunResult(RunResult):
             "relative_x": lambda: plots.relative_position(ds, "x", f"{tag}relative position along x"),
             "relative_y": lambda: plots.relative_position(ds, "y", f"{tag}relative position along y"),
             "formation": lambda: plots.formation_motion(ds, f"{tag}planar motion"),
+            "formation_frame": lambda: plots.formation_frame(
+                ds, f"{tag}the formation seen from the leader over the second half of the run"),
             "error_envelope": lambda: plots.error_against_envelope(
                 ds, self.envelope, radii, f"{tag}‖eⁱ(t)‖ against Theorem 4.1's envelope and radius"),
         }

@@ -28,6 +28,7 @@ from ..analysis.spacing import StringCertificate, string_certificate
 from ..design.string import StringDesignCertificate, certify_string_gain
 from ..analysis.metrics import tracking_metrics
 from ..analysis.adaptive import adaptive_summary
+from ..analysis.formation_view import formation_targets
 from ..analysis.safety import SafetyReport, safety_alarms
 from ..io import summary_header
 from ..scenario import Scenario
@@ -454,6 +455,14 @@ class PlatoonRunResult(RunResult):
         }
 
 
+    def formation_targets(self) -> np.ndarray:
+        """Where each robot should be relative to the leader, shape (time, robot, 2), world frame:
+        the desired offsets chained, less the headway gap h·vⁱ under a headway or CACC policy
+        (:func:`cortege.analysis.formation_view.formation_targets`, batch member 0)."""
+        spacing = self.scenario.followers.spacing.build()
+        h = spacing.headway if spacing.policy in ("headway", "cacc") else 0.0
+        return formation_targets(self.dataset, 0, headway=h)
+
     def figure_makers(self, label: str = "") -> dict:
         ds = self.dataset
         tag = f"{label}: " if label else ""
@@ -462,8 +471,12 @@ class PlatoonRunResult(RunResult):
         makers = {
             "relative_x": lambda: plots.relative_position(ds, "x", f"{tag}relative position along x"),
             "relative_y": lambda: plots.relative_position(ds, "y", f"{tag}relative position along y"),
-            "velocity_error": lambda: plots.follower_velocity_error(ds, f"{tag}follower velocity error"),
-            "formation": lambda: plots.formation_motion(ds, f"{tag}planar motion of the formation"),
+            "velocity_error": lambda: plots.follower_velocity_error(ds, f"{tag}velocity error of the followers"),
+            "formation": lambda: plots.formation_motion(ds, f"{tag}planar motion of the formation",
+                                                        target=self.formation_targets()),
+            "formation_frame": lambda: plots.formation_frame(
+                ds, f"{tag}the formation seen from the leader over the second half of the run",
+                target=self.formation_targets()),
             "u_norms": lambda: plots.input_norms(ds, bounds, f"{tag}‖u‖ of leader and followers against their bounds"),
             "error_bounds": lambda: plots.follower_errors(ds, env_p,
                                                           f"{tag}‖e_p‖ per robot against the certified bound"),
