@@ -73,7 +73,7 @@ def test_run_writes_summary_dataset_and_figures(tmp_path):
     assert summary["certificate"]["certified"] and summary["bound_check"]["envelope_respected"]
     for key in ("max_u_norm", "saturation", "final_error_norm", "steady_state_position_error"):
         assert key in summary["measured"]
-    ds = xr.open_dataset(out / "run.nc", engine="scipy")
+    ds = xr.open_dataset(out / "run.nc")
     for var in ("x", "y", "theta", "v", "ex", "ey", "evx", "evy", "u_norm"):
         assert var in ds and ds[var].dims == ("time", "batch", "robot")
     assert ds.sizes["time"] == 101

@@ -64,7 +64,11 @@ def test_front_door_writes_the_same_files_as_the_cli(tmp_path):
     a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("cli", "py"))
     assert _strip_timings(a) == _strip_timings(b) == _strip_timings(json.loads(json.dumps(result.summary())))
     with xr.open_dataset(tmp_path / "cli" / "run.nc") as x, xr.open_dataset(tmp_path / "py" / "run.nc") as y:
-        xr.testing.assert_identical(x.load(), y.load())
+        x, y = x.load(), y.load()
+    # the same run.nc but for its history line: when, and the command (CLI) or the call (Python) that wrote it
+    assert re.fullmatch(r"\S+Z cortege run \S*example-3\.1\.toml --out \S+", x.attrs["history"]), x.attrs["history"]
+    assert y.attrs["history"].endswith("(cortege Python API)")
+    xr.testing.assert_identical(x.assign_attrs(history=""), y.assign_attrs(history=""))
     # the console is the result's report lines, whatever the kind
     assert proc.stdout.splitlines()[: len(result.report_lines())] == result.report_lines()
 

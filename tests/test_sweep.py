@@ -81,8 +81,8 @@ simulate = false
     assert ds.sizes["sample"] == 3 and "delay_mean" in ds
     # amplitude 0.5 > mean makes τ negative: an invalid point is a result, not a crash
     bad = ds["delay_amplitude"].values == 0.5
-    assert all(s != b"ok" for s in ds["status"].values[bad])
-    assert all(s == b"ok" for s in ds["status"].values[~bad])
+    assert all(s != "ok" for s in ds["status"].values[bad]) and bad.any()
+    assert all(s == "ok" for s in ds["status"].values[~bad])
 
 
 @pytest.mark.parametrize("text, message", [

@@ -19,8 +19,10 @@ the simulation with the measured quantities — and written atomically to
 ``OUT/points/<key>.json`` as soon as it finishes.  A re-run skips points whose file exists,
 so an interrupted sweep (Ctrl-C, a lost worker) resumes where it stopped.  When all points
 are done they are collected into ``OUT/sweep.nc`` (an xarray Dataset: one dimension per
-parameter in grid mode, ``sample`` in random mode) and, for two-parameter grids, a heat map
-of the simulated quantity with the certified region outlined (``OUT/sweep.png``).
+parameter in grid mode, ``sample`` in random mode; a compressed CF-1.10 NetCDF-4 file, see
+:mod:`cortege.io`, with each parameter's units from :data:`PARAMETER_UNITS` or its own
+``units = "..."`` key) and, for two-parameter grids, a heat map of the simulated quantity
+with the certified region outlined (``OUT/sweep.png``).
 
 Engines: ``processes`` (default; a local process pool) or a Dask distributed cluster
 (``scheduler = "tcp://…"`` or ``--scheduler``; the ``distributed`` extra).  Both run the same
@@ -47,6 +49,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from . import plots
 from .errors import CortegeError, InfeasibleDesign, ScenarioError, SolverFailure
+from ._toml import dumps as toml_dumps
 from .io import dumps, write_atomic, write_dataset
 from .runs import kind_of
 from .scenario import parse_scenario, shipped_path
@@ -57,6 +60,60 @@ from .scenario import parse_scenario, shipped_path
 #: ``bounds_applicable``: every bound the run reports applies (``verdict.bounds_applicable``)
 QUANTITIES = ("certified", "bound", "simulated_error", "simulated_growth", "max_u_norm", "envelope_respected",
               "bounds_applicable", "min_separation", "intervention_rate")
+
+#: the CF attributes of each quantity in ``sweep.nc`` (NaN, the ``_FillValue``: not applicable)
+QUANTITY_ATTRS = {
+    "certified": {"units": "1", "long_name": "1 if every certificate the run relies on holds (the run's verdict), "
+                                             "else 0"},
+    "bound": {"units": "m", "long_name": "the certified bound on the steady-state error the run reports",
+              "comment": "Theorem 2.3's bound on ||e_p|| (m); Theorem 4.1's radius (4.14) bounds ||e||, positions (m) "
+                         "and velocities (m s-1) together, so ||e_p|| in m; with [design] target = \"velocity\" "
+                         "Remark 2.1's bound is on ||e_v|| (m s-1)"},
+    "simulated_error": {"units": "m", "long_name": "worst steady-state position error ||e_p|| over robots and batch "
+                                                   "members"},
+    "simulated_growth": {"units": "1", "long_name": "ratio of the follower's largest ||e|| over the last third of a "
+                                                    "short run to that over the first third (above 1: it grows)"},
+    "max_u_norm": {"units": "m s-2", "long_name": "largest norm ||u|| of the applied planar acceleration"},
+    "envelope_respected": {"units": "1", "long_name": "1 if every bound that applies held, 0 if one was violated"},
+    "bounds_applicable": {"units": "1", "long_name": "1 if every bound the run reports applies, else 0"},
+    "min_separation": {"units": "m", "long_name": "smallest distance between two robots minus the safety radius D_s"},
+    "intervention_rate": {"units": "1", "long_name": "fraction of robot-steps at which the safety filter changed u"},
+}
+STATUS_ATTRS = {"long_name": "outcome of the point: ok, missing (not computed yet), or the type of the error that "
+                             "ended it (its message in points/<key>.json)"}
+
+#: the units of the scenario keys a sweep may vary without giving ``units`` (docs/scenarios.md),
+#: by dotted path, a list index written ``*`` (``robots.*.x`` stands for ``robots.0.x``, ...)
+PARAMETER_UNITS = {
+    **dict.fromkeys(("simulation.dt", "simulation.t_final", "simulation.record_interval"), "s"),
+    "simulation.initial_spread": "m", "simulation.v_min": "m s-1",
+    **dict.fromkeys(("simulation.batch", "simulation.seed", "simulation.steady_state_fraction"), "1"),
+    **dict.fromkeys(("design.alpha", "followers.alpha", "delay.alpha", "delay.xi", "formation.rate"), "s-1"),
+    **dict.fromkeys(("design.eta", "followers.eta"), "m s-2"),
+    **dict.fromkeys(("delay.tau", "delay.mean", "delay.amplitude", "delay.low", "delay.high", "delay.period",
+                     "formation.dwell", "formation.average_dwell", "followers.spacing.headway",
+                     "followers.spacing.comm_delay"), "s"),
+    "delay.frequency": "rad s-1", "delay.phase": "rad", "delay.rate": "1", "delay.rise": "1",
+    **dict.fromkeys(("saturation.u_max", "saturation.a_max", "safety.acceleration"), "m s-2"),
+    "saturation.omega_max": "rad s-1",
+    **dict.fromkeys(("safety.radius", "safety.cutoff", "safety.margin"), "m"),
+    "safety.gain": "s-1", "safety.bias": "1",
+    "reference.radius": "m", "reference.angular_rate": "rad s-1",
+    **dict.fromkeys(("robots.*.x", "robots.*.y"), "m"), "robots.*.theta": "rad", "robots.*.v": "m s-1",
+}
+
+
+def parameter_units(name: str, param: "ParameterSpec | None" = None) -> str | None:
+    """The units of the swept scenario key ``name``: the parameter's own ``units``, else
+    :data:`PARAMETER_UNITS`'s, else None (unknown)."""
+    if param is not None and param.units is not None:
+        return param.units
+    return PARAMETER_UNITS.get(".".join("*" if k.isdigit() else k for k in name.split(".")))
+
+
+def parameter_attrs(name: str, param: "ParameterSpec | None" = None) -> dict:
+    """The CF attributes of a swept parameter's coordinate (or, in random mode, variable)."""
+    return {"long_name": f"the scenario's {name}, as the sweep sets it", "units": parameter_units(name, param)}
 
 
 class _Model(BaseModel):
@@ -71,6 +128,9 @@ class ParameterSpec(_Model):
     low: float | None = None
     high: float | None = None
     log: bool = False
+    #: the parameter's units in sweep.nc (a UDUNITS string, "1" if dimensionless), needed when
+    #: :data:`PARAMETER_UNITS` does not know the key
+    units: str | None = Field(default=None, min_length=1)
 
     @model_validator(mode="after")
     def _one_form(self):
@@ -147,7 +207,18 @@ def load_spec(path: str | Path) -> SweepSpec:
         except ScenarioError as exc:
             if "unknown key" in str(exc):
                 raise ScenarioError(f"{path}: parameter {name!r}: {exc}") from None
+    check_units(spec, str(path))
     return spec
+
+
+def check_units(spec: SweepSpec, source: str = "sweep") -> None:
+    """Raise ScenarioError, before any point is evaluated, naming the first parameter whose units
+    sweep.nc could not state (:func:`parameter_units`) and how to give them."""
+    for name, param in spec.parameters.items():
+        if parameter_units(name, param) is None:
+            raise ScenarioError(f"{source}: parameters.{name}: cortege does not know its units (sweep.nc states "
+                                f"them); add them to its table, e.g. \"{name}\" = {{ values = [...], units = \"s\" }} "
+                                "(a UDUNITS string, \"1\" if dimensionless)")
 
 
 def _base_dict(name: str, relative_to: Path | None = None) -> dict:
@@ -269,6 +340,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, spec_dir: Path | None = None,
               workers: int | None = None, progress: bool = True) -> SweepResult:
     """Evaluate every point not already on disk, then collect ``sweep.nc`` (and the heat map)."""
     out = Path(out)
+    check_units(spec)
     (out / "points").mkdir(parents=True, exist_ok=True)
     base = _base_dict(spec.scenario, spec_dir)
     pts = points(spec)
@@ -329,38 +401,47 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, spec_dir: Path | None = None,
                                "run the same command again to resume") from None
     finally:
         bar.close()
-    ds = collect(spec, out)
+    ds = collect(spec, out, base)
     write_dataset(out / "sweep.nc", ds, missing=QUANTITIES)
     if spec.mode == "grid" and len(spec.parameters) == 2:
         plots.save_figure(plots.sweep_map(ds), out / "sweep.png")
     return SweepResult(ds, len(todo), len(pts) - len(todo), out)
 
 
-def collect(spec: SweepSpec, out: Path) -> xr.Dataset:
-    """The finished points as a Dataset (grid: one dimension per parameter; random: ``sample``)."""
+def collect(spec: SweepSpec, out: Path, base: dict | None = None) -> xr.Dataset:
+    """The finished points as a Dataset (grid: one dimension per parameter; random: ``sample``),
+    with CF ``units`` and ``long_name`` on every variable and coordinate (:data:`QUANTITY_ATTRS`,
+    :func:`parameter_attrs`), ``status`` as str, and the sweep spec (``sweep_toml``) and, given
+    ``base``, the base scenario (``scenario_toml``) as TOML text."""
     pts = points(spec)
     rows = []
     for p in pts:
         path = out / "points" / f"{point_key(p)}.json"
         rows.append(json.loads(path.read_text(encoding="utf-8"))["result"] if path.exists() else None)
     names = list(spec.parameters)
-    attrs = {"scenario": spec.scenario, "sweep_mode": spec.mode, "simulate": int(spec.simulate),
-             "certified_meaning": "certified: every certificate the run relies on holds (the run's verdict)"}  # not "mode": scipy's netcdf_file uses it
-    # NetCDF3 (scipy) stores text as fixed-width bytes
-    status = np.array([(r["status"] if r else "missing").encode()[:40] for r in rows], dtype="S40")
+    attrs = {"title": f"cortege sweep of {spec.scenario} over {', '.join(names)}",
+             "scenario": spec.scenario, "sweep_mode": spec.mode, "simulate": int(spec.simulate),
+             "certified_meaning": "certified: every certificate the run relies on holds (the run's verdict)",
+             "sweep_toml": toml_dumps(spec.model_dump(exclude_unset=True, exclude_none=True))}
+    if base is not None:
+        attrs["scenario_toml"] = toml_dumps(base)
+    status = np.array([r["status"] if r else "missing" for r in rows], dtype=object)
     data = {q: np.array([float(r[q]) if r and r[q] is not None else math.nan for r in rows]) for q in QUANTITIES}
     if spec.mode == "grid":
         shape = tuple(spec.parameters[n].grid().size for n in names)
-        coords = {n.replace(".", "_"): spec.parameters[n].grid() for n in names}
+        coords = {n.replace(".", "_"): (n.replace(".", "_"), spec.parameters[n].grid(), parameter_attrs(n, spec.parameters[n]))
+                  for n in names}
         dims = tuple(coords)
-        ds = xr.Dataset({q: (dims, v.reshape(shape)) for q, v in data.items()}, coords=coords, attrs=attrs)
-        ds["status"] = (dims, status.reshape(shape))
+        ds = xr.Dataset({q: (dims, v.reshape(shape), QUANTITY_ATTRS[q]) for q, v in data.items()}, coords=coords,
+                        attrs=attrs)
+        ds["status"] = (dims, status.reshape(shape), STATUS_ATTRS)
     else:
-        ds = xr.Dataset({q: (("sample",), v) for q, v in data.items()},
-                        coords={"sample": np.arange(len(pts))}, attrs=attrs)
+        ds = xr.Dataset({q: (("sample",), v, QUANTITY_ATTRS[q]) for q, v in data.items()},
+                        coords={"sample": ("sample", np.arange(len(pts)), {"long_name": "random sample number",
+                                                                           "units": "1"})}, attrs=attrs)
         for n in names:
-            ds[n.replace(".", "_")] = (("sample",), np.array([p[n] for p in pts]))
-        ds["status"] = (("sample",), status)
+            ds[n.replace(".", "_")] = (("sample",), np.array([p[n] for p in pts]), parameter_attrs(n, spec.parameters[n]))
+        ds["status"] = (("sample",), status, STATUS_ATTRS)
     for n in names:
         ds.attrs[f"parameter_{n.replace('.', '_')}"] = n
     return ds

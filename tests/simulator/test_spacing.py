@@ -494,7 +494,7 @@ def test_dataset_records_the_filter_state():
     ds = to_dataset(traj)
     for k, axis in enumerate("xy"):
         var = ds[f"u_filter_{axis}"]
-        assert var.attrs["units"] == "m/s2" and "CACC" in var.attrs["long_name"]
+        assert var.attrs["units"] == "m s-2" and "CACC" in var.attrs["long_name"]
         np.testing.assert_array_equal(var.values, traj.state[..., 4 + k])
     assert "u_filter_x" not in to_dataset(simulate(_chain(3, SpacingPolicy()), traj.state[0, ..., :4], dt=0.01,
                                                    t_final=0.1, engine="numpy"))

@@ -20,7 +20,7 @@ from pathlib import Path
 from .. import plots
 import numpy as np
 
-from ..io import check_output_folder, to_dataset, write_run_files
+from ..io import THESIS_REFERENCE, check_output_folder, scenario_toml, to_dataset, write_run_files
 
 
 class RunResult:
@@ -188,10 +188,17 @@ class RunResult:
 def run_dataset(scenario, trajectory, offsets=None):
     """The recorded run as the Dataset of ``run.nc``: the trajectory, the reference at the recorded
     times and, for a platoon (``offsets``), each robot's desired offset to its predecessor
-    (``dx``, ``dy``; 0 for the leader)."""
+    (``dx``, ``dy``; 0 for the leader).  Global attributes: ``title``, ``scenario``, ``thesis``
+    (when the scenario states an example), ``references`` (the thesis, and that example) and
+    ``scenario_toml``, the scenario as TOML text (:func:`cortege.io.scenario_toml`: it parses back
+    to the same scenario); :func:`cortege.io.write_dataset` adds the rest of CF's."""
     t = trajectory.time
-    ds = to_dataset(trajectory, scenario.build_reference().evaluate(t)[0],
-                    attrs={"scenario": scenario.name, "thesis": scenario.thesis})
+    thesis = scenario.thesis
+    title = f"cortege run of the scenario {scenario.name}" + (f" (thesis {thesis})" if thesis else "")
+    ds = to_dataset(trajectory, scenario.build_reference().evaluate(t)[0], attrs={
+        "title": title, "scenario": scenario.name, "thesis": thesis,
+        "references": THESIS_REFERENCE + (f"; {thesis}" if thesis else ""),
+        "scenario_toml": scenario_toml(scenario)})
     if offsets is not None:
         d = np.concatenate((np.zeros((t.size, 1, 2)), offsets.evaluate(t)[0]), axis=1)  # the leader has none
         for k, axis in enumerate("xy"):

@@ -326,6 +326,14 @@ class Scenario(_Model):
         return out
 
     # -- built objects ---------------------------------------------------------------
+    def to_toml(self) -> str:
+        """The scenario as TOML text: the keys it was given (defaults left out), so that
+        ``load_scenario(sc.to_toml()) == sc``; comments and the key order of the original file are
+        not kept.  run.nc and sweep.nc carry it as ``scenario_toml``."""
+        from .._toml import dumps
+
+        return dumps(self.model_dump(mode="python", exclude_unset=True, exclude_none=True))
+
     def build_reference(self) -> refs.Reference:
         """The shared reference, or for a team (robots with their own) a
         :class:`cortege.signals.references.Team` of one reference per robot."""
