@@ -40,7 +40,7 @@ def test_docs_python_md_runs_as_written(tmp_path, monkeypatch):
     np.testing.assert_allclose(df["e_norm"].to_numpy(), result.dataset["e_norm"].values.ravel())
     np.testing.assert_allclose(ns["worst"].to_numpy(), result.dataset["e_norm"].max(("time", "batch")).values)
     assert (tmp_path / "envelope.svg").stat().st_size > 1000
-    assert {p.name for p in ns["paths"]} == {"run.nc", "summary.json", *(f"{n}.png" for n in ns["figures"])}
+    assert {p.name for p in ns["paths"]} == {"run.nc", "summary.json", "report.html", *(f"{n}.png" for n in ns["figures"])}
     assert ns["platoon"].scenario.kind == "platoon" and len(ns["platoon"].checks.robots) == 2
 
 

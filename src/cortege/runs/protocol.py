@@ -9,9 +9,6 @@ asks which kind it holds.
 
 from __future__ import annotations
 
-import base64
-import html
-import io
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -149,11 +146,24 @@ class RunResult:
         return {name: plots.save_figure(fig, out / f"{prefix}{name}.png")
                 for name, fig in self.figures(label, only).items()}
 
-    def write(self, out: str | Path, figures: bool = True) -> list[Path]:
-        """Write ``run.nc``, the figures and ``summary.json`` (last: it marks a complete run) into
-        ``out``, each atomically; returns the paths written."""
+    def write(self, out: str | Path, figures: bool = True, report: bool = True) -> list[Path]:
+        """Write ``run.nc``, the figures and ``summary.json`` (last of the three: it marks a complete
+        run) into ``out``, each atomically, then ``report.html``
+        (:func:`cortege.report_html.write_run_report`, embedding the PNGs just written); returns
+        the paths written."""
+        from ..report_html import write_run_report
+
         check_output_folder(out, name="out =")
-        return write_run_files(out, self.dataset, self.summary(), self.write_figures if figures else None)
+        drawn: dict[str, Path] = {}
+
+        def draw(folder):
+            drawn.update(self.write_figures(folder))
+            return drawn
+
+        written = write_run_files(out, self.dataset, self.summary(), draw if figures else None)
+        if report:
+            written.append(write_run_report(out, self, figures=drawn))
+        return written
 
     def to_pandas(self):
         """The recorded run as a tidy ``pandas.DataFrame``: one row per time × batch member × robot,
@@ -164,25 +174,11 @@ class RunResult:
         return ds[names].to_dataframe().reset_index()
 
     def _repr_html_(self) -> str:
-        """Jupyter: the verdict, the key numbers and the figures (PNG, embedded)."""
-        v = self.verdict
-        colour = "#1a7f37" if v.certified and v.bounds_hold is not False else "#b42318"
-        parts = [f"<div class='cortege-run'><h4>{html.escape(self.scenario.name)} "
-                 f"<small>({html.escape(self.scenario.kind)} run)</small></h4>",
-                 f"<p style='color:{colour}'><b>{html.escape(v.headline())}</b></p>"]
-        if v.notes:
-            parts.append("<ul>" + "".join(f"<li>{html.escape(n)}</li>" for n in v.notes) + "</ul>")
-        rows = "".join(f"<tr><td>{html.escape(k)}</td><td>{'—' if math.isnan(x) else f'{x:.4g}'}</td></tr>"
-                       for k, x in self.scalars().items())
-        parts.append(f"<table>{rows}</table>")
-        parts.append("<pre>" + html.escape("\n".join(self.detail_lines())) + "</pre>")
-        for name, fig in self.figures().items():
-            buf = io.BytesIO()
-            fig.savefig(buf, format="png", dpi=72)
-            data = base64.b64encode(buf.getvalue()).decode("ascii")
-            parts.append(f"<img alt='{html.escape(name)}' title='{html.escape(name)}' "
-                         f"src='data:image/png;base64,{data}'/>")
-        return "".join(parts) + "</div>"
+        """Jupyter: the verdict, the key numbers and the figures (PNG, embedded):
+        :func:`cortege.report_html.run_fragment`, coloured by the rule report.html uses."""
+        from ..report_html import run_fragment
+
+        return run_fragment(self, dpi=72)
 
 
 def run_dataset(scenario, trajectory, offsets=None):
