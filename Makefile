@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN     = $(VENV)/bin
 DEMO_OUT ?= demo-output
 
-.PHONY: demo test venv clean
+.PHONY: demo test venv clean mutants
 
 $(BIN)/cortege: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,6 +22,10 @@ demo: venv
 
 test: venv
 	$(BIN)/python -m pytest
+
+# plants known bugs one at a time in a copy of src/ and reports any the tests miss (not part of CI: ~5 min)
+mutants: venv
+	$(BIN)/python bench/mutants.py
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) .pytest_cache
