@@ -64,15 +64,29 @@ def test_corrected_sigma_is_smaller_and_the_radius_larger():
     assert fixed.dwell_radius(20.0) > thesis.dwell_radius(20.0) > 0.3951
 
 
-def test_inverse_dwell_questions_are_consistent():
+def test_inverse_dwell_questions_solve_4_29_and_4_34_in_closed_form():
+    """The smallest T_d with radius (4.29) ≤ r: λ_min r²(1 − e^{−ξT_d}) = C, so
+    T_d = −ln(1 − C/(λ_min r²))/ξ; for (4.34), 1/(1 − e^{−ξT_a}) = λ_min r²/C − N₀.  C is computed here
+    from (4.24a) corrected, (4.28) and ζ_f at t* = ln(ξ/2λ)/(ξ − 2λ), not read from the constants."""
     c = constants(P_THESIS, 1.7269e3, 3.4201e3, 9.0, **ARGS)
+    lam_min, lam_max = np.linalg.eigvalsh(P_THESIS)[[0, -1]]
+    xi, lam, h = ARGS["xi"], ARGS["lam"], ARGS["h"]
+    s1 = (1 - 1e-9) * (ARGS["alpha"] - xi) * lam_min
+    sigma = s1 / (lam_max**2 + h * 9.0 * s1 * math.exp(2 * lam * h))
+    t_star = math.log(xi / (2 * lam)) / (xi - 2 * lam)
+    C = (ARGS["epsilon"] ** 2 / (sigma * (2 * lam - xi)) * (math.exp(-xi * t_star) - math.exp(-2 * lam * t_star))
+         + ARGS["rho"] ** 2 * (1.7269e3 + h * 3.4201e3) / xi)
+    assert c.level == pytest.approx(C, rel=1e-10)
     for r in (100.0, 200.0):
-        assert c.dwell_radius(c.dwell_for_radius(r)) == pytest.approx(r)
-        Ta = c.average_dwell_for_radius(r, 2.0)
-        assert c.average_dwell_radius(Ta, 2.0) == pytest.approx(r)
-    limit = math.sqrt(c.level / c.lam_min)
+        Td = -math.log(1 - C / (lam_min * r**2)) / xi
+        assert c.dwell_for_radius(r) == pytest.approx(Td, rel=1e-10)
+        assert math.sqrt(C / (lam_min * (1 - math.exp(-xi * Td)))) == pytest.approx(r, rel=1e-12)
+        Ta = -math.log(1 - 1 / (lam_min * r**2 / C - 2.0)) / xi
+        assert c.average_dwell_for_radius(r, 2.0) == pytest.approx(Ta, rel=1e-10)
+        assert Ta > Td  # the chatter bound's N₀ fast switches cost a longer average spacing
+    limit = math.sqrt(C / lam_min)
     assert c.dwell_for_radius(0.99 * limit) is None
-    assert c.average_dwell_for_radius(math.sqrt(c.level * 3.0 / c.lam_min) * 0.99, 2.0) is None
+    assert c.average_dwell_for_radius(math.sqrt(C * 3.0 / lam_min) * 0.99, 2.0) is None
 
 
 @pytest.mark.parametrize("call, match", [

@@ -7,6 +7,8 @@ from cortege.design import gain_from_pair
 from cortege.design.delay import DelaySpec, check_given, design_delay, max_delay_bound, radius, verify_delay
 from cortege.errors import InfeasibleDesign, SolverFailure
 
+from . import theorems as T
+
 K = gain_from_pair(-4.0, -3.0)
 SPEC = DelaySpec(0.2, 0.1, 0.25, 0.2, 0.00125)  # Example 4.1
 P_THESIS = np.array([[227.3297, 0, 71.2285, 0], [0, 227.3297, 0, 71.2285],
@@ -14,8 +16,9 @@ P_THESIS = np.array([[227.3297, 0, 71.2285, 0], [0, 227.3297, 0, 71.2285],
 
 
 @pytest.fixture(scope="module")
-def tight():
-    return design_delay(K, SPEC)
+def tight(example_4_1_tight):
+    assert example_4_1_tight.spec == SPEC
+    return example_4_1_tight
 
 
 def test_radius_formula_reproduces_the_thesis_arithmetic():
@@ -24,9 +27,10 @@ def test_radius_formula_reproduces_the_thesis_arithmetic():
 
 def test_certificate_re_verifies_and_reports_rate_and_radius(tight):
     assert tight.certified and tight.verification.passed and tight.rate == pytest.approx(0.05)
-    again = verify_delay(K, tight.P, tight.Q, tight.Z1, tight.Z2, tight.N, tight.delta1, tight.delta2,
-                         tight.varsigma1, SPEC)
-    assert again.passed
+    # re-checked by (4.12) rebuilt from the statement, not by verify_delay (which shares the solver's builder)
+    again = T.theorem_4_1(K, tight.P, tight.Q, tight.Z1, tight.Z2, tight.N, tight.delta1, tight.delta2,
+                          tight.varsigma1, alpha=0.2, xi=0.1, h=0.25, b=0.2)
+    assert T.holds(again), again
     d = tight.to_dict()
     assert {"status", "radius", "rate", "verification"} <= set(d)
 
@@ -44,7 +48,7 @@ def test_tightest_radius_beats_any_feasible_point_and_the_printed_one(tight):
     assert feasible.certified and tight.radius <= feasible.radius
     # the printed P, ς1, δ1 are feasible with some δ2 (below), so their radius bounds the optimum
     assert tight.radius <= radius(SPEC, P_THESIS, 1.7269e3, 3.4201e3)
-    assert tight.radius == pytest.approx(0.01528, rel=5e-3)
+    assert tight.radius == pytest.approx(0.01528, rel=5e-3)  # derived by bisection in test_pinned.py
 
 
 def test_printed_tuple_violates_4_12_with_delta2_9_but_not_with_delta2_free():

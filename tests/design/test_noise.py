@@ -33,6 +33,7 @@ def _worst_constant_offset(K, block=slice(0, 2)):
 def test_well_posed_reference_values(well_posed):
     c = well_posed
     assert c.certified and c.status == "optimal" and c.verification.passed
+    # 5.836e-3 and K: Theorem 2.3 re-posed from its statement in test_pinned.py gives both
     assert c.bound == pytest.approx(5.836e-3, rel=2e-3)
     np.testing.assert_allclose(c.K[0, [0, 2]], [-2.310, -1.550], rtol=5e-3)
     assert c.gamma1 == pytest.approx(1.0, abs=1e-5)  # the normalisation
@@ -44,7 +45,7 @@ def test_thesis_formulation_reproduces_the_printed_gain(as_written):
     c = as_written
     assert c.certified
     np.testing.assert_allclose(c.K[0, [0, 2]], [-1.6724, -0.7615], rtol=0.01)
-    assert c.bound == pytest.approx(6.98e-3, rel=5e-3)
+    assert c.bound == pytest.approx(6.98e-3, rel=5e-3)  # a solver path's value: bracketed in test_pinned.py
     assert c.cap_ratio() > 0.9  # R sits on the ε₀ cap: the optimum is set by ε₀, not by the bound
 
 
@@ -93,7 +94,7 @@ def test_thesis_gain_sits_on_the_feasibility_boundary_at_b_155():
     b_min = min_feasible_b(SPEC, K=K_THESIS, b_range=(1.0, 3.0))
     assert 1.50 < b_min < 1.56
     c = certify_noise_gain(K_THESIS, SPEC.with_b(1.6))
-    assert c.certified and c.bound == pytest.approx(6.89e-3, rel=5e-3)
+    assert c.certified and c.bound == pytest.approx(6.89e-3, rel=5e-3)  # own given-gain LMI: test_pinned.py
     assert _worst_constant_offset(K_THESIS) < c.bound
 
 

@@ -30,7 +30,10 @@ def test_theorem_2_1_closed_loop_eigenvalues_respect_alpha(alpha):
     # independent check with python-control
     poles = control.poles(control.ss(A + B @ cert.K, B, np.eye(4), 0))
     assert poles.real.max() <= -alpha / 2
-    assert verify_tracking(cert.K, cert.P, cert.spec).passed
+    # and (2.8) rebuilt from the statement in R-form, not by the verify_tracking that issued it
+    from . import theorems as T
+
+    assert T.holds(T.theorem_2_1(cert.K, cert.P, alpha))
 
 
 def test_theorem_2_2_design_certifies_every_inequality():
@@ -51,9 +54,28 @@ def test_theorem_2_2_design_certifies_every_inequality():
 
 
 def test_thesis_gain_2_34_is_certified_by_theorem_2_2(thesis_K):
+    """The returned P proves (2.11)–(2.13) for the thesis's K, rebuilt from the statement in R-form,
+    and what the theorem concludes holds on the exact closed loop: from every corner of the error
+    box (|e_p| ≤ μ₁ = 4, |e_v| ≤ μ₂ = 0.3) ‖Ke(t)‖ stays below η = 0.04 and e decays."""
+    from scipy.linalg import expm
+
+    from . import theorems as T
+
     cert = certify_gain(thesis_K, THM22)
     assert cert.certified and cert.origin == "given"
-    assert np.array_equal(cert.K, thesis_K)
+    assert np.array_equal(cert.K, thesis_K)  # the certificate is about the K given, not a re-solved one
+    slacks = T.theorem_2_2(thesis_K, cert.P, 0.04, 0.04, 4.0, 0.3)
+    assert T.holds(slacks), slacks
+    corners = np.array([[s1 * 4, s2 * 4, s3 * 0.3, s4 * 0.3]
+                        for s1 in (-1, 1) for s2 in (-1, 1) for s3 in (-1, 1) for s4 in (-1, 1)])
+    assert np.all(cert.admits_initial_error(corners))
+    step = expm((A + B @ thesis_K) * 1.0)
+    x, peak = corners.T.copy(), 0.0
+    for _ in range(1500):  # 1500 s: the slow mode decays at 0.0234/s
+        peak = max(peak, np.linalg.norm(thesis_K @ x, axis=0).max())
+        x = step @ x
+    assert peak < 0.04  # measured 0.0239: (2.12)–(2.13) are sufficient, not tight, for this K
+    assert np.abs(x).max() < 1e-12 * 4  # and the error has decayed (rate 0.0234/s)
 
 
 def test_largest_certified_alpha_agrees_with_the_spectrum(thesis_K):

@@ -29,6 +29,9 @@ import numpy as np
 from ..checks import finite_number
 
 SIGMA1_FRACTION = 1.0 - 1e-9
+#: P ≻ 0 is accepted when λ_min(P) ≥ P_RTOL·λ_max(P) (as cortege.design.verification checks it): a P
+#: that is singular but for round-off gives a radius ∝ λ_min(P)^{−1/2} with no correct digit
+P_RTOL = 1e-9
 
 
 def sigma_thesis(sigma1: float, lam_min: float, h: float, delta2: float) -> float:
@@ -110,10 +113,14 @@ def constants(P: np.ndarray, varsigma1: float, delta1: float, delta2: float, *, 
         raise ValueError(f"rule must be 'corrected' or 'thesis'; got {rule!r}.")
     eig = np.linalg.eigvalsh(0.5 * (P + P.T))
     lam_min, lam_max = float(eig[0]), float(eig[-1])
-    if lam_min <= 0:
-        raise ValueError("P must be positive definite.")
+    if not lam_min >= P_RTOL * lam_max:  # P ≻ 0 with the margin of cortege.design.verification
+        raise ValueError(f"P must be positive definite: λ_min(P) = {lam_min:.3g} is not above "
+                         f"{P_RTOL:g}·λ_max(P) = {P_RTOL * lam_max:.3g}; pass a Theorem 4.1 certificate's P.")
     if not 0 < xi < alpha:
         raise ValueError(f"need 0 < ξ < α; got ξ = {xi:g}, α = {alpha:g}.")
+    if not 2 * lam > xi:  # before γ = ε²/(σ(2λ − ξ)) (4.28) divides by it
+        raise ValueError(f"Theorems 4.2/4.3 need 2λ > ξ; got λ = {lam:g}, ξ = {xi:g}: raise the offsets' rate λ "
+                         "or lower ξ.")
     sigma1 = SIGMA1_FRACTION * (alpha - xi) * lam_min
     if sigma is None:
         sigma = (sigma_corrected(sigma1, lam_max, h, delta2, lam) if rule == "corrected"

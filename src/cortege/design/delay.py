@@ -41,7 +41,7 @@ from ..errors import InfeasibleDesign, SolverFailure
 from ..model import A, B
 from ._lmi import DEFAULT_SOLVER, LMIProblem
 from .certificate import Certificate, solved
-from .verification import DEFAULT_RTOL, InequalityCheck, Verification, check_positive_definite
+from .verification import DEFAULT_RTOL, InequalityCheck, Verification, check_positive_definite, term_scale
 
 DEFAULT_DELAY_MARGIN = 1e-7
 
@@ -111,8 +111,10 @@ def verify_delay(K, P, Q, Z1, Z2, N, delta1, delta2, varsigma1, spec: DelaySpec,
                  rtol: float = DEFAULT_RTOL) -> Verification:
     """Re-check Theorem 4.1 on returned matrices: −𝔼 ≻ 0, P ≻ 0, Q, Z₁, Z₂ ⪰ 0, δ₁, δ₂, ς₁ > 0."""
     E = lmi_matrix(K, P, Q, Z1, Z2, N, delta1, delta2, varsigma1, spec)
+    # the (1,1) block sums PA + AᵀP + Q + αP + hZ + Ñ: the threshold is relative to those terms too
+    terms = term_scale(P @ A, P @ A, Q, spec.alpha * P, spec.h * Z1, spec.h * Z2, N, N, P @ B @ K)
     checks = [
-        check_positive_definite(-E, "delay LMI", "(4.12) 𝔼 ≺ 0", rtol),
+        check_positive_definite(-E, "delay LMI", "(4.12) 𝔼 ≺ 0", rtol, scale=terms),
         check_positive_definite(P, "P positive definite", "P ≻ 0", rtol),
     ]
     for name, M in (("Q", Q), ("Z1", Z1), ("Z2", Z2)):

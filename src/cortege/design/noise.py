@@ -63,7 +63,7 @@ from ..model import A, B
 from ._lmi import DEFAULT_SOLVER, LMIProblem
 from .certificate import Certificate, solved
 from .tracking import DEFAULT_MARGIN, TrackingCertificate, TrackingSpec, verify_tracking
-from .verification import DEFAULT_RTOL, Verification, check_positive_definite
+from .verification import DEFAULT_RTOL, Verification, check_positive_definite, term_scale
 
 TARGETS = ("position", "velocity")
 FORMULATIONS = ("well-posed", "thesis", "given-gain")
@@ -119,15 +119,17 @@ def verify_noise(
     """
     P = np.linalg.inv(R)
     Acl = A + B @ K
-    lmi = np.block([[Acl.T @ P + P @ Acl + spec.alpha * P, P @ B @ K], [K.T @ B.T @ P, -spec.b * P]])
+    PA, PBK = P @ Acl, P @ B @ K
+    lmi = np.block([[PA.T + PA + spec.alpha * P, PBK], [PBK.T, -spec.b * P]])
     Rl = np.diag([beta[0], beta[0], beta[1], beta[1]])
     checks = [
         check_positive_definite(R, "R positive definite", "R ≻ 0", rtol),
-        check_positive_definite(-lmi, "noise dissipation", "(2.27) [[AclᵀP+PAcl+αP, PBK], [KᵀBᵀP, −bP]] ≺ 0", rtol),
-        check_positive_definite(R - Rl, "noise weight", "(2.23a) R ≻ diag(β₁I, β₂I)", rtol),
+        check_positive_definite(-lmi, "noise dissipation", "(2.27) [[AclᵀP+PAcl+αP, PBK], [KᵀBᵀP, −bP]] ≺ 0", rtol,
+                                scale=term_scale(PA, PA, spec.alpha * P, PBK, PBK, spec.b * P)),
+        check_positive_definite(R - Rl, "noise weight", "(2.23a) R ≻ diag(β₁I, β₂I)", rtol, scale=term_scale(R, Rl)),
     ]
     if upper is not None:
-        checks.append(check_positive_definite(upper - R, "error weight", upper_name, rtol))
+        checks.append(check_positive_definite(upper - R, "error weight", upper_name, rtol, scale=term_scale(upper, R)))
     return Verification(tuple(checks), rtol)
 
 

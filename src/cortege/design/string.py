@@ -63,7 +63,7 @@ from ..spacing import SpacingPolicy
 from ._lmi import DEFAULT_SOLVER, LMIProblem, SolveResult
 from .certificate import Certificate, solved
 from .tracking import TrackingSpec
-from .verification import DEFAULT_RTOL, InequalityCheck, Verification, check_positive_definite
+from .verification import DEFAULT_RTOL, InequalityCheck, Verification, check_positive_definite, term_scale
 
 DEFAULT_MARGIN = 1e-6
 #: The certified string gain is ‖T‖∞ ≤ 1 + τ: T(0) = I leaves no room below 1, so the
@@ -169,11 +169,14 @@ def _embedding(n: int) -> np.ndarray:
 def _brl_checks(loop: FollowerLoop, S: np.ndarray, tolerance: float, rtol: float) -> list[InequalityCheck]:
     """The primal BRL ``[[AᵀS + SA + CᵀC, SB_pred], [B_predᵀS, −γ²I]] ⪯ 0`` split at its DC null space."""
     Acl, Bp, C = loop.A, loop.B_pred, loop.C
-    M11 = Acl.T @ S + S @ Acl + C.T @ C
-    state = check_positive_definite(-M11, "BRL state block", "−(A_clᵀS + SA_cl + KᵀK) ≻ 0, S = cP", rtol)
+    SA, CC = S @ Acl, C.T @ C
+    M11 = SA.T + SA + CC
+    state = check_positive_definite(-M11, "BRL state block", "−(A_clᵀS + SA_cl + KᵀK) ≻ 0, S = cP", rtol,
+                                    scale=term_scale(SA, SA, CC))
     gain_eq = f"(1+τ)²I − BᵀS(−A_clᵀS − SA_cl − KᵀK)⁻¹SB ≻ 0 (‖T‖∞ ≤ 1 + τ, τ = {tolerance:g})"
     if state.passed:
         G = Bp.T @ S @ np.linalg.solve(-M11, S @ Bp)
+        # relative to its own norm only: the claim ‖T‖∞ ≤ 1 + τ is non-strict, τ is its margin
         gain = check_positive_definite((1.0 + tolerance) ** 2 * _I2 - G, "BRL γ = 1", gain_eq, rtol)
     else:
         gain = InequalityCheck("BRL γ = 1", gain_eq, float("-inf"), 0.0)
@@ -185,7 +188,8 @@ def _brl_checks(loop: FollowerLoop, S: np.ndarray, tolerance: float, rtol: float
     else:
         Mp = np.block([[M11, S @ Bp], [Bp.T @ S, -_I2]])
         N = null_space(V.T)
-        off = check_positive_definite(-(N.T @ Mp @ N), "BRL off DC", off_eq, rtol)
+        off = check_positive_definite(-(N.T @ Mp @ N), "BRL off DC", off_eq, rtol,
+                                      scale=term_scale(SA, SA, CC, S @ Bp, S @ Bp, 1.0))
     return [state, gain, off]
 
 
@@ -205,11 +209,11 @@ def verify_string(
     P = np.asarray(P, dtype=float)
     if P.shape != (loop.n, loop.n):
         raise ValueError(f"P has the wrong shape; expected {(loop.n, loop.n)} instead of {P.shape}.")
-    Acl = loop.A
+    PA = P @ loop.A
     checks = [
         check_positive_definite(P, "P positive definite", "P ≻ 0", rtol),
-        check_positive_definite(-(Acl.T @ P + P @ Acl + spec.alpha * P), "decay rate",
-                                "(2.9) A_clᵀP + PA_cl + αP ≺ 0", rtol),
+        check_positive_definite(-(PA.T + PA + spec.alpha * P), "decay rate",
+                                "(2.9) A_clᵀP + PA_cl + αP ≺ 0", rtol, scale=term_scale(PA, PA, spec.alpha * P)),
     ]
     if policy.policy in ("constant", "headway"):
         checks += _brl_checks(loop, storage_scale * P, tolerance, rtol)
@@ -218,8 +222,10 @@ def verify_string(
         checks.append(check_positive_definite(np.block([[spec.eta**2 * P, C.T], [C, _I2]]), "input bound",
                                               "(2.14) [[η²P, Cᵀ], [C, I]] ≻ 0, uᵢ = Cx", rtol))
         E = _embedding(loop.n)
-        checks.append(check_positive_definite(0.25 * np.linalg.inv(spec.envelope) - E.T @ P @ E, "error envelope",
-                                              "(2.13) EᵀPE ≺ ¼·diag(μ₁⁻², μ₁⁻², μ₂⁻², μ₂⁻²)", rtol))
+        quarter, PE = 0.25 * np.linalg.inv(spec.envelope), E.T @ P @ E
+        checks.append(check_positive_definite(quarter - PE, "error envelope",
+                                              "(2.13) EᵀPE ≺ ¼·diag(μ₁⁻², μ₁⁻², μ₂⁻², μ₂⁻²)", rtol,
+                                              scale=term_scale(quarter, PE)))
     return Verification(tuple(checks), rtol)
 
 

@@ -38,7 +38,7 @@ from ..model import A, B
 from ..checks import finite_number
 from ._lmi import DEFAULT_SOLVER, LMIProblem, SolveResult
 from .certificate import Certificate, solved
-from .verification import DEFAULT_RTOL, Verification, check_positive_definite
+from .verification import DEFAULT_RTOL, Verification, check_positive_definite, term_scale
 
 DEFAULT_MARGIN = 1e-6
 
@@ -97,13 +97,17 @@ def verify_tracking(
 
     Checks, each as ``F ≻ 0`` (see :mod:`cortege.design.verification`):
     ``P`` itself; ``−[(A+BK)ᵀP + P(A+BK) + αP]`` (2.9); and for Theorem 2.2
-    ``[[η²P, Kᵀ], [K, I]]`` (2.14) and ``¼D⁻¹ − P`` (the P-form of (2.13)).
+    ``[[η²P, Kᵀ], [K, I]]`` (2.14) and ``¼D⁻¹ − P`` (the P-form of (2.13)).  The differences
+    (2.9) and (2.13) are checked relative to the size of their terms, so that one which cancels
+    to round-off (only semidefinite) is refused.
     """
     Acl = A + B @ K
+    PA = P @ Acl
     checks = [
         check_positive_definite(P, "P positive definite", "P ≻ 0", rtol),
         check_positive_definite(
-            -(Acl.T @ P + P @ Acl + spec.alpha * P), "decay rate", "(2.9) (A+BK)ᵀP + P(A+BK) + αP ≺ 0", rtol
+            -(PA.T + PA + spec.alpha * P), "decay rate", "(2.9) (A+BK)ᵀP + P(A+BK) + αP ≺ 0", rtol,
+            scale=term_scale(PA, PA, spec.alpha * P),
         ),
     ]
     if spec.theorem == "2.2":
@@ -115,9 +119,11 @@ def verify_tracking(
                 rtol,
             )
         )
+        quarter = 0.25 * np.linalg.inv(spec.envelope)
         checks.append(
             check_positive_definite(
-                0.25 * np.linalg.inv(spec.envelope) - P, "error envelope", "(2.13) P ≺ ¼·diag(μ₁⁻², μ₁⁻², μ₂⁻², μ₂⁻²)", rtol
+                quarter - P, "error envelope", "(2.13) P ≺ ¼·diag(μ₁⁻², μ₁⁻², μ₂⁻², μ₂⁻²)", rtol,
+                scale=term_scale(quarter, P),
             )
         )
     return Verification(tuple(checks), rtol)

@@ -6,15 +6,21 @@ them with :func:`numpy.linalg.eigvalsh`, outside the solver.
 
 Margin.  A strict inequality ``F ≻ 0`` is accepted when
 
-    λ_min(F) ≥ rtol · max(‖F‖₂, floor)
+    λ_min(F) ≥ rtol · max(‖F‖₂, scale, floor)
 
-with ``rtol = 1e-9`` by default.  ``eigvalsh`` is backward stable (error ≲ n·ε·‖F‖₂,
-ε ≈ 2.2e-16), so a pass leaves more than six orders of magnitude between the reported
-slack and round-off; the threshold scales with F, so it does not depend on the units.
+with ``rtol = 1e-9`` by default, where ``scale`` is the size of the terms F is formed from
+(``term_scale``: e.g. ``2‖PA_cl‖ + α‖P‖`` for (2.9)).  ``eigvalsh`` is backward stable (error
+≲ n·ε·‖F‖₂, ε ≈ 2.2e-16) and forming F from its terms costs ≲ n·ε·scale, so a pass leaves more
+than six orders of magnitude between the reported slack and round-off; the threshold scales
+with F and its terms, so it does not depend on the units.  The terms matter when they cancel:
+at the boundary of (2.9) for a gain whose closed-loop modes share one real part, F is zero in
+exact arithmetic and round-off in floating point, and a threshold relative to ‖F‖ alone
+accepted that merely semidefinite F (issue 16).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,14 +66,31 @@ class Verification:
         return {"passed": self.passed, "rtol": self.rtol, "checks": [c.to_dict() for c in self.checks]}
 
 
+def term_scale(*terms) -> float:
+    """``Σ‖Tᵢ‖₂`` of the terms a checked matrix is formed from (matrices, or their norms as floats);
+    inf when a term is not finite (the check then fails)."""
+    total = 0.0
+    for t in terms:
+        t = np.asarray(t, dtype=float)
+        if not np.all(np.isfinite(t)):
+            return math.inf
+        total += float(abs(t)) if t.ndim == 0 else float(np.linalg.norm(np.atleast_2d(t), 2))
+    return total
+
+
 def check_positive_definite(
-    F: np.ndarray, name: str, equation: str, rtol: float = DEFAULT_RTOL, floor: float = 1e-300
+    F: np.ndarray, name: str, equation: str, rtol: float = DEFAULT_RTOL, floor: float = 1e-300,
+    scale: float = 0.0,
 ) -> InequalityCheck:
-    """Check ``F ≻ 0`` (F symmetrised first) with the relative margin described above."""
+    """Check ``F ≻ 0`` (F symmetrised first) with the relative margin described above.
+
+    scale : the size of the terms F is formed from (:func:`term_scale`); 0 when F is not a sum
+        that can cancel (then ‖F‖₂ alone sets the threshold).
+    """
     F = np.asarray(F, dtype=float)
-    if not np.all(np.isfinite(F)):
+    if not np.all(np.isfinite(F)) or not math.isfinite(scale):
         return InequalityCheck(name, equation, float("-inf"), 0.0)
     Fs = 0.5 * (F + F.T)
     eig = np.linalg.eigvalsh(Fs)
-    scale = max(float(np.max(np.abs(eig))), floor)
-    return InequalityCheck(name, equation, float(eig[0]), rtol * scale)
+    size = max(float(np.max(np.abs(eig))), float(scale), floor)
+    return InequalityCheck(name, equation, float(eig[0]), rtol * size)
