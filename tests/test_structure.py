@@ -98,7 +98,7 @@ def test_no_import_cycles_anywhere_in_the_package():
 
 @pytest.mark.parametrize("library, allowed", [
     ("cvxpy", {"cortege.design._lmi"}),
-    ("matplotlib", {"cortege.plots"}),
+    ("matplotlib", {"cortege.plots", "cortege.animation"}),
 ])
 def test_heavy_libraries_stay_in_their_module(library, allowed):
     users = set()

@@ -61,7 +61,9 @@ SCENARIO = click.argument("scenario", type=str, metavar="SCENARIO")
               help="Output folder (default: runs/<scenario name>).")
 @click.option("--no-figures", is_flag=True, help="Write summary.json and run.nc only.")
 @click.option("--json", "as_json", is_flag=True, help="Print summary.json instead of the report lines.")
-def run(scenario: str, out: Path | None, no_figures: bool, as_json: bool) -> None:
+@click.option("--animate", "animate", is_flag=True,
+              help="Also write animation.gif of the run (cortege animate makes other kinds, e.g. an MP4).")
+def run(scenario: str, out: Path | None, no_figures: bool, as_json: bool, animate: bool) -> None:
     """Design the scenario's controller, simulate it, write summary.json, run.nc and figures.
 
     SCENARIO is a TOML file or the name of a shipped scenario (e.g. swap-8)."""
@@ -82,11 +84,60 @@ def run(scenario: str, out: Path | None, no_figures: bool, as_json: bool) -> Non
         for line in sc.advisories():
             click.echo(f"cortege: warning: {line}", err=True)
     result = run_scenario(sc, out=out, figures=not no_figures)
+    movie = None
+    if animate:
+        from .animation import animate as make_animation
+
+        from .report_html import write_run_report, written_figures
+
+        movie = make_animation(result, out / "animation.gif")
+        write_run_report(out, result, figures=written_figures(out, result))  # now with out/animation.gif
     if as_json:
         click.echo(dumps(result.summary()))
         return
     click.echo("\n".join(result.report_lines()))
+    if movie is not None:
+        _echo_animation(movie)
     click.echo(f"wrote {out}/ in {time.perf_counter() - t0:.2f} s (simulation {result.timings['simulate']:.2f} s)")
+
+
+def _echo_animation(movie) -> None:
+    for note in movie.notes:
+        click.echo(f"cortege: warning: {note}", err=True)
+    click.echo(f"wrote {movie.path}: {movie.frames} frames at {movie.fps:g} fps, {movie.speed:g}× real time, "
+               f"t = {movie.time_span[0]:g}–{movie.time_span[1]:g} s, in {movie.render_seconds:.1f} s")
+
+
+@main.command("animate")
+@click.argument("run_dir", type=click.Path(path_type=Path), metavar="RUN_DIR")
+@click.option("--out", "out", type=click.Path(path_type=Path), required=True,
+              help="The animation: FILE.gif (Pillow) or FILE.mp4 (pip install 'cortege[video]').")
+@click.option("--fps", type=float, default=20.0, show_default=True,
+              help="Frames per second (a GIF plays exactly at 1, 2, 4, 5, 10, 20, 25 or 50).")
+@click.option("--speed", type=float, default=None,
+              help="Simulated seconds per second shown (default: the whole run in at most 20 s, real time if shorter).")
+@click.option("--follow", is_flag=True, help="Keep the leader (a team: the robots' mean) in the middle of a fixed window.")
+@click.option("--window", type=float, default=None,
+              help="With --follow: the window's width [m] (default: what holds the whole formation).")
+@click.option("--member", type=int, default=0, show_default=True, help="The batch member shown (0: the nominal run).")
+def animate_cmd(run_dir: Path, out: Path, fps: float, speed: float | None, follow: bool, window: float | None,
+                member: int) -> None:
+    """Animate a run folder written by `cortege run` (its run.nc and summary.json): the robots with
+    their headings and trails, the references, the formation links, safety discs and obstacles, a
+    time stamp and the run's verdict."""
+    import xarray as xr
+
+    from .animation import (animate, check_fps, check_member, check_path, check_speed, check_window,
+                            find_run_file)
+
+    nc = find_run_file(run_dir, name="RUN_DIR")
+    _, fmt = check_path(out, name="--out")
+    check_fps(fps, fmt, name="--fps")
+    check_speed(speed, name="--speed")
+    check_window(window, name="--window")
+    with xr.open_dataset(nc, decode_times=False, decode_timedelta=False) as ds:
+        check_member(member, int(ds.sizes.get("batch", 1)), name="--member")
+    _echo_animation(animate(run_dir, out, fps=fps, speed=speed, follow=follow, window=window, member=member))
 
 
 @main.command()
@@ -490,7 +541,7 @@ def sweep(spec: Path, out: Path | None, scheduler: str | None, workers: int | No
     t0 = time.perf_counter()
     res = run_sweep(sp, out, spec_dir=spec.parent, scheduler=scheduler, workers=workers, progress=not no_progress)
     n = int(np.prod([v for v in res.dataset.sizes.values()]))
-    bad = int((res.dataset["status"] != b"ok").sum())
+    bad = int((res.dataset["status"] != "ok").sum())
     click.echo(f"{n} points ({res.computed} computed, {res.reused} reused){f', {bad} invalid or failed' if bad else ''}; "
                f"wrote {out / 'sweep.nc'} in {time.perf_counter() - t0:.1f} s")
 
@@ -515,7 +566,7 @@ def reproduce(out: Path, only: tuple[str, ...]) -> None:
         click.echo(f"{rep.title}: " + ", ".join(f"{n} {v}" for v, n in counts.items()))
         if rep.verdict:
             click.echo(f"  run verdict: {rep.verdict}")
-    click.echo(f"wrote {out / 'report.md'} in {time.perf_counter() - t0:.1f} s")
+    click.echo(f"wrote {out / 'report.md'} and {out / 'report.html'} in {time.perf_counter() - t0:.1f} s")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -165,6 +165,14 @@ class RunResult:
             written.append(write_run_report(out, self, figures=drawn))
         return written
 
+    def animate(self, path: str | Path, **kw):
+        """Write an animation of this run to ``path`` (``.gif``, or ``.mp4`` with the extra ``video``)
+        and return its :class:`cortege.animation.Animation`; the keywords are those of
+        :func:`cortege.animation.animate` (fps, speed, follow, member, window, trail, size, …)."""
+        from ..animation import animate
+
+        return animate(self, path, **kw)
+
     def to_pandas(self):
         """The recorded run as a tidy ``pandas.DataFrame``: one row per time × batch member × robot,
         a column per recorded variable (variables without a robot or batch axis, such as the
