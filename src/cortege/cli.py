@@ -59,7 +59,7 @@ SCENARIO = click.argument("scenario", type=str, metavar="SCENARIO")
 @SCENARIO
 @click.option("--out", "out", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Output folder (default: runs/<scenario name>).")
-@click.option("--no-figures", is_flag=True, help="Write summary.json and run.nc only.")
+@click.option("--no-figures", is_flag=True, help="Write summary.json, run.nc and report.html only (no PNG figures).")
 @click.option("--json", "as_json", is_flag=True, help="Print summary.json instead of the report lines.")
 @click.option("--animate", "animate", is_flag=True,
               help="Also write animation.gif of the run (cortege animate makes other kinds, e.g. an MP4).")
@@ -91,7 +91,7 @@ def run(scenario: str, out: Path | None, no_figures: bool, as_json: bool, animat
         from .report_html import write_run_report, written_figures
 
         movie = make_animation(result, out / "animation.gif")
-        write_run_report(out, result, figures=written_figures(out, result))  # now with out/animation.gif
+        write_run_report(out, result, movie.path, figures=written_figures(out, result))  # now with the animation
     if as_json:
         click.echo(dumps(result.summary()))
         return

@@ -488,13 +488,20 @@ def summary_header(scenario) -> dict:
             "description": scenario.description}
 
 
-def write_run_files(out: str | Path, dataset: xr.Dataset, summary: dict, figures=None) -> list[Path]:
-    """``run.nc``, the figures (``figures(out) -> {name: path}``, optional) and ``summary.json``,
-    each written atomically, the summary last (its presence marks a complete run)."""
+def write_run_files(out: str | Path, dataset: xr.Dataset, summary: dict, figures=None, report=None) -> list[Path]:
+    """``run.nc``, the figures (``figures(out) -> {name: path}``, optional), the report
+    (``report(out, figures) -> path``, optional) and ``summary.json``, each written atomically,
+    the summary last: its presence marks a complete run.  A previous run's ``summary.json`` and
+    ``report.html`` in ``out`` are removed first, so a write that fails half-way never leaves
+    them describing files they do not belong to."""
     out = Path(out)
+    for stale in ("summary.json", "report.html"):
+        (out / stale).unlink(missing_ok=True)
     written = [write_dataset(out / "run.nc", dataset)]
-    if figures is not None:
-        written += list(figures(out).values())
+    drawn = figures(out) if figures is not None else {}
+    written += list(drawn.values())
+    if report is not None:
+        written.append(report(out, drawn))
     written.append(write_json(out / "summary.json", summary))
     return written
 

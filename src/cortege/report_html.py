@@ -90,25 +90,9 @@ footer { margin-top: 30px; color: var(--muted); font-size: 12px; }
 
 # --------------------------------------------------------------------------- the verdict, in one place
 def verdict_status(verdict) -> str:
-    """``"ok"``, ``"warn"`` or ``"fail"`` for a :class:`cortege.analysis.verdict.Verdict`: fail when
-    a certificate does not hold, an applicable bound was violated or the run raised an alarm (a
-    collision, a deadlock); warn when it is certified and nothing was violated but some bound does
-    not apply in this run; ok otherwise.  The colour of every rendering of a verdict."""
-    if not verdict.certified or verdict.bounds_hold is False or verdict.alarms:
-        return "fail"
-    if verdict.bounds and not verdict.bounds_applicable:
-        return "warn"
-    return "ok"
-
-
-def headline_status(headline: str) -> str:
-    """:func:`verdict_status` read back from a verdict's headline text (what a reproduction's
-    :class:`~cortege.reproduce.report.ExampleReport` keeps): the headline states each case
-    (:meth:`cortege.analysis.verdict.Verdict.headline`)."""
-    if (headline.startswith("NOT CERTIFIED") or "VIOLATED" in headline or "COLLISION:" in headline
-            or "DEADLOCK:" in headline):
-        return "fail"
-    return "warn" if "do not apply" in headline else "ok"
+    """``"ok"``, ``"warn"`` or ``"fail"``: :attr:`cortege.analysis.verdict.Verdict.status`, the colour
+    of every rendering of a verdict."""
+    return verdict.status
 
 
 def verdict_block(headline: str, status: str, element_id: str | None = "verdict") -> str:
@@ -406,12 +390,14 @@ def write_run_report(out: str | Path, result, animation: str | Path | None = Non
     """Write ``out/report.html`` atomically and return its path.
 
     animation : the file to embed; None embeds ``out/animation.gif`` (or ``.mp4``, ``.webm``) when
-        there is one.
+        there is one; False embeds none.
     figures : as :func:`run_report_html` (``{name: path}`` of PNGs written, e.g. by
         :meth:`~cortege.runs.protocol.RunResult.write_figures`; None draws them again).
     """
     out = Path(out)
-    if animation is None:
+    if animation is False:
+        animation = None
+    elif animation is None:
         animation = next((out / f"animation{sfx}" for sfx in ANIMATION_TYPES if (out / f"animation{sfx}").is_file()),
                          None)
     text = run_report_html(result, animation, figures=figures, base=out)
@@ -424,7 +410,7 @@ def _example_html(out: Path, rep) -> str:
     parts = [f"<section id='example-{html.escape(rep.example_id)}'><h2>{html.escape(rep.title)}</h2>",
              f"<p class='meta'>{html.escape(', '.join(f'{n} {v}' for v, n in counts.items()))}</p>"]
     if rep.verdict:
-        parts.append(verdict_block(f"Run verdict: {rep.verdict}", headline_status(rep.verdict),
+        parts.append(verdict_block(f"Run verdict: {rep.verdict}", rep.status,
                                    element_id=f"verdict-{rep.example_id}"))
     rows = [[html.escape(r.quantity), html.escape(r.thesis), html.escape(r.cortege),
              f"<span class='status' style='color:{ROW_COLOURS.get(r.verdict, '#1f2328')}'>{html.escape(r.verdict)}</span>",
@@ -455,7 +441,7 @@ def reproduction_report_html(out: str | Path, reports) -> str:
     figure it wrote in ``out/<id>/`` (the listed ones captioned, the others folded)."""
     out = Path(out)
     reports = list(reports)
-    statuses = [headline_status(r.verdict) for r in reports if r.verdict]
+    statuses = [r.status for r in reports if r.verdict]
     worst = "fail" if "fail" in statuses else "warn" if "warn" in statuses else "ok"
     totals = {v: sum(r.verdict == v for rep in reports for r in rep.rows) for v in VERDICTS}
     headline = (f"{len(reports)} example{'s' if len(reports) != 1 else ''}: "
@@ -466,7 +452,7 @@ def reproduction_report_html(out: str | Path, reports) -> str:
     overview = []
     for rep in reports:
         counts = [str(sum(r.verdict == v for r in rep.rows)) for v in VERDICTS]
-        status = headline_status(rep.verdict) if rep.verdict else "ok"
+        status = rep.status if rep.verdict else "ok"
         colour = VERDICT_COLOURS[status][0]
         overview.append([f"<a href='#example-{html.escape(rep.example_id)}'>{html.escape(rep.example_id)}</a>",
                          html.escape(rep.title), *counts,

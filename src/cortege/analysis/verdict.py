@@ -214,6 +214,19 @@ class Verdict:
             alarms=alarms,
         )
 
+    @property
+    def status(self) -> str:
+        """``"ok"``, ``"warn"`` or ``"fail"``: fail when a certificate does not hold, an applicable
+        bound was violated or the run raised an alarm (a collision, a deadlock); warn when it is
+        certified and nothing was violated but some bound does not apply in this run; ok
+        otherwise.  The colour of every rendering of a verdict (report.html, the notebook, the
+        reproduction), and what a reproduction keeps of it beside the headline."""
+        if not self.certified or self.bounds_hold is False or self.alarms:
+            return "fail"
+        if self.bounds and not self.bounds_applicable:
+            return "warn"
+        return "ok"
+
     def headline(self) -> str:
         """The console's first result line: the certificates' and bounds' verdict, then any alarm."""
         head = self._headline()

@@ -144,7 +144,7 @@ def example_2_1(case: str, out: Path) -> ExampleReport:
         f"{thesis_run.timings['simulate']:.2f} s; LMI solve {tc.solve_time * 1e3:.1f} ms (certify), "
         f"{oc.solve_time * 1e3:.1f} ms (synthesis).",
     )
-    return ExampleReport(f"2.1{case}", f"Example 2.1({case})", tuple(rows), figures, notes, verdict=thesis_run.verdict.headline())
+    return ExampleReport(f"2.1{case}", f"Example 2.1({case})", tuple(rows), figures, notes, verdict=thesis_run.verdict.headline(), status=thesis_run.verdict.status)
 
 
 
@@ -297,4 +297,4 @@ def example_2_2(out: Path) -> ExampleReport:
         f"(dt = {scenario.simulation.dt:g} s, {thesis_run.trajectory.n_steps} steps): {thesis_run.timings['simulate']:.2f} s.",
         "The noise is sampled once per step and held (a sampled sensor); the bounds use only its support.",
     )
-    return ExampleReport("2.2", "Example 2.2 (noisy measurements, Theorem 2.3)", tuple(rows), figures, notes, verdict=thesis_run.verdict.headline())
+    return ExampleReport("2.2", "Example 2.2 (noisy measurements, Theorem 2.3)", tuple(rows), figures, notes, verdict=thesis_run.verdict.headline(), status=thesis_run.verdict.status)

@@ -181,7 +181,7 @@ def example_3_1(out: Path) -> ExampleReport:
         figures["disturbance amplitude along a 200-robot chain"] = figs["amplification"].name
     notes = (f"Simulation {r.timings['simulate']:.2f} s; LMI solves {r.timings['lmi_solve'] * 1e3:.1f} ms; "
              f"string-stability experiment {r.timings['string_stability']:.2f} s.",)
-    return ExampleReport("3.1", "Example 3.1", tuple(rows), figures, notes, verdict=r.verdict.headline())
+    return ExampleReport("3.1", "Example 3.1", tuple(rows), figures, notes, verdict=r.verdict.headline(), status=r.verdict.status)
 
 
 def _noise_rows(r: PlatoonRunResult) -> list[Comparison]:
@@ -285,4 +285,4 @@ def example_3_2(out: Path) -> ExampleReport:
     notes = (f"Simulation ({r.trajectory.batch} noise realisations, {r.trajectory.n_robots} robots, "
              f"{r.trajectory.n_steps} steps) {r.timings['simulate']:.2f} s; "
              f"string-stability experiment {r.timings['string_stability']:.2f} s.",)
-    return ExampleReport("3.2", "Example 3.2 (noisy measurements, Remark 3.3)", tuple(rows), figures, notes, verdict=r.verdict.headline())
+    return ExampleReport("3.2", "Example 3.2 (noisy measurements, Remark 3.3)", tuple(rows), figures, notes, verdict=r.verdict.headline(), status=r.verdict.status)

@@ -103,7 +103,7 @@ def example_4_1(out: Path) -> ExampleReport:
     notes = (f"Simulation {r.timings['simulate']:.2f} s ({r.trajectory.n_steps} RK4 steps, delay line of "
              f"{int(np.ceil(spec.h / r.scenario.simulation.dt)) + 6} samples); Theorem 4.1 {c.solve_time:.2f} s; "
              f"margins {r.timings['margins']:.2f} s.",)
-    return ExampleReport("4.1", "Example 4.1 (time-varying measurement delay, Theorem 4.1)", tuple(rows), figures, notes, verdict=r.verdict.headline())
+    return ExampleReport("4.1", "Example 4.1 (time-varying measurement delay, Theorem 4.1)", tuple(rows), figures, notes, verdict=r.verdict.headline(), status=r.verdict.status)
 
 
 def example_4_2(out: Path) -> ExampleReport:
@@ -158,4 +158,4 @@ def example_4_2(out: Path) -> ExampleReport:
         "‖e(t)‖ against the schedule-aware certified envelope": figs["error_envelope"].name,
     }
     notes = (f"Switching schedule: {r.switching['schedule']}.", f"Simulation {r.timings['simulate']:.2f} s.")
-    return ExampleReport("4.2", "Example 4.2 (switching offsets under delay, Theorem 4.2)", tuple(rows), figures, notes, verdict=r.verdict.headline())
+    return ExampleReport("4.2", "Example 4.2 (switching offsets under delay, Theorem 4.2)", tuple(rows), figures, notes, verdict=r.verdict.headline(), status=r.verdict.status)

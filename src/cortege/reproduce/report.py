@@ -46,12 +46,14 @@ class ExampleReport:
     figures: dict[str, str] = field(default_factory=dict)  # caption → relative path
     notes: tuple[str, ...] = ()
     verdict: str = ""  # the headline of the example's run verdict (cortege.analysis.verdict), as `cortege run` prints it
+    status: str = "ok"  # that verdict's Verdict.status ("ok", "warn", "fail"): the colour report.html gives it
 
     def to_dict(self) -> dict:
         return {
             "id": self.example_id,
             "title": self.title,
             "run_verdict": self.verdict,
+            "run_verdict_status": self.status,
             "rows": [r.__dict__ for r in self.rows],
             "figures": self.figures,
             "notes": list(self.notes),

@@ -66,4 +66,4 @@ def example_safety(out: Path) -> ExampleReport:
              "dt = 0.01 s on the numpy engine (the kernel has no filter yet).",
              "adaptive-noise: 3 robots at 0.5 m/s, uniform noise ±0.02 m, ±0.05 m/s; γₐ = 1, σ = 0.5.")
     return ExampleReport("safety", "Beyond the thesis: collision avoidance and the adaptive robust gain (Section 5.2)",
-                         tuple(rows), figs, notes, verdict=swap.verdict.headline())
+                         tuple(rows), figs, notes, verdict=swap.verdict.headline(), status=swap.verdict.status)

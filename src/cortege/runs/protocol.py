@@ -147,23 +147,19 @@ class RunResult:
                 for name, fig in self.figures(label, only).items()}
 
     def write(self, out: str | Path, figures: bool = True, report: bool = True) -> list[Path]:
-        """Write ``run.nc``, the figures and ``summary.json`` (last of the three: it marks a complete
-        run) into ``out``, each atomically, then ``report.html``
-        (:func:`cortege.report_html.write_run_report`, embedding the PNGs just written); returns
-        the paths written."""
+        """Write ``run.nc``, the figures, ``report.html`` (:func:`cortege.report_html.write_run_report`,
+        embedding the PNGs just written, and no animation: an ``animation.gif`` in ``out`` may be an
+        earlier run's) and ``summary.json`` (last: it marks a complete run) into ``out``, each
+        atomically; returns the paths written."""
         from ..report_html import write_run_report
 
         check_output_folder(out, name="out =")
-        drawn: dict[str, Path] = {}
 
-        def draw(folder):
-            drawn.update(self.write_figures(folder))
-            return drawn
+        def write_report(folder, drawn):
+            return write_run_report(folder, self, animation=False, figures=drawn)
 
-        written = write_run_files(out, self.dataset, self.summary(), draw if figures else None)
-        if report:
-            written.append(write_run_report(out, self, figures=drawn))
-        return written
+        return write_run_files(out, self.dataset, self.summary(), self.write_figures if figures else None,
+                               write_report if report else None)
 
     def animate(self, path: str | Path, **kw):
         """Write an animation of this run to ``path`` (``.gif``, or ``.mp4`` with the extra ``video``)
