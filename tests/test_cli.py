@@ -3,6 +3,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import xarray as xr
 from click.testing import CliRunner
@@ -32,6 +33,8 @@ def test_certify_thesis_gain():
                "--mu1", "4", "--mu2", "0.3")
     assert res.exit_code == 0, res.output
     assert "CERTIFIED" in res.output and "NOT CERTIFIED" not in res.output
+    # 2·min(−Re λ(A+BK)) = −k₂ = 0.0469: k₂² < −4k₁, a complex pair with Re = k₂/2 (closed form,
+    # also in tests/design/test_tracking.py::test_largest_certified_alpha_agrees_with_the_spectrum)
     assert "max_alpha_theorem_2_1: 0.0469" in res.output
 
 
@@ -103,6 +106,10 @@ def test_validate():
 NOISE_ARGS = ["--alpha", "0.04", "--position-interval", "0,2e-5", "--velocity-interval", "0,1e-3"]
 
 
+# 5.836e-3: Theorem 2.3 re-posed from its statement in cvxpy, tests/design/test_pinned.py::
+# test_theorem_2_3_well_posed_bound_from_its_statement; 6.98e-3: the as-written formulation's value at
+# ε₀ = 2·10⁻⁹, a solver path's (docs/thesis-notes.md), bracketed by independent bounds in
+# tests/design/test_pinned.py::test_theorem_2_3_as_written_is_bracketed_by_independent_bounds.
 @pytest.mark.parametrize("formulation, bound", [("well-posed", 5.836e-3), ("thesis", 6.98e-3)])
 def test_design_noise_json_prints_the_certificate_and_its_bound(formulation, bound):
     res = _run("design", "noise", *NOISE_ARGS, "--b", "1.55", "--formulation", formulation, "--json")
@@ -165,7 +172,23 @@ def test_design_delay_json_has_the_documented_keys():
     assert res.exit_code == 0, res.output
     cert = json.loads(res.output)
     assert {"status", "radius", "rate", "verification"} <= set(cert)
-    assert cert["certified"] and cert["rate"] == pytest.approx(0.05) and cert["radius"] < 0.0286
+    # rate ξ/2 (Theorem 4.1, ξ = 0.1); 0.0286: the thesis's radius, Example 4.1, redone from its printed P, ς₁, δ₁ in
+    # tests/design/test_pinned.py; 0.01528: the tightest (4.14), bisected on the statement of Theorem 4.1
+    # in tests/design/test_pinned.py::test_tightest_theorem_4_1_radius_by_bisection (--tightest is the default)
+    assert cert["certified"] and cert["rate"] == pytest.approx(0.1 / 2) and cert["radius"] < 0.0286
+    assert cert["radius"] == pytest.approx(0.01528, rel=5e-3)
+
+
+def _constant_delay_margin(k1: float, k2: float) -> tuple[float, float]:
+    """(τ*, ω*): the smallest τ > 0 at which the per-axis characteristic quasi-polynomial of ë = k₁e(t − τ)
+    + k₂ė(t − τ), s² − (k₁ + k₂s)e^{−sτ}, has a root jω — computed here, not by cortege.  The modulus
+    |jω|² = |k₁ + jk₂ω| gives ω⁴ − k₂²ω² − k₁² = 0 (one positive root ω*), the phase e^{−jω*τ} =
+    −ω*²/(k₁ + jk₂ω*) the smallest τ; the root is checked on the quasi-polynomial itself."""
+    roots = np.roots([1.0, 0.0, -k2**2, 0.0, -k1**2])
+    w = max(r.real for r in roots if abs(r.imag) < 1e-9 and r.real > 0)
+    tau = float(np.mod(-np.angle(-w**2 / (k1 + 1j * k2 * w)), 2 * np.pi)) / w
+    assert abs((1j * w) ** 2 - (k1 + k2 * 1j * w) * np.exp(-1j * w * tau)) < 1e-12 * w**2
+    return tau, w
 
 
 def test_margin_delay_json_has_the_documented_keys():
@@ -173,7 +196,13 @@ def test_margin_delay_json_has_the_documented_keys():
     assert res.exit_code == 0, res.output
     m = json.loads(res.output)
     assert {"lmi_h_max", "exact_constant_delay", "crossover_frequency"} <= set(m)
-    assert m["lmi_h_max"] < m["exact_constant_delay"] == pytest.approx(0.36404, abs=1e-4)
+    tau, w = _constant_delay_margin(-4.0, -3.0)  # the gain of DELAY_ARGS
+    assert tau == pytest.approx(0.36404, abs=1e-5)  # docs/theory.md: 0.364 s at 3.244 rad/s
+    assert m["lmi_h_max"] < m["exact_constant_delay"] == pytest.approx(tau, rel=1e-9)
+    assert m["crossover_frequency"] == pytest.approx(w, rel=1e-9)
+    # 0.268 s: the largest h with (4.12) feasible, bisected on the statement in
+    # tests/design/test_pinned.py::test_lmi_delay_bound_by_bisection
+    assert m["lmi_h_max"] == pytest.approx(0.268, abs=2e-3)
 
 
 def test_bounds_dwell_both_ways():

@@ -187,7 +187,7 @@ def test_reproduce_chapter_4_reports_the_thesis_arithmetic_and_the_delay_margin_
     s1, d1, d2, h, xi, alpha, rho = 1.7269e3, 3.4201e3, 9.0, 0.25, 0.1, 0.2, 2 * 0.025**2
     lam = np.linalg.eigvalsh(P)
     r414 = math.sqrt(rho**2 * (s1 + h * d1) / (xi * lam[0]))
-    assert r414 == pytest.approx(0.0286, abs=5e-4)
+    assert r414 == pytest.approx(0.0286, abs=5e-4)  # printed in the thesis, Example 4.1
     row = r41["radius (4.14) from the printed P, ς1, δ1"]
     assert float(row["cortege"]) == pytest.approx(r414, rel=5e-4) and row["verdict"] == "matched"
     assert float(r42["ς = 1/(ς1 + hδ1)"]["cortege"]) == pytest.approx(1 / (s1 + h * d1), rel=5e-4)
@@ -196,7 +196,7 @@ def test_reproduce_chapter_4_reports_the_thesis_arithmetic_and_the_delay_margin_
     q = xi / (2 * lam_f)
     zeta = gamma * (q ** (xi / (2 * lam_f - xi)) - q ** (2 * lam_f / (2 * lam_f - xi)))
     r429 = math.sqrt((zeta + rho**2 / (varsigma * xi)) / (lam[0] * (1 - math.exp(-xi * Td))))
-    assert r429 == pytest.approx(0.3951, abs=5e-4)
+    assert r429 == pytest.approx(0.3951, abs=5e-4)  # printed in the thesis, Example 4.2 (T̄ = 20 s)
     assert float(r42["radius (4.29) for T_d = 20 s, printed σ"]["cortege"]) == pytest.approx(r429, rel=5e-4)
     sigma1 = (1 - 1e-9) * (alpha - xi) * lam[0]
     corrected = sigma1 / (lam[-1] ** 2 + h * d2 * sigma1 * math.exp(2 * lam_f * h))

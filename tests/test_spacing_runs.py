@@ -4,14 +4,31 @@ formation in the reference's axes keeps its shape while the reference turns."""
 
 from __future__ import annotations
 
+import math
 
 import numpy as np
 import pytest
 
 import cortege
-from cortege.reproduce.beyond import chain_peaks, column, link_growth
+from cortege.reproduce.beyond import GAIN, chain_peaks, column, link_growth
 
 pytestmark = pytest.mark.slow
+
+KP, KD = 4.0, 4.5  # column()'s gain K = [−k_p I, −k_d I]
+#: The headway policy's minimum time headway for ‖G‖∞ ≤ 1 with this gain, closed form h_min =
+#: (√(k_d² + 2k_p) − k_d)/k_p (tests/test_spacing.py checks it against |G(jω)| at and below it): 0.2038 s.
+H_MIN = (math.sqrt(KD**2 + 2 * KP) - KD) / KP
+#: Constant spacing's peak |G(jω)| = |(k_d s + k_p)/(s² + k_d s + k_p)| at ω*² = k_p²(√(1 + 2k_d²/k_p) − 1)/k_d²
+#: (closed form, checked in tests/test_spacing.py against certify_string): 1.127.
+W2 = KP**2 * (math.sqrt(1 + 2 * KD**2 / KP) - 1) / KD**2
+PEAK_CONSTANT = abs((KD * 1j * math.sqrt(W2) + KP) / (KP - W2 + KD * 1j * math.sqrt(W2)))
+
+
+def test_the_closed_forms_are_of_the_columns_gain():
+    assert GAIN == [-KP, -KD]
+    assert f"{H_MIN:.4g}" == "0.2038" and f"{PEAK_CONSTANT:.4g}" == "1.127"
+    w = np.geomspace(1e-3, 1e2, 200_001)  # and the peak on a dense grid
+    assert np.abs((KD * 1j * w + KP) / (KP - w**2 + KD * 1j * w)).max() == pytest.approx(PEAK_CONSTANT, rel=1e-8)
 
 
 @pytest.fixture(scope="module")
@@ -53,8 +70,8 @@ def test_a_headway_below_the_minimum_is_not_certified():
     r = cortege.run(column(6, {"policy": "headway", "headway": 0.1}, t_final=5.0))  # h_min = 0.2038 s
     assert not r.verdict.certified
     assert r.verdict.headline().startswith("NOT CERTIFIED: followers: string stability of policy 'headway'")
-    assert "minimum headway 0.2038 s" in r.verdict.headline()
-    warning = "followers.spacing.headway = 0.1 s is below the minimum headway 0.2038 s of this gain"
+    assert f"minimum headway {H_MIN:.4g} s" in r.verdict.headline()  # the closed form H_MIN
+    warning = f"followers.spacing.headway = 0.1 s is below the minimum headway {H_MIN:.4g} s of this gain"
     assert any(n.startswith(warning) for n in r.scenario.advisories())
     assert any(n.startswith(warning) for n in r.verdict.notes)
 
@@ -98,7 +115,7 @@ def test_the_reproduction_section_beyond_the_thesis(tmp_path):
 
     rep = example_string(tmp_path, n=30, n_large=400, large_horizon=30.0)
     text = {r.quantity: r.cortege for r in rep.rows}
-    assert "certified peak gain 1.127" in text["30-robot column, constant (thesis): amplification down the column"]
+    assert f"certified peak gain {PEAK_CONSTANT:.4g}" in text["30-robot column, constant (thesis): amplification down the column"]
     for label in ("headway h = 0.3 s", "cacc h = 0.5 s, θ = 0.1 s"):
         row = text[f"30-robot column, {label}: amplification down the column"]
         assert "certified peak gain 1 " in row
@@ -123,7 +140,7 @@ def test_cortege_design_string_certifies_refuses_and_synthesises():
     assert ok.returncode == 0, ok.stderr
     d = json.loads(ok.stdout)
     assert {"peak_gain", "peak_frequency", "impulse_l1", "string_stable", "min_headway"} <= set(d)
-    assert d["string_stable"] and abs(d["min_headway"] - (np.sqrt(4.5**2 + 8) - 4.5) / 4) < 1e-9
+    assert d["string_stable"] and abs(d["min_headway"] - H_MIN) < 1e-9
     bad = _cli("--policy", "constant", "--gain=-4,-4.5")
     assert bad.returncode == 1 and "NOT STRING STABLE" in bad.stdout and "peak gain" in bad.stdout
     syn = _cli("--policy", "headway", "--headway", "1", "--synthesise", "--alpha", "0.1", "--json")

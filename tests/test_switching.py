@@ -50,6 +50,9 @@ def test_schedules_and_the_checker():
 
 
 def test_theorem_4_2_reproduces_the_thesis_arithmetic():
+    # 0.1350 and 0.3951 (T̄ = 20 s): printed in the thesis, Example 4.2, from its printed σ = 0.5789 and
+    # ς = 3.873e-4; redone in plain math in tests/design/test_pinned.py::
+    # test_example_4_2_printed_arithmetic_is_the_thesis_not_the_theorem
     c = constants(P_THESIS, 1.7269e3, 3.4201e3, 9.0, sigma=0.5789, varsigma=3.8730e-4, **ARGS)
     assert c.level / c.lam_min == pytest.approx(0.1350, abs=2e-4)
     assert c.dwell_radius(20.0) == pytest.approx(0.3951, abs=2e-4)
@@ -61,7 +64,7 @@ def test_corrected_sigma_is_smaller_and_the_radius_larger():
     assert sigma_corrected(s1, lam_max, 0.25, 9.0, 1.0) < sigma_thesis(s1, lam_min, 0.25, 9.0) < 1 / (0.25 * 9.0)
     thesis = constants(P_THESIS, 1.7269e3, 3.4201e3, 9.0, rule="thesis", **ARGS)
     fixed = constants(P_THESIS, 1.7269e3, 3.4201e3, 9.0, **ARGS)
-    assert fixed.dwell_radius(20.0) > thesis.dwell_radius(20.0) > 0.3951
+    assert fixed.dwell_radius(20.0) > thesis.dwell_radius(20.0) > 0.3951  # the thesis's printed radius (Example 4.2)
 
 
 def test_inverse_dwell_questions_solve_4_29_and_4_34_in_closed_form():

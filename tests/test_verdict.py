@@ -231,7 +231,12 @@ def test_without_the_robust_term_the_string_stability_headline_is_the_bare_gain(
     del data["string_stability"]
     r = run(data)
     a = r.stability["analysis"]
-    assert a["peak_gain"] == pytest.approx(a["without_robust_term"]["peak_gain"]) == pytest.approx(1.2475, abs=1e-3)
+    # the bare gain's peak |(k_d s + k_p)/(s² + k_d s + k_p)|, closed form at ω*² = k_p²(√(1 + 2k_d²/k_p) − 1)/k_d²
+    kp, kd = 4.0, 3.0
+    w = np.sqrt(kp**2 * (np.sqrt(1 + 2 * kd**2 / kp) - 1) / kd**2)
+    peak = abs((kd * 1j * w + kp) / (kp - w**2 + kd * 1j * w))
+    assert peak == pytest.approx(1.2475, abs=1e-4)
+    assert a["peak_gain"] == pytest.approx(a["without_robust_term"]["peak_gain"]) == pytest.approx(peak, rel=1e-6)
     assert "without the robust term" in a["model"]
     assert float(np.abs(r.trajectory.outputs["u_robust"]).max()) == 0.0  # no robust term was applied
     assert r.verdict.certified and r.verdict.bounds_hold  # the route that holds without it

@@ -22,11 +22,13 @@ def tight(example_4_1_tight):
 
 
 def test_radius_formula_reproduces_the_thesis_arithmetic():
+    # 0.0286: printed in the thesis (Example 4.1); (4.14) redone from its printed P, ς₁, δ₁ in plain math
+    # in tests/design/test_pinned.py::test_tightest_theorem_4_1_radius_by_bisection (theorems.radius_4_14)
     assert radius(SPEC, P_THESIS, 1.7269e3, 3.4201e3) == pytest.approx(0.0286, abs=1e-4)
 
 
 def test_certificate_re_verifies_and_reports_rate_and_radius(tight):
-    assert tight.certified and tight.verification.passed and tight.rate == pytest.approx(0.05)
+    assert tight.certified and tight.verification.passed and tight.rate == pytest.approx(SPEC.xi / 2)  # Theorem 4.1: rate ξ/2
     # re-checked by (4.12) rebuilt from the statement, not by verify_delay (which shares the solver's builder)
     again = T.theorem_4_1(K, tight.P, tight.Q, tight.Z1, tight.Z2, tight.N, tight.delta1, tight.delta2,
                           tight.varsigma1, alpha=0.2, xi=0.1, h=0.25, b=0.2)

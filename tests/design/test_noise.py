@@ -1,7 +1,9 @@
 """Theorem 2.3: the thesis's formulation, the well-posed one, certifying a K, the b search."""
 
+import cvxpy as cp
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 
 from cortege.design import gain_from_pair
 from cortege.design.noise import (
@@ -10,6 +12,8 @@ from cortege.design.noise import (
 from cortege.errors import InfeasibleDesign, SolverFailure
 from cortege.model import A, B
 from cortege.signals.noise import UniformNoise
+
+from . import theorems as T
 
 NOISE = UniformNoise([0, 0, 0, 0], [2e-5, 2e-5, 1e-3, 1e-3])  # Example 2.2
 SPEC = NoiseSpec(0.04, 1.55, NOISE.delta_p, NOISE.delta_v)
@@ -90,9 +94,27 @@ def test_certificate_implies_theorem_2_1_with_the_same_P(well_posed):
     assert np.linalg.eigvalsh(Acl.T @ t.P + t.P @ Acl + 0.04 * t.P)[-1] < 0
 
 
+def _dissipation_margin(K, b, alpha=0.04):
+    """min over R ≻ 0, tr R = 1 of λ_max of (2.28) with S = KR, posed here from the statement in cvxpy
+    (A, B from theorems.py, not cortege's builders): negative iff Theorem 2.3 holds for K at this b
+    ((2.23a) only asks β₁, β₂ small enough; (2.28) is homogeneous in R, so tr R = 1 loses nothing)."""
+    R, t = cp.Variable((4, 4), symmetric=True), cp.Variable()
+    S = K @ R
+    top = R @ T.A.T + T.A @ R + S.T @ T.B.T + T.B @ S + alpha * R
+    M = cp.bmat([[top, T.B @ S], [S.T @ T.B.T, -b * R]])
+    prob = cp.Problem(cp.Minimize(t), [0.5 * (M + M.T) << t * np.eye(8), R >> 0, cp.trace(R) == 1])
+    prob.solve(solver="CLARABEL")
+    assert prob.status == "optimal"
+    return float(t.value)
+
+
 def test_thesis_gain_sits_on_the_feasibility_boundary_at_b_155():
     b_min = min_feasible_b(SPEC, K=K_THESIS, b_range=(1.0, 3.0))
-    assert 1.50 < b_min < 1.56
+    # the thesis designed this K with b = 1.55 (Example 2.2): it sits on the boundary; the boundary is
+    # the root of the dissipation margin of the own cvxpy problem above (measured 1.55002)
+    own = brentq(lambda b: _dissipation_margin(K_THESIS, b), 1.50, 1.56, xtol=1e-5)
+    assert 1.50 < b_min < 1.56 and own == pytest.approx(1.55, abs=2e-3)
+    assert b_min == pytest.approx(own, rel=1e-3)
     c = certify_noise_gain(K_THESIS, SPEC.with_b(1.6))
     assert c.certified and c.bound == pytest.approx(6.89e-3, rel=5e-3)  # own given-gain LMI: test_pinned.py
     assert _worst_constant_offset(K_THESIS) < c.bound
