@@ -338,3 +338,29 @@ def test_a_sweep_parameter_needs_known_units(tmp_path):
     spec = load_spec(path)
     assert parameter_units("followers.boundary_layer", spec.parameters["followers.boundary_layer"]) == "1"
     assert parameter_units("robots.1.x") == "m" and parameter_units("delay.mean") == "s"
+
+
+def test_blank_sweep_units_are_refused_before_any_point_runs(tmp_path):
+    from cortege.errors import ScenarioError
+    from cortege.sweep import load_spec
+
+    path = tmp_path / "spec.toml"
+    path.write_text(SWEEP.replace('"delay.amplitude" = { values = [0.0, 0.5] }',
+                                  '"followers.boundary_layer" = { values = [0.01, 0.02], units = " " }'),
+                    encoding="utf-8")
+    with pytest.raises(ScenarioError, match=r"units.*UDUNITS"):
+        load_spec(path)
+
+
+def test_the_sweep_bound_has_the_units_of_what_it_bounds(tmp_path):
+    """Theorem 2.3 bounds ||e_p|| (m), Remark 2.1 (``target = "velocity"``) ||e_v|| (m s-1)."""
+    from cortege.sweep import collect, load_spec
+
+    spec_path = tmp_path / "spec.toml"
+    spec_path.write_text(SWEEP, encoding="utf-8")
+    spec = load_spec(spec_path)
+    (tmp_path / "points").mkdir()  # no finished point: every quantity NaN, status "missing"
+    position = collect(spec, tmp_path, {"design": {"target": "position"}})
+    velocity = collect(spec, tmp_path, {"design": {"target": "velocity"}})
+    assert position["bound"].attrs["units"] == "m" and velocity["bound"].attrs["units"] == "m s-1"
+    assert set(position["status"].values.ravel()) == {"missing"}

@@ -297,6 +297,12 @@ def _valid_attribute(value) -> bool:
     return isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype.kind in "iuf"
 
 
+def valid_units(units) -> bool:
+    """Whether ``units`` can be a variable's CF ``units``: a non-blank string (a UDUNITS symbol,
+    "1" when dimensionless or a count).  The one rule :func:`cf_problems` and sweep specs apply."""
+    return isinstance(units, str) and bool(units.strip())
+
+
 def cf_problems(ds: xr.Dataset) -> list[str]:
     """Everything in ``ds`` that keeps it from being a CF-1.10 file as cortege writes them, one
     sentence each naming the variable or attribute and the fix; empty when there is nothing.
@@ -321,7 +327,7 @@ def cf_problems(ds: xr.Dataset) -> list[str]:
         attrs = var.attrs
         if not isinstance(attrs.get("long_name"), str) or not attrs["long_name"].strip():
             problems.append(f"{kind} `{name}` has no `long_name`; say what it holds")
-        if var.dtype.kind in "biufc" and (not isinstance(attrs.get("units"), str) or not attrs["units"].strip()):
+        if var.dtype.kind in "biufc" and not valid_units(attrs.get("units")):
             problems.append(f"{kind} `{name}` has no `units`; give its UDUNITS symbol (\"1\" if dimensionless or a count)")
         if var.dtype.kind == "S":
             problems.append(f"{kind} `{name}` holds bytes; store text as str")

@@ -45,12 +45,12 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from . import plots
 from .errors import CortegeError, InfeasibleDesign, ScenarioError, SolverFailure
 from ._toml import dumps as toml_dumps
-from .io import dumps, write_atomic, write_dataset
+from .io import dumps, valid_units, write_atomic, write_dataset
 from .runs import kind_of
 from .scenario import parse_scenario, shipped_path
 
@@ -131,6 +131,14 @@ class ParameterSpec(_Model):
     #: the parameter's units in sweep.nc (a UDUNITS string, "1" if dimensionless), needed when
     #: :data:`PARAMETER_UNITS` does not know the key
     units: str | None = Field(default=None, min_length=1)
+
+    @field_validator("units")
+    @classmethod
+    def _units(cls, units):
+        if units is not None and not valid_units(units):
+            raise ValueError("`units` must be a UDUNITS symbol such as \"s\" or \"m s-1\" (\"1\" if dimensionless); "
+                             f"got {units!r}")
+        return units
 
     @model_validator(mode="after")
     def _one_form(self):
@@ -427,16 +435,19 @@ def collect(spec: SweepSpec, out: Path, base: dict | None = None) -> xr.Dataset:
         attrs["scenario_toml"] = toml_dumps(base)
     status = np.array([r["status"] if r else "missing" for r in rows], dtype=object)
     data = {q: np.array([float(r[q]) if r and r[q] is not None else math.nan for r in rows]) for q in QUANTITIES}
+    quantity_attrs = dict(QUANTITY_ATTRS)
+    if base is not None and (base.get("design") or {}).get("target") == "velocity":  # Remark 2.1 bounds ||e_v||
+        quantity_attrs["bound"] = {**QUANTITY_ATTRS["bound"], "units": "m s-1"}
     if spec.mode == "grid":
         shape = tuple(spec.parameters[n].grid().size for n in names)
         coords = {n.replace(".", "_"): (n.replace(".", "_"), spec.parameters[n].grid(), parameter_attrs(n, spec.parameters[n]))
                   for n in names}
         dims = tuple(coords)
-        ds = xr.Dataset({q: (dims, v.reshape(shape), QUANTITY_ATTRS[q]) for q, v in data.items()}, coords=coords,
+        ds = xr.Dataset({q: (dims, v.reshape(shape), quantity_attrs[q]) for q, v in data.items()}, coords=coords,
                         attrs=attrs)
         ds["status"] = (dims, status.reshape(shape), STATUS_ATTRS)
     else:
-        ds = xr.Dataset({q: (("sample",), v, QUANTITY_ATTRS[q]) for q, v in data.items()},
+        ds = xr.Dataset({q: (("sample",), v, quantity_attrs[q]) for q, v in data.items()},
                         coords={"sample": ("sample", np.arange(len(pts)), {"long_name": "random sample number",
                                                                            "units": "1"})}, attrs=attrs)
         for n in names:
