@@ -322,3 +322,40 @@ def test_a_headway_column_is_drawn_against_its_gaps_not_the_standstill_offsets()
     robots = np.array([np.ravel(ln.get_data()) for ln in ax.get_lines() if ln.get_gid() == "robot"])
     assert np.abs(robots - np.column_stack(goal.get_data())).max() < 1e-6
     np.testing.assert_allclose(formation_view(r.dataset).deviation()[-1], 0.3 * k, atol=1e-6)
+
+
+def _small_column(policy: dict) -> dict:
+    return {"name": "column-3", "reference": {"kind": "ramp", "velocity": [0.5, 0.0]},
+            "robots": [{"x": 0.2, "y": -0.1, "theta": 0.0, "v": 0.5}],
+            "design": {"theorem": "2.1", "alpha": 0.2, "gain": [-4.0, -4.5]},
+            "followers": {"theorem": "3.1", "alpha": 0.2, "gain": [-4.0, -4.5], "robust_term": False, "count": 2,
+                          "spacing": policy},
+            "formation": {"start": {"shape": "column", "spacing": 1.0}},
+            "simulation": {"dt": 0.02, "t_final": 6.0, "record_interval": 0.1}}
+
+
+def _dashed(fig) -> int:
+    return sum(line.get_linestyle() == "--" for line in fig.axes[0].get_lines())
+
+
+def test_figures_draw_only_the_bounds_that_apply():
+    """A bound the verdict calls not applicable is never drawn as certified (RunResult.drawn_bounds):
+    Chapter 3's envelopes apply to constant spacing, not to a headway policy's followers."""
+    import cortege
+    from cortege.analysis.checks import CHAIN_INPUT, CHAIN_POSITION
+
+    constant = cortege.run(_small_column({"policy": "constant"}))
+    headway = cortege.run(_small_column({"policy": "headway", "headway": 0.3}))
+    for run in (constant, headway):
+        rows = {(b.name, b.robot): b.applicable and not b.vacuous for b in run.verdict.bounds}
+        assert run.drawn_bounds(CHAIN_POSITION).tolist() == [rows[(CHAIN_POSITION, r)] for r in (1, 2, 3)]
+        assert run.drawn_bounds(CHAIN_INPUT).tolist() == [rows[(CHAIN_INPUT, r)] for r in (1, 2, 3)]
+    # constant spacing without the robust term: robot 3's bound (186 m) exceeds the scenario's scale, vacuous
+    assert constant.drawn_bounds(CHAIN_POSITION).tolist() == [True, True, False]
+    assert headway.drawn_bounds(CHAIN_POSITION).tolist() == [True, False, False]
+    assert _dashed(constant.plot("error_bounds")) == 2 and _dashed(headway.plot("error_bounds")) == 1
+    note = [t.get_text() for t in headway.plot("error_bounds").axes[0].texts]
+    assert any("no bound drawn for robot 2, robot 3" in t for t in note), note
+    note = [t.get_text() for t in constant.plot("error_bounds").axes[0].texts]
+    assert any("no bound drawn for robot 3:" in t for t in note), note
+    assert headway.drawn_bounds("no such bound").tolist() == [False, False, False]

@@ -149,14 +149,33 @@ def planar_path(ds: xr.Dataset, title: str):
     return fig
 
 
+def _applies(drawn, r: int) -> bool:
+    """Whether robot index ``r``'s bound is drawn: ``drawn`` is None (every one) or a bool per robot
+    (:meth:`cortege.runs.protocol.RunResult.drawn_bounds`: the bound applies in this run and is not
+    vacuous)."""
+    return drawn is None or bool(drawn[r])
+
+
+def _note_not_drawn(ax, ds: xr.Dataset, drawn, shown) -> None:
+    """Say on the figure which of the shown robots' bounds are left out because they do not apply
+    in this run (or are vacuous), so a missing dashed line is never read as a bound."""
+    left = [robot_label(ds, r) for r in shown if not _applies(drawn, r)]
+    if left:
+        ax.text(0.01, 0.01, "no bound drawn for " + ", ".join(left) + ": it does not apply in this run "
+                "or is vacuous (see the verdict)", transform=ax.transAxes, fontsize=7, va="bottom", color="0.3")
+
+
 def input_norm(ds: xr.Dataset, eta: float | None, title: str):
-    """‖u‖ and ‖Ke‖ with the η line of Theorem 2.2 (Figs 2.7, 2.12)."""
+    """‖u‖ and ‖Ke‖ with the η line of Theorem 2.2 (Figs 2.7, 2.12); ``eta`` None: no line (the
+    bound does not apply in this run), and the figure says so."""
     fig, ax = _figure(title)
     t = ds["time"].values
     ax.plot(t, _nominal(ds, "u_norm")[:, 0], label="‖u‖ = ‖Ke + a_r‖")
     ax.plot(t, _nominal(ds, "u_fb_norm")[:, 0], label="‖Ke‖ (bounded by Thm 2.2)")
     if eta is not None:
         ax.axhline(eta, color="C3", ls="--", label=f"η = {eta:g}")
+    else:
+        _note_not_drawn(ax, ds, [False], [0])
     ax.set_xlabel("t [s]")
     ax.set_ylabel("[m/s²]")
     ax.legend(fontsize=8)
@@ -166,7 +185,8 @@ def input_norm(ds: xr.Dataset, eta: float | None, title: str):
 def error_envelope(ds: xr.Dataset, envelope: np.ndarray | None, title: str, max_lines: int = 50):
     """‖e(t)‖ of up to ``max_lines`` batch members against the certified envelope (log scale).
 
-    envelope : shape (T,) for the nominal robot, or None when nothing is certified.
+    envelope : shape (T,) for the nominal robot, or None when nothing certified applies in this
+    run (the figure then says so).
     """
     fig, ax = _figure(title)
     t = ds["time"].values
@@ -176,6 +196,8 @@ def error_envelope(ds: xr.Dataset, envelope: np.ndarray | None, title: str, max_
         ax.semilogy(t, e[:, 1:], lw=0.5, color="C0", alpha=0.3)
     if envelope is not None:
         ax.semilogy(t, envelope, "C3--", label=r"certified bound $\sqrt{e_0^T P e_0/\lambda_{min}(P)}\,e^{-\alpha t/2}$")
+    else:
+        _note_not_drawn(ax, ds, [False], [0])
     ax.set_xlabel("t [s]")
     ax.set_ylabel("‖e‖")
     ax.legend(fontsize=8)
@@ -483,8 +505,9 @@ def formation_frame(ds: xr.Dataset, title: str, target: np.ndarray | None = None
     return fig
 
 
-def input_norms(ds: xr.Dataset, bounds: np.ndarray, title: str):
-    """‖uⁱ‖ of the leader and the followers with their guaranteed bounds (Fig. 3.6)."""
+def input_norms(ds: xr.Dataset, bounds: np.ndarray, title: str, drawn=None):
+    """‖uⁱ‖ of the leader and the followers with their guaranteed bounds (Fig. 3.6), drawn only
+    where ``drawn`` (a bool per robot; None: all) says the bound applies."""
     fig, ax = _figure(title)
     t = ds["time"].values
     u = _nominal(ds, "u_norm")
@@ -492,7 +515,9 @@ def input_norms(ds: xr.Dataset, bounds: np.ndarray, title: str):
     show = range(n) if n <= 6 else [0, 1, n // 2, n - 1]
     for r in show:
         ax.plot(t, u[:, r], lw=1.2, color=robot_colour(r), label=f"‖u‖ {robot_label(ds, r)}")
-        ax.axhline(bounds[r], color=robot_colour(r), ls="--", lw=0.8)
+        if _applies(drawn, r):
+            ax.axhline(bounds[r], color=robot_colour(r), ls="--", lw=0.8)
+    _note_not_drawn(ax, ds, drawn, show)
     ax.set_yscale("log")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("[m/s²] (dashed: guaranteed bound)")
@@ -500,8 +525,9 @@ def input_norms(ds: xr.Dataset, bounds: np.ndarray, title: str):
     return fig
 
 
-def follower_errors(ds: xr.Dataset, envelope_p: np.ndarray, title: str):
-    """‖e_pⁱ(t)‖ of every robot against its certified bound (log scale)."""
+def follower_errors(ds: xr.Dataset, envelope_p: np.ndarray, title: str, drawn=None):
+    """‖e_pⁱ(t)‖ of every robot against its certified bound (log scale), drawn only where
+    ``drawn`` (a bool per robot; None: all) says the bound applies."""
     fig, ax = _figure(title)
     t = ds["time"].values
     ep = np.hypot(_nominal(ds, "ex"), _nominal(ds, "ey"))
@@ -509,7 +535,9 @@ def follower_errors(ds: xr.Dataset, envelope_p: np.ndarray, title: str):
     show = range(n) if n <= 6 else [0, 1, n // 2, n - 1]
     for r in show:
         ax.semilogy(t, np.maximum(ep[:, r], 1e-16), lw=1.2, color=robot_colour(r), label=robot_label(ds, r))
-        ax.semilogy(t, np.maximum(envelope_p[:, r], 1e-16), "--", color=robot_colour(r), lw=0.9)
+        if _applies(drawn, r):
+            ax.semilogy(t, np.maximum(envelope_p[:, r], 1e-16), "--", color=robot_colour(r), lw=0.9)
+    _note_not_drawn(ax, ds, drawn, show)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("‖e_p‖ [m] (dashed: certified bound)")
     ax.legend(fontsize=7)
@@ -543,7 +571,7 @@ def chain_peaks(series: dict, title: str, ylabel: str):
     return fig
 
 
-def platoon_noise(ds: xr.Dataset, envelope_p: np.ndarray, claimed: float | None, title: str):
+def platoon_noise(ds: xr.Dataset, envelope_p: np.ndarray, claimed: float | None, title: str, drawn=None):
     """Per robot: the largest ‖e_p(t)‖ over all noise realisations against its certified
     envelope, and the bound Remark 3.3 states for every follower (log scale)."""
     fig, ax = _figure(title)
@@ -555,8 +583,10 @@ def platoon_noise(ds: xr.Dataset, envelope_p: np.ndarray, claimed: float | None,
         who = robot_label(ds, i)
         ax.semilogy(t, np.maximum(ep[:, i], floor), color=robot_colour(i), lw=1.2,
                     label=f"{who}: max over {ds.sizes['batch']} runs")
-        ax.semilogy(t, np.maximum(envelope_p[:, i], floor), color=robot_colour(i), ls="--", lw=0.9,
-                    label=f"{who}: certified")
+        if _applies(drawn, i):
+            ax.semilogy(t, np.maximum(envelope_p[:, i], floor), color=robot_colour(i), ls="--", lw=0.9,
+                        label=f"{who}: certified")
+    _note_not_drawn(ax, ds, drawn, range(n) if n <= 6 else [0, 1, n // 2, n - 1])
     if claimed is not None:
         ax.axhline(claimed, color="k", ls=":", label=f"Remark 3.3 as stated = {claimed:.3g}")
     ax.set_xlabel("t [s]")
@@ -565,7 +595,7 @@ def platoon_noise(ds: xr.Dataset, envelope_p: np.ndarray, claimed: float | None,
     return fig
 
 
-def error_against_envelope(ds: xr.Dataset, envelope: np.ndarray, radii: np.ndarray, title: str):
+def error_against_envelope(ds: xr.Dataset, envelope: np.ndarray, radii: np.ndarray, title: str, drawn=None):
     """‖eⁱ(t)‖ of every robot (max over the batch) against its certified envelope and, for
     followers, Theorem 4.1's radius (4.14) (log scale)."""
     fig, ax = _figure(title)
@@ -575,10 +605,13 @@ def error_against_envelope(ds: xr.Dataset, envelope: np.ndarray, radii: np.ndarr
     for i in range(min(e.shape[1], 6)):
         who = robot_label(ds, i)
         ax.semilogy(t, np.maximum(e[:, i], floor), color=robot_colour(i), lw=1.2, label=f"{who}: ‖e‖ simulated")
+        if not _applies(drawn, i):
+            continue
         ax.semilogy(t, np.maximum(envelope[:, i], floor), color=robot_colour(i), ls="--", lw=0.9,
                     label=f"{who}: certified")
         if i > 0 and radii[i] > 0:
             ax.axhline(radii[i], color=robot_colour(i), ls=":", lw=0.9, label=f"{who}: radius (4.14) = {radii[i]:.3g}")
+    _note_not_drawn(ax, ds, drawn, range(min(e.shape[1], 6)))
     ax.set_xlabel("t [s]")
     ax.set_ylabel("‖e‖")
     ax.legend(fontsize=7, ncol=2)

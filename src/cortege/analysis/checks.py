@@ -27,6 +27,15 @@ __all__ = [
 ]
 
 
+#: the names of the bound rows the figures draw (:meth:`cortege.runs.protocol.RunResult.drawn_bounds`)
+ENVELOPE_2_1 = "‖e(t)‖ within Theorem 2.1's envelope"
+ETA_2_2 = "‖Ke(t)‖ within Theorem 2.2's η"
+ENVELOPE_4_1 = "‖e(t)‖ within Theorem 4.1's envelope"
+CHAIN_ENVELOPE = "‖e(t)‖ within the certified envelope"
+CHAIN_POSITION = "‖e_p(t)‖ within the certified envelope"
+CHAIN_INPUT = "‖u(t)‖ within the guaranteed input bound"
+
+
 def _initial_errors(ds: xr.Dataset) -> np.ndarray:
     """e(0) of every batch member and robot, shape (batch, robot, 4)."""
     return np.stack([ds[n].isel(time=0).values for n in ("ex", "ey", "evx", "evy")], axis=-1)
@@ -104,7 +113,7 @@ def tracking_checks(ds: xr.Dataset, scenario, cert, run: list[str], noise=None, 
     fb = ds["u_fb_norm"].values
     if noise is None:
         env = cert.error_envelope(e0, t)  # (T, batch, robot)
-        name = "‖e(t)‖ within Theorem 2.1's envelope"
+        name = ENVELOPE_2_1
         fb_bound, fb_why = cert.spec.eta, ([] if np.all(V0 < 1.0) else [
             f"the initial error is outside Theorem 2.2's admitted set (e₀ᵀPe₀ = {float(V0.max()):.3g} ≥ 1)"])
     else:
@@ -123,7 +132,7 @@ def tracking_checks(ds: xr.Dataset, scenario, cert, run: list[str], noise=None, 
         frow, level = None, None
         if cert.theorem == "2.2":
             fbb = fb_bound if np.ndim(fb_bound) == 0 else fb_bound[..., r]
-            frow = V.check("‖Ke(t)‖ within Theorem 2.2's η" if noise is None else
+            frow = V.check(ETA_2_2 if noise is None else
                            "‖Kẽ(t)‖ within the certified feedback bound", r + 1, fb[..., r], fbb,
                            reasons=run + fb_why, unit=" m/s²")
             level = float(V0[:, r].max())
@@ -339,15 +348,15 @@ def platoon_checks(ds: xr.Dataset, design, trajectory, scenario, member_index: n
         # one robot at a time: temporaries of (T, batch), not of the whole recording
         env_ei, env_pi = env_e[:, idx, i], env_p[:, idx, i]  # (T, batch)
         steady = float(env_ei[window].max())
-        env_row = V.check("‖e(t)‖ within the certified envelope", lk.robot, e[..., i], env_ei, reasons=why,
+        env_row = V.check(CHAIN_ENVELOPE, lk.robot, e[..., i], env_ei, reasons=why,
                           scale=scales[i], shown=steady, unit=" m")
         steady_p = float(env_pi[window].max())
-        pos_row = V.check("‖e_p(t)‖ within the certified envelope", lk.robot, np.hypot(ex[..., i], ey[..., i]),
+        pos_row = V.check(CHAIN_POSITION, lk.robot, np.hypot(ex[..., i], ey[..., i]),
                           env_pi, reasons=why, scale=scales[i], shown=steady_p, unit=" m")
         own = [] if lk.valid or not cert.certified else [
             f"the 'thesis' ρ rule needs sup V < 1 for Theorem 3.2 (ii); its comparison bound gives sup W = "
             f"{lk.level_sup:.3g}"]
-        input_row = V.check("‖u(t)‖ within the guaranteed input bound", lk.robot, u[..., i], lk.input_bound,
+        input_row = V.check(CHAIN_INPUT, lk.robot, u[..., i], lk.input_bound,
                             reasons=why + own, unit=" m/s²")
         prev_input = input_row.comparison
         upstream_ok = upstream_ok and lk.valid
@@ -520,7 +529,7 @@ def delayed_checks(ds: xr.Dataset, certification, trajectory, scenario, switchin
                 why.append(f"Assumption 3.2 fails in this run: the predecessor's measured max ‖u‖ = "
                            f"{pred.measured_max:.4g} exceeds ρ = {dc.rho[i]:.4g}")
         steady = float(env[window, :, i].max())
-        name = "‖e(t)‖ within Theorem 2.1's envelope" if i == 0 else "‖e(t)‖ within Theorem 4.1's envelope"
+        name = ENVELOPE_2_1 if i == 0 else ENVELOPE_4_1
         if i == 0 and scenario.noise is not None:
             name = "‖e(t)‖ within the noisy comparison envelope"
         row = V.check(name, i + 1, e[..., i], env[..., i], reasons=why, scale=scale_lead if i == 0 else scale,
@@ -558,9 +567,9 @@ def restarted_envelope_rows(ds, certificate, report: SafetyReport, v_min: float,
         if r.bounds_apply_from_s is None:
             continue  # the filter acted until the end
         k0 = int(np.searchsorted(t, r.bounds_apply_from_s - 1e-9 * max(1.0, r.bounds_apply_from_s)))
-        name = (f"‖e(t)‖ within Theorem 2.1's envelope from t = {r.bounds_apply_from_s:g} s (after the filter's last "
+        name = (f"{ENVELOPE_2_1} from t = {r.bounds_apply_from_s:g} s (after the filter's last "
                 "change)" if r.last_s is not None else
-                "‖e(t)‖ within Theorem 2.1's envelope from t = 0 (the filter never changed this robot's u)")
+                f"{ENVELOPE_2_1} from t = 0 (the filter never changed this robot's u)")
         if k0 >= t.size - 1:
             continue  # nothing recorded after the last intervention
         i = r.robot - 1

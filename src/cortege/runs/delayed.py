@@ -18,7 +18,7 @@ import xarray as xr
 
 from .. import plots
 from ..analysis import verdict as V
-from ..analysis.checks import DelayedChecks, delayed_checks
+from ..analysis.checks import ENVELOPE_2_1, ENVELOPE_4_1, DelayedChecks, delayed_checks
 from ..analysis.comparison import error_from_level, feedback_gain_bound, lyapunov_comparison, noise_terms
 from ..signals.delay import check_bounds
 from ..errors import InfeasibleDesign, SolverFailure
@@ -121,7 +121,8 @@ class DelayRunResult(RunResult):
             "formation_frame": lambda: plots.formation_frame(
                 ds, f"{tag}the formation seen from the leader over the second half of the run"),
             "error_envelope": lambda: plots.error_against_envelope(
-                ds, self.envelope, radii, f"{tag}‖eⁱ(t)‖ against Theorem 4.1's envelope and radius"),
+                ds, self.envelope, radii, f"{tag}‖eⁱ(t)‖ against Theorem 4.1's envelope and radius",
+                drawn=self.drawn_bounds(ENVELOPE_2_1, ENVELOPE_4_1)),
         }
 
     def detail_lines(self) -> list[str]:

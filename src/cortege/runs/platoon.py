@@ -21,7 +21,7 @@ from ..errors import SimulationDiverged
 from ..signals.formation import ConstantOffsets, column
 from ..model import A, B, state_from_planar
 from ..signals.references import Harmonic, Ramp, Sum
-from ..analysis.checks import (PlatoonChecks, PlatoonNoiseCheck, platoon_checks, platoon_noise_check,
+from ..analysis.checks import (CHAIN_INPUT, CHAIN_POSITION, PlatoonChecks, PlatoonNoiseCheck, platoon_checks, platoon_noise_check,
                                separation_rows)
 from ..analysis.comparison import noise_terms
 from ..analysis.spacing import StringCertificate, string_certificate
@@ -477,9 +477,11 @@ class PlatoonRunResult(RunResult):
             "formation_frame": lambda: plots.formation_frame(
                 ds, f"{tag}the formation seen from the leader over the second half of the run",
                 target=self.formation_targets()),
-            "u_norms": lambda: plots.input_norms(ds, bounds, f"{tag}‖u‖ of leader and followers against their bounds"),
+            "u_norms": lambda: plots.input_norms(ds, bounds, f"{tag}‖u‖ of leader and followers against their bounds",
+                                                 drawn=self.drawn_bounds(CHAIN_INPUT)),
             "error_bounds": lambda: plots.follower_errors(ds, env_p,
-                                                          f"{tag}‖e_p‖ per robot against the certified bound"),
+                                                          f"{tag}‖e_p‖ per robot against the certified bound",
+                                                          drawn=self.drawn_bounds(CHAIN_POSITION)),
         }
         if self.adaptive is not None:
             makers["adaptive_gain"] = lambda: plots.adaptive_gain(
@@ -488,7 +490,8 @@ class PlatoonRunResult(RunResult):
             foll = self.noise_certificates[1]
             claimed = foll.bound if foll is not None and foll.certified else None
             makers["noise_monte_carlo"] = lambda: plots.platoon_noise(
-                ds, env_p, claimed, f"{tag}‖e_p(t)‖ under noise against the bounds")
+                ds, env_p, claimed, f"{tag}‖e_p(t)‖ under noise against the bounds",
+                drawn=self.drawn_bounds(CHAIN_POSITION))
         sim = self.stability.get("simulation")
         if sim and not sim.get("diverged") and "per_robot_amplitude" in sim:
             reached = sim.get("reached_until_robot") or len(sim["per_robot_amplitude"])  # beyond it: not yet reached

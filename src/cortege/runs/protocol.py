@@ -125,6 +125,21 @@ class RunResult:
                              f"{w['final_position_error']:.4g} m (with: {r.error_final:.4g} m)")
         return lines
 
+    def drawn_bounds(self, *names: str) -> np.ndarray:
+        """Per robot (the dataset's robot order), whether the figures draw the bound named by one of
+        ``names`` (a bound row's name, or the start of one): only where the verdict has such a row
+        for the robot and every such row applies in this run and is not vacuous.  So a figure never
+        shows as certified a bound the console and summary.json call not applicable or vacuous."""
+        n = self.dataset.sizes["robot"]
+        drawn, seen = np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
+        for b in self.verdict.bounds if self.verdict is not None else ():
+            if not b.name.startswith(names):
+                continue
+            robots = slice(None) if b.robot is None else b.robot - 1
+            seen[robots] = True
+            drawn[robots] &= b.applicable and not b.vacuous
+        return drawn & seen
+
     def figures(self, label: str = "", only=None) -> dict:
         """The run's figures, drawn (``only``: just these names), as matplotlib Figures."""
         makers = {**self.figure_makers(label), **self._safety_figure_makers(label)}

@@ -15,7 +15,7 @@ import xarray as xr
 
 from .. import plots
 from ..analysis import verdict as V
-from ..analysis.checks import NoiseCheck, TrackingChecks, noise_check, tracking_checks
+from ..analysis.checks import ENVELOPE_2_1, ETA_2_2, NoiseCheck, TrackingChecks, noise_check, tracking_checks
 from ..analysis.metrics import tracking_metrics
 from ..analysis.checks import restarted_envelope_rows, separation_rows
 from ..analysis.safety import SafetyReport, safety_alarms, intervention_reason
@@ -151,9 +151,11 @@ class TrackingRunResult(RunResult):
             "y_tracking": lambda: plots.axis_tracking(ds, "y", f"{tag}tracking along y"),
             "velocity_error": lambda: plots.velocity_error(ds, f"{tag}velocity error"),
             "path": lambda: plots.planar_path(ds, f"{tag}path in the plane"),
-            "u_norm": lambda: plots.input_norm(ds, self.certificate.spec.eta, f"{tag}control input norm"),
-            "error_envelope": lambda: plots.error_envelope(ds, self.envelope(),
-                                                           f"{tag}‖e(t)‖ against the certified bound"),
+            "u_norm": lambda: plots.input_norm(ds, self.certificate.spec.eta if self.drawn_bounds(ETA_2_2)[0] else None,
+                                               f"{tag}control input norm"),
+            "error_envelope": lambda: plots.error_envelope(
+                ds, self.envelope() if self.drawn_bounds(ENVELOPE_2_1)[0] else None,
+                f"{tag}‖e(t)‖ against the certified bound"),
         }
         if self.scenario.noise is not None:
             makers["position_error"] = lambda: plots.position_error(ds, f"{tag}position error")
