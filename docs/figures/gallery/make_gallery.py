@@ -39,6 +39,7 @@ ENTRIES = (
     Entry("example-4.1-delay.png", "example-4.1", figure="error_envelope"),
     Entry("example-4.2-switching.png", "example-4.2", figure="relative_x"),
     Entry("column-50-amplification.png", "column-50", figure="amplification"),
+    Entry("column-headway-50-errors.png", "column-headway-50", figure="error_bounds"),
     Entry("swap-8.png", "swap-8", still={"t": 10.0}),
     Entry("wedge-obstacles.png", "wedge-obstacles", still={"t": 27.0, "follow": True, "window": 14.0}),
 )
