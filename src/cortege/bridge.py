@@ -36,7 +36,7 @@ import numpy as np
 
 from .checks import finite_array, finite_number
 from .errors import SimulationDiverged
-from .runs import delayed, platoon, tracking
+from .runs import kind_of
 from .runs.protocol import RunResult
 from .scenario import Scenario, load_scenario
 
@@ -268,7 +268,7 @@ class Controller:
         scenario = getattr(result, "scenario", None)
         if not isinstance(scenario, Scenario):
             raise ValueError(f"`result` must be a cortege run result (cortege.run(...)); got {type(result).__name__}.")
-        loop = _LOOP_OF_RESULT[scenario.kind](result)
+        loop = kind_of(scenario).loop_of(result)
         return cls(loop, scenario=scenario, certificates=result.verdict.certificates, v0=v0, v_max=v_max)
 
     # ---- the loop
@@ -343,32 +343,6 @@ class Controller:
 
 
 # --------------------------------------------------------------------------- the run kinds' design steps
-def _design_tracking(scenario: Scenario):
-    noise = scenario.noise.build() if scenario.noise is not None else None
-    cert, ncert, _ = tracking.certificates_for(scenario.design, noise)  # as tracking.run_scenario
-    return tracking.loop_for(scenario, cert.K), tracking.certificate_checks(cert, ncert)
-
-
-def _design_platoon(scenario: Scenario):
-    pc = platoon.certify_platoon(scenario)  # as platoon.run_platoon
-    return platoon.loop_for(scenario, pc.design), pc.checks()
-
-
-def _design_delayed(scenario: Scenario):
-    dc = delayed.certify_delayed(scenario)  # as delayed.run_delayed; the bridge adds no delay
-    return delayed.delayed_loop(scenario, dc.leader.K, dc.follower.K), dc.checks()
-
-
-#: ``Scenario.kind`` → ``scenario -> (loop, certificate checks)``, each the run kind's own design step
-_DESIGN = {"tracking": _design_tracking, "platoon": _design_platoon, "delayed": _design_delayed}
-#: ``Scenario.kind`` → ``result -> loop``: the loop the run simulated, from its designed gains
-_LOOP_OF_RESULT = {
-    "tracking": lambda r: tracking.loop_for(r.scenario, r.certificate.K),
-    "platoon": lambda r: platoon.loop_for(r.scenario, r.design),
-    "delayed": lambda r: delayed.delayed_loop(r.scenario, r.leader.K, r.follower.K),
-}
-
-
 def controller(source, *, v0=None, v_max: float | None = None) -> Controller:
     """The :class:`Controller` of a scenario, its gains designed exactly as :func:`cortege.run`
     designs them (the run kind's own design step: Theorems 2.1–2.3 for a tracker or a team,
@@ -386,7 +360,7 @@ def controller(source, *, v0=None, v_max: float | None = None) -> Controller:
     if isinstance(source, RunResult):
         return Controller.from_result(source, v0=v0, v_max=v_max)
     scenario = load_scenario(source)
-    loop, checks = _DESIGN[scenario.kind](scenario)
+    loop, checks = kind_of(scenario).control(scenario)
     return Controller(loop, scenario=scenario, certificates=checks, v0=v0, v_max=v_max)
 
 

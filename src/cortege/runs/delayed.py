@@ -402,5 +402,17 @@ def sweep_point(scenario: Scenario, simulate: bool) -> dict:
     return res
 
 
+def control(scenario: Scenario):
+    """The loop (4.10) with the gains :func:`run_delayed` designs, and its certificates, without
+    simulating (the loop reads whatever measurement it is given: the delay is the world's)."""
+    dc = certify_delayed(scenario)
+    return delayed_loop(scenario, dc.leader.K, dc.follower.K), dc.checks()
+
+
+def loop_of(result: DelayRunResult):
+    """The loop ``result``'s run simulated, from its designed gains."""
+    return delayed_loop(result.scenario, result.leader.K, result.follower.K)
+
+
 #: A platoon whose followers measure late, uⁱ = Kⁱeⁱ(t − τ(t)) (Theorems 4.1–4.3).
-KIND = RunKind("delayed", run_delayed, certify, sweep_point)
+KIND = RunKind("delayed", run_delayed, certify, sweep_point, control, loop_of)

@@ -663,5 +663,17 @@ def certify(scenario: Scenario) -> list:
     return certify_platoon(scenario).checks()
 
 
+def control(scenario: Scenario):
+    """The loop with the gains :func:`run_platoon` designs (the chain with ρ along it), and its
+    certificates, without simulating."""
+    pc = certify_platoon(scenario)
+    return loop_for(scenario, pc.design), pc.checks()
+
+
+def loop_of(result: PlatoonRunResult):
+    """The loop ``result``'s run simulated, from its designed gains, ρ and layers."""
+    return loop_for(result.scenario, result.design)
+
+
 #: A leader tracking a reference and followers keeping offsets to their predecessors (Theorems 3.1–3.2, Remark 3.3).
-KIND = RunKind("platoon", run_platoon, certify, sweep_point_by_running(certify, run_platoon))
+KIND = RunKind("platoon", run_platoon, certify, sweep_point_by_running(certify, run_platoon), control, loop_of)

@@ -277,12 +277,17 @@ class RunKind:
     run         : ``scenario -> RunResult``
     certify     : ``scenario -> list[CertificateCheck]`` (may raise InfeasibleDesign / SolverFailure)
     sweep_point : ``(scenario, simulate) -> {quantity: value}`` of :data:`cortege.sweep.QUANTITIES`
+    control     : ``scenario -> (loop, list[CertificateCheck])``: the closed loop with the gains the
+                  run designs, and its certificates, without simulating (:func:`cortege.controller`)
+    loop_of     : ``result -> loop``: the loop a finished run simulated, from its designed gains
     """
 
     name: str
     run: Callable
     certify: Callable
     sweep_point: Callable
+    control: Callable
+    loop_of: Callable
 
 
 def sweep_point_by_running(kind_certify: Callable, kind_run: Callable) -> Callable:

@@ -236,9 +236,19 @@ def certificate_checks(cert: TrackingCertificate, ncert: NoiseCertificate | None
 
 def certify(scenario: Scenario) -> list:
     """The certificates a tracking run of ``scenario`` relies on, without simulating it."""
+    return control(scenario)[1]
+
+
+def control(scenario: Scenario):
+    """The loop with the gain :func:`run_scenario` designs, and its certificates, without simulating."""
     cert, ncert, _ = certificates_for(scenario.design, scenario.noise.build() if scenario.noise is not None else None)
-    return certificate_checks(cert, ncert)
+    return loop_for(scenario, cert.K), certificate_checks(cert, ncert)
+
+
+def loop_of(result: TrackingRunResult):
+    """The loop ``result``'s run simulated, from its designed gain."""
+    return loop_for(result.scenario, result.certificate.K)
 
 
 #: Robots tracking a reference by (2.7) (Theorems 2.1–2.3).
-KIND = RunKind("tracking", run_scenario, certify, sweep_point_by_running(certify, run_scenario))
+KIND = RunKind("tracking", run_scenario, certify, sweep_point_by_running(certify, run_scenario), control, loop_of)
