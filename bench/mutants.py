@@ -9,13 +9,22 @@ runs the mutant's tests against the copy (``PYTHONPATH`` = the copy, ``pytest -x
 no:cacheprovider``, a time limit per mutant), restores the file, and prints
 
     mutant → killed (by which test) / SURVIVED / stale (its old text is no longer in the file)
+             / error (pytest did not run the tests: collection, usage or internal error)
+             / timeout (no result within the mutant's time limit)
 
-The exit code is 0 when every mutant is killed, 1 when one survives, 2 when the list is stale
-or the unmutated baseline fails (then nothing can be concluded).
+A mutant counts as killed only when pytest exits 1 (tests ran and some failed) and its summary
+names a failing test (a ``FAILED``, or an ``ERROR`` in a test's setup or teardown, both with a
+``::`` test id; a collection error names a file, not a test).  Any other exit code — 2
+interrupted (e.g. a collection error), 3 internal error, 4 usage error (a mistyped test path),
+5 no tests collected — says nothing about the mutant and is reported as error (5 as stale).
+
+The exit code is 0 only when every mutant is killed; 1 when one survives; otherwise 2 when a
+mutant is stale, errored or timed out, or the unmutated baseline does not pass (then nothing can
+be concluded about those mutants).
 
 Usage (from the repository root)::
 
-    .venv/bin/python bench/mutants.py                 # baseline, then every mutant (~25 min on 2 cores)
+    .venv/bin/python bench/mutants.py                 # baseline, then every mutant (~5 min on 2 cores)
     .venv/bin/python bench/mutants.py --only comparison-layer-residual-x0.9 rk4-weights
     .venv/bin/python bench/mutants.py --list          # the mutants and their tests
     .venv/bin/python bench/mutants.py --check         # is every old text still in its file, once?
@@ -23,6 +32,11 @@ Usage (from the repository root)::
 Not collected by pytest (``bench/`` is outside ``testpaths``).  A mutant's tests are chosen to
 be the ones that should catch it, fastest first (``-x`` stops at the first failure); when a
 survivor appears, the right fix is a test that kills it, not a wider selection.
+
+Time: a full run is about 5 minutes on 2 cores, the figure the Makefile's ``mutants`` target
+quotes (the last full run, with 30 mutants: the baseline 59 s, then about 4 min; the 7 added
+since have fast selections — a mutant tested by tests/design, tests/test_monte_carlo.py or
+tests/test_checkers_fail.py takes 6–8 s — so the 37 now listed add well under a minute).
 """
 
 from __future__ import annotations
@@ -124,6 +138,16 @@ MUTANTS: tuple[Mutant, ...] = (
            "return self.gamma1 / self.spec.alpha * self.noise_level",
            "(2.33) without its b: the certified steady-state bound shrinks by √b",
            (DESIGN, MONTE_CARLO)),
+    Mutant("noise-bound-looser-25pc", "design/noise.py",
+           "return self.spec.b * self.gamma1 / self.spec.alpha * self.noise_level",
+           "return 1.5625 * self.spec.b * self.gamma1 / self.spec.alpha * self.noise_level",
+           "(2.33) 25 % too loose (bound² × 1.25²): sound, but not the bound the theorem certifies",
+           (MONTE_CARLO, DESIGN)),
+    Mutant("noise-bound-tighter-20pc", "design/noise.py",
+           "return self.spec.b * self.gamma1 / self.spec.alpha * self.noise_level",
+           "return 0.64 * self.spec.b * self.gamma1 / self.spec.alpha * self.noise_level",
+           "(2.33) 20 % too tight (bound² × 0.8²): still above every simulated run, but uncertified",
+           (MONTE_CARLO, DESIGN)),
     Mutant("noise-level-drops-delta-v", "design/noise.py",
            "return self.spec.delta_p / self.beta1 + self.spec.delta_v / self.beta2",
            "return self.spec.delta_p / self.beta1",
@@ -197,8 +221,8 @@ MUTANTS: tuple[Mutant, ...] = (
            "the feedback row compares ‖Ke‖ against 2η",
            (FAIL,)),
     Mutant("platoon-input-bound-doubled", "analysis/checks.py",
-           'input_row = V.check("‖u(t)‖ within the guaranteed input bound", lk.robot, u[..., i], lk.input_bound,',
-           'input_row = V.check("‖u(t)‖ within the guaranteed input bound", lk.robot, u[..., i], 2 * lk.input_bound,',
+           "lk.robot, u[..., i], lk.input_bound,",
+           "lk.robot, u[..., i], 2 * lk.input_bound,",
            "the platoon's input check against twice the guaranteed bound",
            (FAIL,)),
     Mutant("noise-check-steady-rtol", "analysis/checks.py",
@@ -212,8 +236,8 @@ MUTANTS: tuple[Mutant, ...] = (
            "the Monte Carlo's Lemma 2.1 row with a ×2 allowance (still 'violated' by a run 3× above it)",
            (FAIL,)),
     Mutant("platoon-envelope-x2", "analysis/checks.py",
-           'env_row = V.check("‖e(t)‖ within the certified envelope", lk.robot, e[..., i], env_ei, reasons=why,',
-           'env_row = V.check("‖e(t)‖ within the certified envelope", lk.robot, e[..., i], 2 * env_ei, reasons=why,',
+           "lk.robot, e[..., i], env_ei, reasons=why,",
+           "lk.robot, e[..., i], 2 * env_ei, reasons=why,",
            "the platoon's ‖e‖ envelope check with a ×2 allowance",
            (FAIL,)),
     Mutant("delayed-envelope-x10", "analysis/checks.py",
@@ -258,7 +282,7 @@ MUTANTS: tuple[Mutant, ...] = (
 @dataclass(frozen=True)
 class Outcome:
     mutant: Mutant
-    status: str  # "killed", "SURVIVED", "stale", "timeout"
+    status: str  # "killed", "SURVIVED", "stale", "error", "timeout"
     by: str  # the first failing test, or why not
     seconds: float
 
@@ -281,7 +305,9 @@ def environment(copy_src: Path) -> dict:
     return env
 
 
-FAILED = re.compile(r"^(?:FAILED|ERROR) (\S+)", re.MULTILINE)
+#: a failing test in pytest's ``-rfE`` summary: ``FAILED path::test[id] - why`` or ``ERROR
+#: path::test`` (setup/teardown); a collection error is ``ERROR path`` (no ``::``), not a test
+TEST_FAILED = re.compile(r"^(?:FAILED|ERROR) (\S+::.+?)(?: - .*)?$", re.MULTILINE)
 
 
 def run_tests(tests: tuple[str, ...], env: dict, timeout: float) -> tuple[int | None, str]:
@@ -295,12 +321,19 @@ def run_tests(tests: tuple[str, ...], env: dict, timeout: float) -> tuple[int | 
     return proc.returncode, proc.stdout + proc.stderr
 
 
-def first_failure(output: str) -> str:
-    m = FAILED.search(output)
-    if m:
-        return m.group(1)
+def failed_test(output: str) -> str | None:
+    """The first failing test's id in pytest's summary, or None when no test failed."""
+    m = TEST_FAILED.search(output)
+    return m.group(1) if m else None
+
+
+def last_line(output: str) -> str:
     tail = [ln for ln in output.strip().splitlines() if ln.strip()]
     return tail[-1][:160] if tail else "(no output)"
+
+
+def first_failure(output: str) -> str:
+    return failed_test(output) or last_line(output)
 
 
 def apply(mutant: Mutant, package: Path, serial: int) -> str | None:
@@ -342,7 +375,10 @@ def run_mutant(mutant: Mutant, package: Path, env: dict, serial: int) -> Outcome
         return Outcome(mutant, "SURVIVED", "every selected test passed", seconds)
     if code == 5:
         return Outcome(mutant, "stale", "no tests collected", seconds)
-    return Outcome(mutant, "killed", first_failure(output), seconds)
+    test = failed_test(output)
+    if code == 1 and test is not None:
+        return Outcome(mutant, "killed", test, seconds)
+    return Outcome(mutant, "error", f"pytest exit {code}: {last_line(output)}", seconds)
 
 
 def table(outcomes: list[Outcome]) -> str:
@@ -399,7 +435,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"baseline (unmutated copy, {len(selection)} selections): exit {code} in "
                   f"{time.perf_counter() - t0:.0f} s", flush=True)
             if code != 0:
-                print(f"the unmutated tests fail ({first_failure(output)}); fix that first", file=sys.stderr)
+                what = "time out (3600 s)" if code is None else f"do not pass (exit {code}: {first_failure(output)})"
+                print(f"the unmutated tests {what}; fix that first", file=sys.stderr)
                 return 2
         outcomes = []
         for serial, m in enumerate(mutants):
@@ -410,13 +447,13 @@ def main(argv: list[str] | None = None) -> int:
             outcomes.append(o)
     print()
     print(table(outcomes))
-    counts = {s: sum(o.status == s for o in outcomes) for s in ("killed", "timeout", "SURVIVED", "stale")}
+    counts = {s: sum(o.status == s for o in outcomes) for s in ("killed", "SURVIVED", "stale", "error", "timeout")}
     print("\n" + ", ".join(f"{n} {s}" for s, n in counts.items()))
     if args.json:
         args.json.write_text(json.dumps([o.to_dict() for o in outcomes], indent=2) + "\n", encoding="utf-8")
     if counts["SURVIVED"]:
         return 1
-    return 2 if counts["stale"] else 0
+    return 2 if counts["stale"] + counts["error"] + counts["timeout"] else 0
 
 
 if __name__ == "__main__":

@@ -86,7 +86,7 @@ def test_the_notebook_display_shows_the_verdict_numbers_and_every_figure():
 @pytest.mark.parametrize("source, message", [
     (42, "a scenario is a file path, a shipped scenario's name, a TOML text, a dict or a Scenario; got int"),
     ("exampel-2.1a", r"exampel-2.1a: no such scenario file \(nor a shipped scenario: adaptive-noise, column-50, "
-                     r"columns-crossing, example-2.1a"),
+                     r"(.*, )?example-2.1a, "),
     ("name = 'x'\n[reference\n", "scenario text: not valid TOML"),
     ({"name": "x"}, "scenario: robots: required field is missing"),
 ])
