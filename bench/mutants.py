@@ -89,8 +89,8 @@ VERDICT = "tests/test_verdict.py"
 MUTANTS: tuple[Mutant, ...] = (
     # ----------------------------------------------------------------- certificates (part A's tests)
     Mutant("verification-margin-sign", "design/verification.py",
-           "return InequalityCheck(name, equation, float(eig[0]), rtol * size)",
-           "return InequalityCheck(name, equation, float(eig[0]), -rtol * size)",
+           "return InequalityCheck(name, equation, float(eig[0]), max(rtol * size, cancel))",
+           "return InequalityCheck(name, equation, float(eig[0]), -max(rtol * size, cancel))",
            "re-verification accepts a matrix that is only semidefinite (the margin's sign flipped)",
            (DESIGN,)),
     Mutant("sigma-corrected-lambda-max-not-squared", "analysis/dwell.py",
@@ -109,8 +109,8 @@ MUTANTS: tuple[Mutant, ...] = (
            "Theorem 2.1's supremum min(−Re λ) instead of 2·min(−Re λ) (the boundary moves inside)",
            (DESIGN,)),
     Mutant("threshold-ignores-terms", "design/verification.py",
-           "size = max(float(np.max(np.abs(eig))), float(scale), floor)",
-           "size = max(float(np.max(np.abs(eig))), floor)",
+           "cancel = ROUNDOFF_FACTOR * len(F) * EPS * float(scale)",
+           "cancel = 0.0",
            "the margin relative to ‖F‖ alone: an F whose terms cancel to round-off passes as definite",
            (DESIGN,)),
     Mutant("delay-lmi-1-plus-b", "design/delay.py",

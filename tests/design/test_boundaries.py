@@ -401,3 +401,53 @@ def test_string_design_refuses_a_P_with_a_zero_eigenvalue_and_a_storage_on_the_b
     s_star = brentq(lam, 1e-6, 1.0, xtol=1e-300, rtol=1e-15)
     v = verify_string(HEADWAY, c.K, c.P, c.spec, storage_scale=s_star)
     assert "BRL state block" in failed(v) and not v.passed
+
+
+def _exactly_positive_definite(M) -> bool:
+    """Sylvester's criterion in exact rational arithmetic on the float entries of the symmetric M."""
+    from fractions import Fraction
+
+    n = len(M)
+    F = [[Fraction(float(M[i][j])) for j in range(n)] for i in range(n)]
+    for k in range(1, n + 1):  # the k-th leading principal minor by exact Gaussian elimination
+        A_ = [row[:k] for row in F[:k]]
+        det = Fraction(1)
+        for c in range(k):
+            pivot = next((r for r in range(c, k) if A_[r][c] != 0), None)
+            if pivot is None:
+                return False
+            if pivot != c:
+                A_[c], A_[pivot] = A_[pivot], A_[c]
+                det = -det
+            det *= A_[c][c]
+            for r in range(c + 1, k):
+                f = A_[r][c] / A_[c][c]
+                A_[r] = [a - f * b for a, b in zip(A_[r], A_[c])]
+        if det <= 0:
+            return False
+    return True
+
+
+@pytest.mark.parametrize("k1, k2", [(-1.0, -2.0), (-25.0, -10.0), (-100.0, -20.0), (-0.04, -0.4)])
+def test_theorem_2_1_accepts_a_double_pole_just_inside_its_supremum(k1, k2):
+    """k₂² = 4k₁: a double closed-loop pole at k₂/2 (A + BK not diagonalisable), α = 0.999·α_sup.
+    P is badly conditioned there (eig P spans up to 7 decades), so (2.9)'s terms are up to 10⁷
+    times its slack, and a margin relative to the terms (1e-9 of them) refused these true
+    certificates.  cortege must accept them, and (2.9) must hold exactly: −(A_clᵀP + PA_cl + αP)
+    built from the returned floats in rational arithmetic is positive definite (Sylvester)."""
+    K = gain_from_pair(k1, k2)
+    alpha = 0.999 * spectral_alpha(K)
+    cert = certify_gain(K, TrackingSpec(alpha))
+    assert cert.certified, cert.verification.to_dict()
+    assert np.linalg.cond(cert.P) > 1e3  # the hard case: a badly conditioned P
+    from fractions import Fraction
+
+    P = [[Fraction(float(x)) for x in row] for row in cert.P]
+    P = [[(P[i][j] + P[j][i]) / 2 for j in range(len(P))] for i in range(len(P))]  # the P checked: sym P
+    Acl = [[Fraction(float(x)) for x in row] for row in (T.A + T.B @ K)]
+    a = Fraction(float(alpha))
+    n = len(P)
+    PA = [[sum(P[i][k] * Acl[k][j] for k in range(n)) for j in range(n)] for i in range(n)]
+    F = [[-(PA[j][i] + PA[i][j] + a * P[i][j]) for j in range(n)] for i in range(n)]
+    assert _exactly_positive_definite(F)
+    assert _exactly_positive_definite(P)

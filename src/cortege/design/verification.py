@@ -4,18 +4,21 @@ A solver's "optimal" means "feasible to the solver's tolerance".  Each certifica
 therefore rebuilds its theorem's inequalities from the matrices it returns and checks
 them with :func:`numpy.linalg.eigvalsh`, outside the solver.
 
-Margin.  A strict inequality ``F ≻ 0`` is accepted when
+Margin.  A strict inequality ``F ≻ 0`` (F of size n) is accepted when
 
-    λ_min(F) ≥ rtol · max(‖F‖₂, scale, floor)
+    λ_min(F) ≥ max(rtol · max(‖F‖₂, floor),  10³ · n · ε · scale)
 
-with ``rtol = 1e-9`` by default, where ``scale`` is the size of the terms F is formed from
-(``term_scale``: e.g. ``2‖PA_cl‖ + α‖P‖`` for (2.9)).  ``eigvalsh`` is backward stable (error
-≲ n·ε·‖F‖₂, ε ≈ 2.2e-16) and forming F from its terms costs ≲ n·ε·scale, so a pass leaves more
-than six orders of magnitude between the reported slack and round-off; the threshold scales
-with F and its terms, so it does not depend on the units.  The terms matter when they cancel:
-at the boundary of (2.9) for a gain whose closed-loop modes share one real part, F is zero in
-exact arithmetic and round-off in floating point, and a threshold relative to ‖F‖ alone
-accepted that merely semidefinite F (issue 16).
+with ``rtol = 1e-9`` by default, ε ≈ 2.2e-16, and ``scale`` the size of the terms F is formed
+from (``term_scale``: e.g. ``2‖PA_cl‖ + α‖P‖`` for (2.9)).  ``eigvalsh`` is backward stable
+(error ≲ n·ε·‖F‖₂), so the first part leaves more than six orders of magnitude between the
+reported slack and its round-off; forming F from its terms costs ≲ n·ε·scale, and the second
+part keeps three orders of magnitude above that.  Both scale with F and its terms, so the
+threshold does not depend on the units.  The terms matter when they cancel: at the boundary of
+(2.9) for a gain whose closed-loop modes share one real part, F is zero in exact arithmetic and
+round-off (7e-16 for Example 2.2's K) in floating point, and a threshold relative to ‖F‖ alone
+accepted that merely semidefinite F (issue 16).  The terms' part is not ``rtol·scale``: with a
+badly conditioned P (a double closed-loop pole just below its supremum α, eig P from 1 to 7e6)
+a true certificate has λ_min(F) ≈ 1e-3 against terms of 2.6e7, 10⁵ times its round-off.
 """
 
 from __future__ import annotations
@@ -26,6 +29,10 @@ from dataclasses import dataclass
 import numpy as np
 
 DEFAULT_RTOL = 1e-9
+#: machine epsilon of float64
+EPS = float(np.finfo(float).eps)
+#: the terms' part of the threshold: this many times the round-off n·ε·scale of forming F
+ROUNDOFF_FACTOR = 1e3
 
 
 @dataclass(frozen=True)
@@ -92,5 +99,6 @@ def check_positive_definite(
         return InequalityCheck(name, equation, float("-inf"), 0.0)
     Fs = 0.5 * (F + F.T)
     eig = np.linalg.eigvalsh(Fs)
-    size = max(float(np.max(np.abs(eig))), float(scale), floor)
-    return InequalityCheck(name, equation, float(eig[0]), rtol * size)
+    size = max(float(np.max(np.abs(eig))), floor)
+    cancel = ROUNDOFF_FACTOR * len(F) * EPS * float(scale)  # the round-off of forming F from its terms, × 10³
+    return InequalityCheck(name, equation, float(eig[0]), max(rtol * size, cancel))
