@@ -167,19 +167,15 @@ def irsim():
 
 
 def irsim_world(path: Path, poses: np.ndarray, dt: float, lo, hi) -> Path:
-    """An IR-SIM world: one differential-drive robot per pose, speed limits far above the
-    scenario's (so IR-SIM clips nothing), no collisions stopping anyone, the arena [lo, hi]."""
-    robots = "".join(
-        f"  - kinematics: {{name: diff}}\n"
-        f"    shape: {{name: circle, radius: 0.05}}\n"
-        f"    state: [{float(x)!r}, {float(y)!r}, {float(th)!r}]\n"
-        f"    vel_min: [-10.0, -20.0]\n"
-        f"    vel_max: [10.0, 20.0]\n"
-        f"    goal: [100.0, 100.0, 0.0]\n" for x, y, th in poses)
-    path.write_text(f"world:\n  height: {hi[1] - lo[1]!r}\n  width: {hi[0] - lo[0]!r}\n  step_time: {dt!r}\n"
-                    f"  sample_time: {dt!r}\n  offset: [{lo[0]!r}, {lo[1]!r}]\n  collision_mode: unobstructed\n"
-                    f"  control_mode: auto\nrobot:\n{robots}", encoding="utf-8")
-    return path
+    """An IR-SIM world as the example writes it (examples/irsim_platoon.py's ``world_yaml``: one
+    differential-drive robot per pose, speed limits far above the scenario's, no collisions
+    stopping anyone, the arena [lo, hi]); the test drives the example's own world."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("irsim_platoon_example", ROOT / "examples" / "irsim_platoon.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    return example.world_yaml(path, poses, dt, lo, hi)
 
 
 def drive_irsim(irsim, ctrl: Controller, world: Path, dt: float, t_final: float):

@@ -2,10 +2,8 @@
 
 import numpy as np
 import pytest
-from scipy.linalg import expm
 
 from cortege.design.noise import steady_offset
-from cortege.model import A, B
 from cortege.runs.tracking import run_scenario
 from cortege.reproduce import load_example_scenario
 
@@ -23,18 +21,9 @@ def run(request):
 
 
 def position_responses(K: np.ndarray, dt: float, steps: int) -> np.ndarray:
-    """Position rows of Φ_k (k = 0 … steps−1), e_p(T) = Σ_k Φ_k δ_k for ė = (A+BK)e + BKδ from
-    e(0) = 0 with δ_k held over step k, T = steps·dt: the exact zero-order-hold discretisation
-    (scipy's expm), independent of cortege's integrator.  Shape (steps, 2, 4)."""
-    M = np.zeros((8, 8))
-    M[:4, :4], M[:4, 4:] = A + B @ K, B @ K
-    E = expm(M * dt)
-    Ad, Gd = E[:4, :4], E[:4, 4:]
-    rows, X = np.empty((steps, 2, 4)), Gd.copy()
-    for k in range(steps - 1, -1, -1):
-        rows[k] = X[:2]
-        X = Ad @ X
-    return rows
+    """Position rows of Φ_k (k = 0 … steps−1), e_p(T) = Σ_k Φ_k δ_k: the exact zero-order-hold
+    discretisation (:func:`tests.design.theorems.zoh_responses`).  Shape (steps, 2, 4)."""
+    return T.zoh_responses(K, dt, steps)[:, :2]
 
 
 def worst_position_error(rows: np.ndarray, noise) -> float:

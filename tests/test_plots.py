@@ -359,3 +359,63 @@ def test_figures_draw_only_the_bounds_that_apply():
     note = [t.get_text() for t in constant.plot("error_bounds").axes[0].texts]
     assert any("no bound drawn for robot 3:" in t for t in note), note
     assert headway.drawn_bounds("no such bound").tolist() == [False, False, False]
+
+
+def _shipped(name: str, **changes) -> dict:
+    """A shipped scenario as a dict, with ``changes`` (``section={key: value}``) merged in."""
+    import tomllib
+
+    from cortege.scenario import shipped_path
+
+    d = tomllib.loads(shipped_path(name).read_text(encoding="utf-8"))
+    for section, values in changes.items():
+        d.setdefault(section, {}).update(values)
+    return d
+
+
+def _labels(fig) -> list[str]:
+    return [line.get_label() for line in fig.axes[0].get_lines()]
+
+
+def test_the_noise_figure_draws_no_bound_the_verdict_calls_not_applicable():
+    """v_min = 1 m/s makes the speed floor act: every bound of Example 2.2 is not applicable, so
+    the Monte-Carlo figure draws neither (2.33) nor Lemma 2.1's envelope, and says so."""
+    import cortege
+    from cortege.analysis.checks import LEMMA_2_1, STEADY_2_33
+
+    run = cortege.run(_shipped("example-2.2", simulation={"v_min": 1.0, "batch": 20, "t_final": 20.0}))
+    assert not any(b.applicable for b in run.verdict.bounds)
+    assert run.drawn_bounds(STEADY_2_33.format("x"), LEMMA_2_1).tolist() == [False]
+    fig = run.plot("noise_monte_carlo")
+    assert not any(("(2.33)" in lab or "Lemma 2.1" in lab or "noise support" in lab) for lab in _labels(fig))
+    assert any("no bound drawn for robot 1" in t.get_text() for t in fig.axes[0].texts)
+    shipped = cortege.run(_shipped("example-2.2", simulation={"batch": 20, "t_final": 20.0}))
+    assert sum(("(2.33)" in lab or "Lemma 2.1" in lab) for lab in _labels(shipped.plot("noise_monte_carlo"))) == 2
+
+
+def test_a_switching_delayed_run_draws_the_dwell_radius_not_4_14():
+    """Under switching offsets Theorem 4.1's (4.14) does not hold across switches: the figure
+    draws the radius that applies, (4.29) (dwell 100 s; the scalars' bound is the same), or none
+    when it is vacuous."""
+    import cortege
+
+    run = cortege.run(_shipped("example-4.2", formation={"dwell": 100.0}, simulation={"t_final": 300.0}))
+    row = run.checks.robots[1]
+    eq, value = row.radius_that_applies()
+    assert eq == "(4.29)" and run.scalars()["bound"] == value
+    labels = _labels(run.plot("error_envelope"))
+    assert not any("(4.14)" in lab for lab in labels)
+    assert any("(4.29)" in lab for lab in labels) == (not row.radius_vacuous)
+
+
+def test_a_noisy_delayed_run_draws_the_leaders_noisy_envelope():
+    import cortege
+    from cortege.analysis.checks import NOISY_LEADER_ENVELOPE
+
+    run = cortege.run(_shipped("example-4.1", noise={"kind": "uniform", "position": [0.0, 1e-4],
+                                                     "velocity": [0.0, 1e-3]}, simulation={"t_final": 20.0}))
+    leader = [b for b in run.verdict.bounds if b.robot == 1]
+    assert [b.name for b in leader] == [NOISY_LEADER_ENVELOPE]
+    assert leader[0].applicable and not leader[0].vacuous and run.drawn_bounds(NOISY_LEADER_ENVELOPE)[0]
+    assert any(lab.startswith("robot 1 (leader): certified") for lab in _labels(run.plot("error_envelope"))) \
+        == bool(run.drawn_bounds(NOISY_LEADER_ENVELOPE)[0])

@@ -188,7 +188,7 @@ def _reports(out: Path) -> list[ExampleReport]:
             Comparison("steady-state error", "1e-5", "2.3e-6", "differs", "the printed value does not follow"),
             Comparison("margin", "—", "0.36 s", "beyond"))
     return [ExampleReport("9.1", "Example 9.1", rows, {"the path": "path.png", "a lost figure": "lost.png"},
-                          ("a note",), verdict="CERTIFIED — every bound applies and holds"),
+                          ("a note",), verdict="CERTIFIED — every bound applies and holds", status="ok"),
             ExampleReport("9.2", "Example 9.2", rows[:1], {"input": "u.png"},
                           verdict="CERTIFIED, but a certified bound was VIOLATED: robot 2: ‖u‖ …", status="fail")]
 

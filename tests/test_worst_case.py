@@ -22,7 +22,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.linalg import expm
 
 from cortege.analysis.comparison import error_from_level, lyapunov_comparison, noise_terms
 from cortege.analysis.checks import tracking_checks
@@ -38,6 +37,8 @@ from cortege.signals.formation import ConstantOffsets
 from cortege.signals.noise import UniformNoise
 from cortege.signals.references import Custom, Ramp
 from cortege.simulator import PlatoonLoop, TrackingLoop, simulate
+
+from .design import theorems
 
 SLACK = 0.99  # α = SLACK·α₀: the certificate's 1 % slack in (2.9)
 
@@ -174,16 +175,8 @@ class SampleSequence:
 
 def step_responses(K: np.ndarray, dt: float, n: int) -> np.ndarray:
     """Φ_k (k = 0 … n−1), e(n·dt) = Σ_k Φ_k δ_k for ė = (A+BK)e + BKδ with δ held over each step
-    (the exact zero-order-hold discretisation, scipy's expm; independent of cortege's integrator)."""
-    M = np.zeros((8, 8))
-    M[:4, :4], M[:4, 4:] = A + B @ K, B @ K
-    E = expm(M * dt)
-    Ad, Gd = E[:4, :4], E[:4, 4:]
-    out, X = np.empty((n, 4, 4)), Gd.copy()
-    for k in range(n - 1, -1, -1):
-        out[k] = X
-        X = Ad @ X
-    return out
+    (the exact zero-order-hold discretisation, :func:`tests.design.theorems.zoh_responses`)."""
+    return theorems.zoh_responses(K, dt, n)
 
 
 def worst_sequence(Phi: np.ndarray, c: np.ndarray, noise) -> tuple[np.ndarray, float]:

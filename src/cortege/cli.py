@@ -91,7 +91,8 @@ def run(scenario: str, out: Path | None, no_figures: bool, as_json: bool, animat
         from .report_html import write_run_report, written_figures
 
         movie = make_animation(result, out / "animation.gif")
-        write_run_report(out, result, movie.path, figures=written_figures(out, result))  # now with the animation
+        # now with the animation; the figures are this run's (written just now), none with --no-figures
+        write_run_report(out, result, movie.path, figures={} if no_figures else written_figures(out, result))
     if as_json:
         click.echo(dumps(result.summary()))
         return

@@ -165,16 +165,17 @@ def _note_not_drawn(ax, ds: xr.Dataset, drawn, shown) -> None:
                 "or is vacuous (see the verdict)", transform=ax.transAxes, fontsize=7, va="bottom", color="0.3")
 
 
-def input_norm(ds: xr.Dataset, eta: float | None, title: str):
-    """‖u‖ and ‖Ke‖ with the η line of Theorem 2.2 (Figs 2.7, 2.12); ``eta`` None: no line (the
-    bound does not apply in this run), and the figure says so."""
+def input_norm(ds: xr.Dataset, eta: float | None, title: str, bounded: bool = True):
+    """‖u‖ and ‖Ke‖ with the η line of Theorem 2.2 (Figs 2.7, 2.12); ``eta`` None: no line, and,
+    when the design has such a bound (``bounded``: Theorem 2.2) that does not apply in this run,
+    the figure says so."""
     fig, ax = _figure(title)
     t = ds["time"].values
     ax.plot(t, _nominal(ds, "u_norm")[:, 0], label="‖u‖ = ‖Ke + a_r‖")
     ax.plot(t, _nominal(ds, "u_fb_norm")[:, 0], label="‖Ke‖ (bounded by Thm 2.2)")
     if eta is not None:
         ax.axhline(eta, color="C3", ls="--", label=f"η = {eta:g}")
-    else:
+    elif bounded:
         _note_not_drawn(ax, ds, [False], [0])
     ax.set_xlabel("t [s]")
     ax.set_ylabel("[m/s²]")
@@ -204,11 +205,14 @@ def error_envelope(ds: xr.Dataset, envelope: np.ndarray | None, title: str, max_
     return fig
 
 
-def noise_monte_carlo(ds: xr.Dataset, certificate, noise, title: str, robot: int = 0, max_lines: int = 200):
+def noise_monte_carlo(ds: xr.Dataset, certificate, noise, title: str, robot: int = 0, max_lines: int = 200,
+                      steady: bool = True, envelope: bool = True):
     """‖e_p(t)‖ of every noise realisation against Theorem 2.3's bound (log scale).
 
-    Draws up to ``max_lines`` runs, the pointwise maximum over all runs, the bound (2.33),
-    the same certificate on the noise's support, and Lemma 2.1's envelope over time.
+    Draws up to ``max_lines`` runs, the pointwise maximum over all runs, and, where the
+    certificate holds and the verdict says they apply in this run (``steady``, ``envelope``), the
+    bound (2.33) with the same certificate on the noise's support, and Lemma 2.1's envelope over
+    time; the figure says which it leaves out.
     """
     fig, ax = _figure(title)
     t = ds["time"].values
@@ -218,13 +222,16 @@ def noise_monte_carlo(ds: xr.Dataset, certificate, noise, title: str, robot: int
     ax.semilogy(t, np.maximum(err[:, :max_lines], floor), lw=0.4, color="C0", alpha=0.25)
     ax.semilogy(t, np.maximum(err.max(axis=1), floor), lw=1.4, color="C0",
                 label=f"max over {err.shape[1]} realisations")
-    if certificate.certified:
+    if certificate.certified and steady:
         ax.axhline(certificate.bound, color="C3", ls="--", label=f"bound (2.33) = {certificate.bound:.3g}")
         tight = certificate.bound_for(noise)
         ax.axhline(tight, color="C1", ls=":", label=f"same certificate on the noise support = {tight:.3g}")
+    if certificate.certified and envelope:
         e0 = np.stack([ds[n].isel(time=0, robot=robot).values for n in ("ex", "ey", "evx", "evy")], axis=-1)
         env = certificate.envelope(e0[0], t, noise)
         ax.semilogy(t, np.maximum(env, floor), color="C2", lw=1.0, label="Lemma 2.1 envelope over time")
+    if not (steady and envelope):
+        _note_not_drawn(ax, ds, [False], [robot])
     ax.set_xlabel("t [s]")
     ax.set_ylabel("‖e_p‖ [m]" if names[0] == "ex" else "‖e_v‖ [m/s]")
     ax.legend(fontsize=8)
@@ -595,9 +602,10 @@ def platoon_noise(ds: xr.Dataset, envelope_p: np.ndarray, claimed: float | None,
     return fig
 
 
-def error_against_envelope(ds: xr.Dataset, envelope: np.ndarray, radii: np.ndarray, title: str, drawn=None):
+def error_against_envelope(ds: xr.Dataset, envelope: np.ndarray, radii, title: str, drawn=None):
     """‖eⁱ(t)‖ of every robot (max over the batch) against its certified envelope and, for
-    followers, Theorem 4.1's radius (4.14) (log scale)."""
+    followers, the radius that applies (log scale): ``radii[i]`` is ``(equation, value)`` — (4.14),
+    or (4.29)/(4.34) when the offsets switch — or None (none drawn: the leader, or vacuous)."""
     fig, ax = _figure(title)
     t = ds["time"].values
     e = ds["e_norm"].values.max(axis=1)
@@ -609,8 +617,9 @@ def error_against_envelope(ds: xr.Dataset, envelope: np.ndarray, radii: np.ndarr
             continue
         ax.semilogy(t, np.maximum(envelope[:, i], floor), color=robot_colour(i), ls="--", lw=0.9,
                     label=f"{who}: certified")
-        if i > 0 and radii[i] > 0:
-            ax.axhline(radii[i], color=robot_colour(i), ls=":", lw=0.9, label=f"{who}: radius (4.14) = {radii[i]:.3g}")
+        if radii[i] is not None and radii[i][1] > 0:
+            eq, value = radii[i]
+            ax.axhline(value, color=robot_colour(i), ls=":", lw=0.9, label=f"{who}: radius {eq} = {value:.3g}")
     _note_not_drawn(ax, ds, drawn, range(min(e.shape[1], 6)))
     ax.set_xlabel("t [s]")
     ax.set_ylabel("‖e‖")

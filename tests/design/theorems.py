@@ -222,6 +222,24 @@ def radius_4_34(C, lam_min, xi, average_dwell, chatter) -> float:
 
 
 # --------------------------------------------------------------------------- string stability
+def zoh_responses(K, dt: float, n: int) -> np.ndarray:
+    """Φ_k (k = 0 … n−1) with e(n·dt) = Σ_k Φ_k δ_k for ė = (A+BK)e + BKδ from e(0) = 0, δ_k held
+    over step k: the exact zero-order-hold discretisation (scipy's expm), independent of cortege's
+    integrator.  Shape (n, 4, 4)."""
+    from scipy.linalg import expm
+
+    K = np.asarray(K, dtype=float)
+    M = np.zeros((8, 8))
+    M[:4, :4], M[:4, 4:] = A + B @ K, B @ K
+    E = expm(M * dt)
+    Ad, Gd = E[:4, :4], E[:4, 4:]
+    out, X = np.empty((n, 4, 4)), Gd.copy()
+    for k in range(n - 1, -1, -1):
+        out[k] = X
+        X = Ad @ X
+    return out
+
+
 def headway_loop(h, K):
     """Headway follower: ė_p = e_v + h uᵢ, ė_v = uᵢ − w, uᵢ = Ke; returns (A_cl, B_w, C)."""
     Acl = np.block([[h * K[:, :2], I2 + h * K[:, 2:]], [K[:, :2], K[:, 2:]]])

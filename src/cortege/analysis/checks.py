@@ -31,6 +31,11 @@ __all__ = [
 ENVELOPE_2_1 = "‖e(t)‖ within Theorem 2.1's envelope"
 ETA_2_2 = "‖Ke(t)‖ within Theorem 2.2's η"
 ENVELOPE_4_1 = "‖e(t)‖ within Theorem 4.1's envelope"
+NOISY_LEADER_ENVELOPE = "‖e(t)‖ within the noisy comparison envelope"
+NOISE_ENVELOPE = "‖e(t)‖ within the comparison envelope with noise terms"
+#: ``.format("x")`` (Theorem 2.3, positions) or ``.format("vx")`` (Remark 2.1, velocities)
+STEADY_2_33 = "steady-state ‖e_{}‖ within (2.33) on the noise's support"
+LEMMA_2_1 = "error within Lemma 2.1's envelope"
 CHAIN_ENVELOPE = "‖e(t)‖ within the certified envelope"
 CHAIN_POSITION = "‖e_p(t)‖ within the certified envelope"
 CHAIN_INPUT = "‖u(t)‖ within the guaranteed input bound"
@@ -121,7 +126,7 @@ def tracking_checks(ds: xr.Dataset, scenario, cert, run: list[str], noise=None, 
         terms = noise_terms(cert.K, cert.P, noise, b)
         W = lyapunov_comparison(t, V0.ravel(), cert.spec.alpha, cert.P, noise=terms).reshape(t.shape + V0.shape)
         env = error_from_level(W, cert.P)[0]
-        name = "‖e(t)‖ within the comparison envelope with noise terms"
+        name = NOISE_ENVELOPE
         fb_bound = feedback_gain_bound(cert.K, cert.P) * np.sqrt(W) + terms.input  # (T, batch, robot)
         fb_why = []
     window = _window(ds, scenario.simulation.steady_state_fraction)
@@ -224,9 +229,9 @@ def noise_check(ds: xr.Dataset, certificate, noise, steady_state_fraction: float
     env = certificate.envelope(e0, t, noise)  # (T, batch)
     tight = certificate.bound_for(noise)
     unit = " m" if certificate.spec.target == "position" else " m/s"
-    steady_row = V.check(f"steady-state ‖e_{names[0][1:]}‖ within (2.33) on the noise's support", robot + 1, steady,
+    steady_row = V.check(STEADY_2_33.format(names[0][1:]), robot + 1, steady,
                          tight, reasons=reasons, unit=unit, rtol=0.0, atol=0.0)
-    env_row = V.check("error within Lemma 2.1's envelope", robot + 1, err, env, reasons=reasons, unit=unit)
+    env_row = V.check(LEMMA_2_1, robot + 1, err, env, reasons=reasons, unit=unit)
     return NoiseCheck(**common, steady=steady_row, envelope=env_row, bound=certificate.bound,
                       bound_on_noise_support=tight, runs_above_bound=int(np.sum(steady >= certificate.bound)),
                       applicable=not reasons)
@@ -531,7 +536,7 @@ def delayed_checks(ds: xr.Dataset, certification, trajectory, scenario, switchin
         steady = float(env[window, :, i].max())
         name = ENVELOPE_2_1 if i == 0 else ENVELOPE_4_1
         if i == 0 and scenario.noise is not None:
-            name = "‖e(t)‖ within the noisy comparison envelope"
+            name = NOISY_LEADER_ENVELOPE
         row = V.check(name, i + 1, e[..., i], env[..., i], reasons=why, scale=scale_lead if i == 0 else scale,
                       shown=steady, unit=" m")
         common = {"robot": i + 1, "envelope": row, "steady_state_envelope": steady,

@@ -46,7 +46,12 @@ class ExampleReport:
     figures: dict[str, str] = field(default_factory=dict)  # caption → relative path
     notes: tuple[str, ...] = ()
     verdict: str = ""  # the headline of the example's run verdict (cortege.analysis.verdict), as `cortege run` prints it
-    status: str = "ok"  # that verdict's Verdict.status ("ok", "warn", "fail"): the colour report.html gives it
+    status: str = ""  # that verdict's Verdict.status ("ok", "warn", "fail"): the colour report.html gives it
+
+    def __post_init__(self) -> None:
+        if self.verdict and self.status not in ("ok", "warn", "fail"):
+            raise ValueError(f"example {self.example_id}: a run verdict needs its status (Verdict.status: 'ok', "
+                             f"'warn' or 'fail'); got {self.status!r}")
 
     def to_dict(self) -> dict:
         return {

@@ -18,7 +18,7 @@ import xarray as xr
 
 from .. import plots
 from ..analysis import verdict as V
-from ..analysis.checks import ENVELOPE_2_1, ENVELOPE_4_1, DelayedChecks, delayed_checks
+from ..analysis.checks import ENVELOPE_2_1, ENVELOPE_4_1, NOISY_LEADER_ENVELOPE, DelayedChecks, delayed_checks
 from ..analysis.comparison import error_from_level, feedback_gain_bound, lyapunov_comparison, noise_terms
 from ..signals.delay import check_bounds
 from ..errors import InfeasibleDesign, SolverFailure
@@ -113,7 +113,9 @@ class DelayRunResult(RunResult):
     def figure_makers(self, label: str = "") -> dict:
         ds = self.dataset
         tag = f"{label}: " if label else ""
-        radii = np.array([0.0] + self.radii())
+        # each follower's radius that applies in this run ((4.29)/(4.34) when the offsets switch,
+        # else (4.14)), none where it is vacuous
+        radii = [None] + [None if row.radius_vacuous else row.radius_that_applies() for row in self.checks.robots[1:]]
         return {
             "relative_x": lambda: plots.relative_position(ds, "x", f"{tag}relative position along x"),
             "relative_y": lambda: plots.relative_position(ds, "y", f"{tag}relative position along y"),
@@ -122,7 +124,7 @@ class DelayRunResult(RunResult):
                 ds, f"{tag}the formation seen from the leader over the second half of the run"),
             "error_envelope": lambda: plots.error_against_envelope(
                 ds, self.envelope, radii, f"{tag}‖eⁱ(t)‖ against Theorem 4.1's envelope and radius",
-                drawn=self.drawn_bounds(ENVELOPE_2_1, ENVELOPE_4_1)),
+                drawn=self.drawn_bounds(ENVELOPE_2_1, ENVELOPE_4_1, NOISY_LEADER_ENVELOPE)),
         }
 
     def detail_lines(self) -> list[str]:
@@ -139,8 +141,10 @@ class DelayRunResult(RunResult):
         return lines
 
     def scalars(self) -> dict[str, float]:
-        radii = self.radii()
-        bound = radii[0] if radii and self.verdict.certified else math.nan
+        # the first follower's radius that applies in this run: (4.29)/(4.34) when the offsets
+        # switch ((4.14) does not hold across switches), else (4.14)
+        applies = self.checks.robots[1].radius_that_applies() if len(self.checks.robots) > 1 else None
+        bound = applies[1] if applies is not None and self.verdict.certified else math.nan
         return {"bound": bound, **self._verdict_scalars()}
 
 
@@ -394,6 +398,10 @@ def sweep_point(scenario: Scenario, simulate: bool) -> dict:
         dc = certify_delayed(scenario, tightest=False)
         res["certified"] = float(all(c.certified for c in dc.checks()))
         res["bound"] = dc.radii()[0] if res["certified"] else math.nan
+        if isinstance(scenario.build_offsets(), SwitchedOffsets):  # (4.14) does not hold across switches
+            res["bound"] = math.nan
+            res["message"] = ("the offsets switch: Theorem 4.1's radius (4.14) does not apply; the dwell-time "
+                              "radii (4.29)/(4.34) need a run (cortege run)")
     except (InfeasibleDesign, SolverFailure) as exc:
         res["certified"], res["message"] = 0.0, str(exc).splitlines()[0][:300]  # why it is not certified
     if simulate:

@@ -15,7 +15,7 @@ import xarray as xr
 
 from .. import plots
 from ..analysis import verdict as V
-from ..analysis.checks import ENVELOPE_2_1, ETA_2_2, NoiseCheck, TrackingChecks, noise_check, tracking_checks
+from ..analysis.checks import ENVELOPE_2_1, ETA_2_2, LEMMA_2_1, STEADY_2_33, NoiseCheck, TrackingChecks, noise_check, tracking_checks
 from ..analysis.metrics import tracking_metrics
 from ..analysis.checks import restarted_envelope_rows, separation_rows
 from ..analysis.safety import SafetyReport, safety_alarms, intervention_reason
@@ -152,7 +152,7 @@ class TrackingRunResult(RunResult):
             "velocity_error": lambda: plots.velocity_error(ds, f"{tag}velocity error"),
             "path": lambda: plots.planar_path(ds, f"{tag}path in the plane"),
             "u_norm": lambda: plots.input_norm(ds, self.certificate.spec.eta if self.drawn_bounds(ETA_2_2)[0] else None,
-                                               f"{tag}control input norm"),
+                                               f"{tag}control input norm", bounded=self.certificate.theorem == "2.2"),
             "error_envelope": lambda: plots.error_envelope(
                 ds, self.envelope() if self.drawn_bounds(ENVELOPE_2_1)[0] else None,
                 f"{tag}‖e(t)‖ against the certified bound"),
@@ -162,7 +162,9 @@ class TrackingRunResult(RunResult):
         if self.noise_certificate is not None:
             makers["noise_monte_carlo"] = lambda: plots.noise_monte_carlo(
                 ds, self.noise_certificate, self.scenario.noise.build(),
-                f"{tag}‖e_p(t)‖ of {ds.sizes['batch']} noise realisations against the bound")
+                f"{tag}‖e_p(t)‖ of {ds.sizes['batch']} noise realisations against the bound",
+                steady=bool(self.drawn_bounds(STEADY_2_33.format("x"), STEADY_2_33.format("vx"))[0]),
+                envelope=bool(self.drawn_bounds(LEMMA_2_1)[0]))
         return makers
 
     def detail_lines(self) -> list[str]:
