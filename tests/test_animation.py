@@ -193,7 +193,7 @@ def test_a_run_folder_animates_like_the_result_and_reads_its_verdict(tiny, tmp_p
     b = A.animate(tiny, tmp_path / "result.gif", fps=10, speed=1.0, size=SMALL)
     assert a.frames == b.frames == 41 and a.notes == b.notes == ()
     with A.open_scene(tmp_path / "run") as scene:  # the verdict from summary.json, the rest from run.nc
-        assert scene.headline == tiny.verdict.headline() and scene.good is True
+        assert scene.headline == tiny.verdict.headline() and scene.status == tiny.verdict.status
         assert scene.name == "tiny-wedge" and scene.safety_radius == 0.4
         assert scene.obstacles == tuple(o.build() for o in tiny.scenario.obstacles) and scene.notes == ()
     fa, fb = _frames(tmp_path / "folder.gif"), _frames(tmp_path / "result.gif")
@@ -253,7 +253,7 @@ def test_a_bare_dataset_and_a_batch_member(tiny):
     np.testing.assert_array_equal(f1.y, f0.y)
     assert f0.chain and f0.path.shape[-1] == 2
     with A.open_scene(batch) as scene:  # no verdict; the obstacles and Dₛ from the recorded scenario
-        assert scene.headline is None and scene.good is None and scene.name == "tiny-wedge"
+        assert scene.headline is None and scene.status is None and scene.name == "tiny-wedge"
         assert scene.obstacles == tuple(o.build() for o in tiny.scenario.obstacles) and scene.safety_radius == 0.4
 
 
@@ -418,3 +418,31 @@ def test_cortege_run_animate_and_cortege_animate_on_its_folder(tmp_path):
         res = CliRunner().invoke(main, args)
         assert res.exit_code == 2 and message in res.output and "Traceback" not in res.output, res.output
     assert not (tmp_path / "a.gif").exists() and not (tmp_path / "a.webm").exists()
+
+
+def test_an_output_that_cannot_be_written_is_refused_before_drawing(tmp_path):
+    from cortege.animation import check_path
+    from cortege.errors import CortegeError
+
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(CortegeError, match=r"`--out` .*afile is a file, not a folder; choose another `--out`"):
+        check_path(tmp_path / "afile" / "x.gif", name="--out")
+    assert check_path(tmp_path / "new" / "x.gif", name="--out")[1] == "gif"  # a folder yet to be made is fine
+    assert not (tmp_path / "new").exists()
+
+
+def test_the_verdict_colour_of_an_older_summary_is_derived_by_the_same_rule():
+    from cortege.analysis.verdict import status_of
+    from cortege.frames import _older_status
+
+    assert _older_status({}) is None
+    for v in ({"certified": False, "bounds_hold": None, "bounds": [], "bounds_applicable": True},
+              {"certified": True, "bounds_hold": True, "bounds": [1], "bounds_applicable": False},
+              {"certified": True, "bounds_hold": False, "bounds": [1], "bounds_applicable": True},
+              {"certified": True, "bounds_hold": True, "bounds": [1], "bounds_applicable": True, "alarms": ["x"]},
+              {"certified": True, "bounds_hold": True, "bounds": [1], "bounds_applicable": True}):
+        assert _older_status(v) == status_of(v["certified"], v["bounds_hold"], bool(v.get("alarms")), bool(v["bounds"]),
+                                             v["bounds_applicable"])
+    assert [_older_status({"certified": c, "bounds_hold": h, "bounds": [1], "bounds_applicable": a})
+            for c, h, a in ((False, None, True), (True, True, False), (True, False, True), (True, True, True))] \
+        == ["fail", "warn", "fail", "ok"]

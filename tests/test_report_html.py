@@ -118,11 +118,12 @@ def test_the_bound_table_shows_each_certified_bound_beside_the_simulated_value(s
     for row, b in zip(rows, v.bounds):
         assert row[0] == str(b.robot) and row[1] == html.escape(b.name) and b.status in row[2]
         assert row[4].startswith(f"{b.comparison.bound_max:.4g}") and row[5].startswith(f"{b.comparison.measured_max:.4g}")
-        assert float(row[6]) == pytest.approx(b.comparison.ratio, rel=1e-2) and float(row[6]) <= 1.0
+        assert row[6].startswith(f"{b.comparison.allowance:.2g}")  # the comparison's own allowance
+        assert float(row[7]) == pytest.approx(b.comparison.ratio, rel=1e-2) and float(row[7]) <= 1.0
     page = R.run_report_html(short_run, figures={})
     for row in rows:
-        assert "".join(f"<td class='num'>{c}</td>" if j in (3, 4, 5, 6) else f"<td>{c}</td>"
-                       for j, c in enumerate(row[:7])) in page
+        assert "".join(f"<td class='num'>{c}</td>" if j in (3, 4, 5, 6, 7) else f"<td>{c}</td>"
+                       for j, c in enumerate(row[:8])) in page
     # every section of summary.json but the header and the verdict, folded
     sections = [k for k in short_run.summary() if k not in ("cortege_version", "scenario", "thesis", "description",
                                                              "verdict")]

@@ -36,7 +36,7 @@ from . import video
 from .checks import finite_number
 from .frames import (AnimationError, Frames, Scene, check_member, find_run_file, frame_times, open_scene,
                      sample_frames, trail_segments, triangles)
-from .io import write_atomic
+from .io import check_output_folder, write_atomic
 
 #: suffix → format
 FORMATS = {".gif": "gif", ".mp4": "mp4"}
@@ -55,7 +55,8 @@ TRAIL_POINTS = 40
 TRAIL_BANDS = 8
 #: the headline's lines in the title at most (the whole of it is in summary.json)
 HEADLINE_LINES = 3
-_GOOD, _BAD = "#1a7f37", "#b42318"
+#: the verdict's colours by Verdict.status, as report.html draws them
+_STATUS_COLOURS = {"ok": "#1a7f37", "warn": "#9a6700", "fail": "#b42318"}
 
 
 @dataclass(frozen=True)
@@ -102,6 +103,7 @@ def check_path(path, name: str = "path") -> tuple[Path, str]:
                              f"'cortege[video]'); got {got}")
     if p.is_dir():
         raise AnimationError(f"`{name}` {p} is a folder; give a file name ending in .gif or .mp4")
+    check_output_folder(p.parent, name=f"`{name}`")  # before any drawing: a folder that cannot be written
     return p, fmt
 
 
@@ -312,7 +314,7 @@ class _Stage:
         if len(wrapped) > HEADLINE_LINES:
             wrapped = wrapped[:HEADLINE_LINES]
             wrapped[-1] = wrapped[-1][: width - 1].rstrip() + "…"
-        colour = "k" if scene.good is None else (_GOOD if scene.good else _BAD)
+        colour = _STATUS_COLOURS.get(scene.status, "k")
         fig.text(0.5, 1.0 - 22 / fig.bbox.height, "\n".join(wrapped), ha="center", va="top", fontsize=7.5,
                  color=colour, linespacing=1.15)
         return len(wrapped)

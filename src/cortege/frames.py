@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from .analysis.verdict import status_of
 from .errors import CortegeError
 
 #: points of each static reference path at most
@@ -55,7 +56,7 @@ class Scene:
 
     dataset       : the run's Dataset (``time × batch × robot``; lazily read from a file);
     name          : the scenario's name; headline : the verdict's headline (None if unknown);
-    good          : the verdict is certified with no violated bound (None if unknown);
+    status        : the verdict's :attr:`~cortege.analysis.verdict.Verdict.status`, ok/warn/fail (None if unknown);
     obstacles     : :class:`cortege.safety.Circle` / :class:`cortege.safety.Wall` items;
     safety_radius : Dₛ [m] of the safety filter (None without one); notes : what could not be shown.
     """
@@ -63,7 +64,7 @@ class Scene:
     dataset: xr.Dataset
     name: str
     headline: str | None
-    good: bool | None
+    status: str | None
     obstacles: tuple = ()
     safety_radius: float | None = None
     notes: tuple[str, ...] = field(default=())
@@ -119,6 +120,15 @@ def _recorded_safety(attrs: dict, summary: dict | None = None) -> tuple[tuple, f
     return (), radius, notes + ("the run had obstacles, but neither run.nc nor summary.json lists them: none drawn",)
 
 
+def _older_status(verdict: dict) -> str | None:
+    """:attr:`Verdict.status` of a summary.json written before it was recorded, from the fields
+    it is made of (None without a verdict)."""
+    if "certified" not in verdict:
+        return None
+    return status_of(verdict["certified"], verdict.get("bounds_hold"), bool(verdict.get("alarms")),
+                     bool(verdict.get("bounds")), verdict.get("bounds_applicable", True))
+
+
 @contextmanager
 def open_scene(source, headline: str | None = None, obstacles=None, safety_radius: float | None = None):
     """The :class:`Scene` of ``source`` (closed on exit when read from a file).
@@ -133,12 +143,12 @@ def open_scene(source, headline: str | None = None, obstacles=None, safety_radiu
     notes: tuple[str, ...] = ()
     handle = None
     if isinstance(source, xr.Dataset):
-        ds, name, head, good = source, str(source.attrs.get("scenario", "run")), None, None
+        ds, name, head, status = source, str(source.attrs.get("scenario", "run")), None, None
         obs, radius, notes = _recorded_safety(ds.attrs)
     elif hasattr(source, "dataset") and hasattr(source, "verdict") and hasattr(source, "scenario"):
         sc, v = source.scenario, source.verdict
         ds, name, head = source.dataset, sc.name, v.headline()
-        good = bool(v.certified and v.bounds_hold is not False)
+        status = v.status
         obs = tuple(o.build() for o in sc.obstacles)
         radius = sc.safety.radius if sc.safety is not None else None
     elif isinstance(source, (str, Path)):
@@ -155,8 +165,7 @@ def open_scene(source, headline: str | None = None, obstacles=None, safety_radiu
         verdict = summary.get("verdict") or {}
         name = str(summary.get("scenario") or ds.attrs.get("scenario", folder.name))
         head = verdict.get("headline")
-        good = (bool(verdict["certified"] and verdict.get("bounds_hold") is not False)
-                if "certified" in verdict else None)
+        status = verdict.get("status") or _older_status(verdict)
         obs, radius, more = _recorded_safety(ds.attrs, summary)
         notes += more
     else:
@@ -167,7 +176,7 @@ def open_scene(source, headline: str | None = None, obstacles=None, safety_radiu
             if var not in ds.variables:
                 raise AnimationError(f"the run's dataset has no `{var}`; animate needs x, y, theta over time × batch × "
                                      "robot, as cortege run writes them to run.nc")
-        yield Scene(ds, name, head if headline is None else headline, good,
+        yield Scene(ds, name, head if headline is None else headline, status,
                     obs if obstacles is None else tuple(obstacles),
                     radius if safety_radius is None else float(safety_radius), notes)
     finally:

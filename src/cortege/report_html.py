@@ -200,7 +200,7 @@ def bound_rows(verdict) -> list[list[str]]:
         rows.append(["—" if b.robot is None else str(b.robot), html.escape(b.name),
                      f"<span class='status' style='color:{colour}'>{html.escape(b.status)}</span>",
                      f"{_num(shown)} {unit}", f"{_num(c.bound_max)} {unit}", f"{_num(c.measured_max)} {unit}",
-                     _num(c.ratio, 3), html.escape(b.reason or "")])
+                     f"{_num(c.allowance, 2)} {unit}", _num(c.ratio, 3), html.escape(b.reason or "")])
     return rows
 
 
@@ -209,7 +209,12 @@ def _bounds_html(verdict) -> str:
     if not rows:
         return "<p>No bound was checked against a simulation.</p>"
     table = _table(["robot", "certified bound", "status", "bound (shown)", "bound, max over samples",
-                    "simulated max", "max ratio", "reason"], rows, numeric=(3, 4, 5, 6), optional=(7,))
+                    "simulated max", "allowance", "max ratio", "reason"], rows, numeric=(3, 4, 5, 6, 7),
+                   optional=(8,))
+    table = ("<p class='meta'>A bound holds where every recorded sample has measured ≤ bound·(1 + 10⁻⁹) + "
+             "allowance; the max ratio is max measured / (bound + allowance) over the same samples. The "
+             "allowance is round-off: 10⁻⁹, or for an error envelope 10³·ε·max|p| when the run's positions "
+             "are large.</p>" + table)
     if len(rows) <= LONG_TABLE:
         return table
     counts: dict[str, int] = {}

@@ -39,6 +39,9 @@ RTOL = 1e-9
 #: Absolute allowance [same unit as the bound]: a robot that starts exactly on its target has a
 #: zero envelope, and its simulated error is round-off, not a violation.
 ATOL = 1e-9
+#: The allowance of an error formed from positions of magnitude |p|: this many times their
+#: round-off ε·|p| (:func:`round_off`), when that exceeds :data:`ATOL` (far from the origin, or late).
+ROUNDOFF_FACTOR = 1e3
 #: A bound is vacuous when it exceeds this many formation spacings (or μ₁ where given).
 SPACINGS_FOR_SCALE = 10.0
 
@@ -57,21 +60,44 @@ class Comparison:
     samples: int
     measured_max: float
     bound_max: float
+    allowance: float = ATOL  # the atol of this comparison [the bound's unit]
 
     def to_dict(self) -> dict:
         """JSON-ready: a bound that does not exist (infinite) is None."""
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in self.__dict__.items()}
 
 
+def round_off(ds) -> float:
+    """The absolute allowance [m] of an error the run formed from its positions: the larger of
+    :data:`ATOL` and ``ROUNDOFF_FACTOR·ε·max|p|`` over the recorded robot and reference positions.
+    An error is a difference of positions (and the state integrates them): where |p| reaches 10⁶ m
+    (a 5·10⁶-s ramp) its float64 floor is ~10⁻⁹ m however exact the law, and an envelope that has
+    decayed to 0 must not call that floor a violation.  ≈ ATOL for any run near the origin."""
+    top = 0.0
+    for name in ("x", "y", "x_ref", "y_ref"):
+        if name in ds:
+            top = max(top, float(np.max(np.abs(ds[name].values))))
+    return max(ATOL, ROUNDOFF_FACTOR * float(np.finfo(float).eps) * top)
+
+
+def status_of(certified: bool, bounds_hold: bool | None, alarms: bool, bounds: bool, bounds_applicable: bool) -> str:
+    """:attr:`Verdict.status` from the fields it is made of (also those of a summary.json's
+    ``verdict``): fail when a certificate does not hold, an applicable bound was violated or an
+    alarm was raised; warn when some bound of a certified run does not apply; ok otherwise."""
+    if not certified or bounds_hold is False or alarms:
+        return "fail"
+    return "warn" if bounds and not bounds_applicable else "ok"
+
+
 def compare(measured, bound, *, rtol: float = RTOL, atol: float = ATOL) -> Comparison:
     """Compare measured samples with their bound (broadcast against each other)."""
     m, b = np.broadcast_arrays(np.asarray(measured, dtype=float), np.asarray(bound, dtype=float))
     if m.size == 0:
-        return Comparison(0.0, True, 0, 0, 0.0, 0.0)
+        return Comparison(0.0, True, 0, 0, 0.0, 0.0, atol)
     ratio = m / (np.maximum(b, 0.0) + atol)
     above = ratio > 1.0 + rtol
     return Comparison(float(ratio.max()), not bool(above.any()), int(above.sum()), int(m.size), float(m.max()),
-                      float(b.max()))
+                      float(b.max()), atol)
 
 
 @dataclass(frozen=True)
@@ -221,11 +247,7 @@ class Verdict:
         certified and nothing was violated but some bound does not apply in this run; ok
         otherwise.  The colour of every rendering of a verdict (report.html, the notebook, the
         reproduction), and what a reproduction keeps of it beside the headline."""
-        if not self.certified or self.bounds_hold is False or self.alarms:
-            return "fail"
-        if self.bounds and not self.bounds_applicable:
-            return "warn"
-        return "ok"
+        return status_of(self.certified, self.bounds_hold, bool(self.alarms), bool(self.bounds), self.bounds_applicable)
 
     def headline(self) -> str:
         """The console's first result line: the certificates' and bounds' verdict, then any alarm."""
@@ -256,6 +278,7 @@ class Verdict:
             "bounds_applicable": self.bounds_applicable,
             "bounds_hold": self.bounds_hold,
             "headline": self.headline(),
+            "status": self.status,
             "notes": list(self.notes),
             "alarms": list(self.alarms),
             "certificates": [c.to_dict() for c in self.certificates],
