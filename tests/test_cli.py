@@ -220,3 +220,22 @@ def test_design_delay_rejects_b_at_least_one():
     res = CliRunner().invoke(main, ["design", "delay", "--gain=-4,-3", "--alpha", "0.2", "--xi", "0.1", "--b", "1.0",
                                     "--h", "0.25"])
     assert res.exit_code == 2 and "b < 1" in res.output
+
+
+def test_run_warns_of_an_earlier_runs_files_left_in_its_folder(tmp_path):
+    """Re-using an output folder: this run's files replace the earlier ones, and any other figure or
+    animation the earlier run left (nothing is removed: it may be the user's) is named on stderr."""
+    import os
+
+    out = tmp_path / "reuse"
+    out.mkdir()
+    stale = out / "formation_frame.png"
+    stale.write_bytes(b"\x89PNG old")
+    os.utime(stale, (1e9, 1e9))  # 2001
+    res = CliRunner().invoke(main, ["run", "example-2.1a", "--out", str(out), "--no-figures"])
+    assert res.exit_code == 0, res.output
+    assert f"cortege: warning: {out} also holds files this run did not write (an earlier run's?): " \
+           "formation_frame.png" in res.output
+    assert stale.read_bytes() == b"\x89PNG old"
+    again = CliRunner().invoke(main, ["run", "example-2.1a", "--out", str(tmp_path / "fresh"), "--no-figures"])
+    assert again.exit_code == 0 and "also holds files" not in again.output

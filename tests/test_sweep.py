@@ -128,3 +128,23 @@ def test_cli_rejects_a_worker_count_below_one(tmp_path):
     path.write_text(SPEC)
     res = CliRunner().invoke(main, ["sweep", str(path), "--out", str(tmp_path / "o"), "--workers", "0"])
     assert res.exit_code == 2 and "--workers" in res.output and not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_cli_sweep_names_the_points_that_failed_and_why(tmp_path):
+    """The count of invalid points comes with each one's parameters, status and message (they were
+    only in points/<key>.json); status is text in sweep.nc, compared as str."""
+    from click.testing import CliRunner
+
+    from cortege.cli import main
+
+    spec = tmp_path / "s.toml"
+    spec.write_text('scenario = "example-4.1"\nsimulate = false\n\n[parameters]\n'
+                    '"delay.mean" = { values = [0.1, 0.45] }\n"delay.amplitude" = { values = [0.0, 0.5] }\n',
+                    encoding="utf-8")
+    res = CliRunner().invoke(main, ["sweep", str(spec), "--out", str(tmp_path / "o"), "--workers", "1",
+                                    "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert "4 points (4 computed, 0 reused), 2 invalid or failed" in res.output
+    failed = [line for line in res.output.splitlines() if line.startswith("  delay.mean")]
+    assert len(failed) == 2 and all("delay.amplitude = 0.5: ScenarioError: " in line for line in failed), failed

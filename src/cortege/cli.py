@@ -67,12 +67,12 @@ def run(scenario: str, out: Path | None, no_figures: bool, as_json: bool, animat
     """Design the scenario's controller, simulate it, write summary.json, run.nc and figures.
 
     SCENARIO is a TOML file or the name of a shipped scenario (e.g. swap-8)."""
-    from .io import check_output_folder, dumps
+    from .io import check_output_folder, dumps, untouched_files
     from .runs import run as run_scenario
     from .scenario import load_scenario
     from .simulator.integrate import SHOW_PROGRESS
 
-    t0 = time.perf_counter()
+    t0, started = time.perf_counter(), time.time()
     sc = load_scenario(scenario)
     out = out or Path("runs") / sc.name
     check_output_folder(out)
@@ -99,6 +99,11 @@ def run(scenario: str, out: Path | None, no_figures: bool, as_json: bool, animat
     click.echo("\n".join(result.report_lines()))
     if movie is not None:
         _echo_animation(movie)
+    left = untouched_files(out, started)
+    if left:
+        names = ", ".join(f.name for f in left[:8]) + (f", … ({len(left)} in all)" if len(left) > 8 else "")
+        click.echo(f"cortege: warning: {out} also holds files this run did not write (an earlier run's?): {names}",
+                   err=True)
     click.echo(f"wrote {out}/ in {time.perf_counter() - t0:.2f} s (simulation {result.timings['simulate']:.2f} s)")
 
 
@@ -148,6 +153,8 @@ def validate(scenario: str) -> None:
     from .scenario import load_scenario
 
     sc = load_scenario(scenario)
+    for line in sc.advisories():  # what cortege run would warn about (angles in degrees, …)
+        click.echo(f"cortege: warning: {line}", err=True)
     kind = f"platoon of {sc.n_robots}" if sc.followers is not None else f"{sc.n_robots} robot(s)"
     click.echo(
         f"{scenario}: valid — {kind}, {sc.simulation.n_steps} steps, "
@@ -545,6 +552,33 @@ def sweep(spec: Path, out: Path | None, scheduler: str | None, workers: int | No
     bad = int((res.dataset["status"] != "ok").sum())
     click.echo(f"{n} points ({res.computed} computed, {res.reused} reused){f', {bad} invalid or failed' if bad else ''}; "
                f"wrote {out / 'sweep.nc'} in {time.perf_counter() - t0:.1f} s")
+    for line in _failed_points(sp, out)[:FAILED_SHOWN]:
+        click.echo(f"  {line}")
+    if bad > FAILED_SHOWN:
+        click.echo(f"  … {bad - FAILED_SHOWN} more: status and message of each point in {out / 'points'}/")
+
+
+#: ``cortege sweep`` prints this many of the points that did not end "ok"
+FAILED_SHOWN = 10
+
+
+def _failed_points(spec, out: Path) -> list[str]:
+    """One line per point of ``spec`` in ``out/points`` whose status is not "ok": its parameters,
+    status and message (the sweep's points/<key>.json)."""
+    import json
+
+    from .sweep import point_key, points
+
+    lines = []
+    for p in points(spec):
+        path = out / "points" / f"{point_key(p)}.json"
+        if not path.is_file():
+            continue
+        res = json.loads(path.read_text(encoding="utf-8"))["result"]
+        if res.get("status") != "ok":
+            where = ", ".join(f"{k} = {v:g}" for k, v in p.items())
+            lines.append(f"{where}: {res.get('status')}: {res.get('message') or '(no message)'}")
+    return lines
 
 
 # --------------------------------------------------------------------------- reproduce

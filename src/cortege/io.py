@@ -514,6 +514,21 @@ def write_run_files(out: str | Path, dataset: xr.Dataset, summary: dict, figures
     return written
 
 
+#: the kinds of file a run folder holds (what cortege run, --animate and cortege animate write)
+RUN_FILE_SUFFIXES = (".nc", ".json", ".png", ".html", ".gif", ".mp4", ".webm")
+
+
+def untouched_files(out: str | Path, since: float) -> list[Path]:
+    """The files of a run folder's kinds (:data:`RUN_FILE_SUFFIXES`) in ``out`` last modified
+    before ``since`` (a ``time.time()``): an earlier run's figures or animation beside this run's
+    files.  Nothing is removed (they may be the user's)."""
+    out = Path(out)
+    if not out.is_dir():
+        return []
+    return sorted(f for f in out.iterdir()
+                  if f.is_file() and f.suffix.lower() in RUN_FILE_SUFFIXES and f.stat().st_mtime < since)
+
+
 def check_output_folder(out: str | Path, name: str = "--out") -> None:
     """Fail before any long work if the folder ``out`` cannot be written: one line naming the
     option or argument (``name``) and the folder.  Nothing is created."""

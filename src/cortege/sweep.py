@@ -67,8 +67,10 @@ QUANTITY_ATTRS = {
                                              "else 0"},
     "bound": {"units": "m", "long_name": "the certified bound on the steady-state error the run reports",
               "comment": "Theorem 2.3's bound on ||e_p|| (m); Theorem 4.1's radius (4.14) bounds ||e||, positions (m) "
-                         "and velocities (m s-1) together, so ||e_p|| in m; with [design] target = \"velocity\" "
-                         "Remark 2.1's bound is on ||e_v|| (m s-1)"},
+                         "and velocities (m s-1) together, so ||e_p|| in m; a delayed platoon's point solves Theorem "
+                         "4.1 for feasibility only, so its radius is a feasible point's, not the tightest radius "
+                         "cortege run reports (NaN when the offsets switch: (4.14) does not hold across switches); "
+                         "with [design] target = \"velocity\" Remark 2.1's bound is on ||e_v|| (m s-1)"},
     "simulated_error": {"units": "m", "long_name": "worst steady-state position error ||e_p|| over robots and batch "
                                                    "members"},
     "simulated_growth": {"units": "1", "long_name": "ratio of the follower's largest ||e|| over the last third of a "
