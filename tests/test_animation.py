@@ -356,7 +356,8 @@ def test_the_gif_writer_round_trips_every_frame_exactly(tmp_path):
     ({"member": True}, r"`member` = True, but the run has 1 batch member"),
     ({"speed": 1e-4}, r"400001 frames \(4 s shown at `speed` = 0.0001 and `fps` = 10\); at most 20000: raise `speed` "
                       r"\(e.g. to 0.00201\) or lower `fps`"),
-    ({"window": 0.0}, "`window` must be finite and > 0"),
+    ({"window": 0.0, "follow": True}, "`window` must be finite and > 0"),
+    ({"window": 5.0}, "`window` sets the width of the view that follows the formation; give `follow` with it"),
     ({"trail": -1.0}, "`trail` must be finite and ≥ 0"),
     ({"size": (400, 300)}, r"`size` must be \(width, height\) in whole pixels, each a multiple of 16"),
 ])

@@ -129,8 +129,12 @@ def check_speed(speed, name: str = "speed") -> float | None:
     return _optional_positive(speed, name, "simulated seconds per second of animation, e.g. 2")
 
 
-def check_window(window, name: str = "window") -> float | None:
-    """``window`` (the follow view's width [m]) as a float > 0, or None (the default)."""
+def check_window(window, name: str = "window", follow: bool = True, follow_name: str = "follow") -> float | None:
+    """``window`` (the follow view's width [m]) as a float > 0, or None (the default); refused
+    without ``follow`` (the whole-path view sizes itself, so it would be ignored)."""
+    if window is not None and not follow:
+        raise AnimationError(f"`{name}` sets the width of the view that follows the formation; give `{follow_name}` "
+                             f"with it, or leave `{name}` out for the whole path")
     return _optional_positive(window, name, "the width of the view in metres")
 
 
@@ -517,7 +521,7 @@ def animate(source, path, *, fps: float = 20, speed: float | None = None, follow
     t0 = _time.perf_counter()
     path, fmt = check_path(path)
     fps = check_fps(fps, fmt)
-    speed, window, trail_s = check_speed(speed), check_window(window), _check_trail(trail)
+    speed, window, trail_s = check_speed(speed), check_window(window, follow=follow), _check_trail(trail)
     size = _check_size(size)
     if fmt == "mp4":
         video.ffmpeg_exe()  # VideoUnavailable, with the fix, before any work

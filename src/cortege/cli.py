@@ -140,7 +140,7 @@ def animate_cmd(run_dir: Path, out: Path, fps: float, speed: float | None, follo
     _, fmt = check_path(out, name="--out")
     check_fps(fps, fmt, name="--fps")
     check_speed(speed, name="--speed")
-    check_window(window, name="--window")
+    check_window(window, name="--window", follow=follow, follow_name="--follow")
     with xr.open_dataset(nc, decode_times=False, decode_timedelta=False) as ds:
         check_member(member, int(ds.sizes.get("batch", 1)), name="--member")
     _echo_animation(animate(run_dir, out, fps=fps, speed=speed, follow=follow, window=window, member=member))

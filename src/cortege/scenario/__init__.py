@@ -159,6 +159,12 @@ def load_scenario(source) -> Scenario:
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
+        if isinstance(source, str) and "=" in source:  # meant as a one-line TOML text, not a file name
+            try:
+                data = tomllib.loads(source)
+            except tomllib.TOMLDecodeError as exc:
+                raise ScenarioError(f"scenario text: not valid TOML: {exc} (and no file of that name)") from None
+            return parse_scenario(data, "scenario text")
         hint = ""
         if bare:
             hint = f" (nor a shipped scenario: {', '.join(shipped_scenarios())})"
