@@ -88,7 +88,8 @@ def test_the_notebook_display_shows_the_verdict_numbers_and_every_figure():
     ("exampel-2.1a", r"exampel-2.1a: no such scenario file \(nor a shipped scenario: adaptive-noise, column-50, "
                      r"(.*, )?example-2.1a, "),
     ("name = 'x'\n[reference\n", "scenario text: not valid TOML"),
-    ("not a toml = [", r"scenario text: not valid TOML: .* \(and no file of that name\)"),  # one line, no file
+    ("not a toml = [", r"not a toml = \[: no such scenario file; read as a TOML text it is not valid TOML: "),
+    ('name = "' + "0" * 300 + '"', r"scenario text: name: String should have at most 80 characters"),  # no file name
     ({"name": "x"}, "scenario: robots: required field is missing"),
 ])
 def test_bad_sources_name_what_is_wrong(source, message):

@@ -394,18 +394,28 @@ def test_the_noise_figure_draws_no_bound_the_verdict_calls_not_applicable():
 
 
 def test_a_switching_delayed_run_draws_the_dwell_radius_not_4_14():
-    """Under switching offsets Theorem 4.1's (4.14) does not hold across switches: the figure
-    draws the radius that applies, (4.29) (dwell 100 s; the scalars' bound is the same), or none
-    when it is vacuous."""
+    """Under switching offsets Theorem 4.1's (4.14) does not hold across switches: the figure draws
+    the radius that applies, (4.29) (dwell 100 s, jumps of 2 cm so that it is not vacuous), the
+    scalars' bound is the same number, and none is drawn where it is vacuous (jumps of 2√2 m);
+    without switching, (4.14) is drawn."""
     import cortege
 
-    run = cortege.run(_shipped("example-4.2", formation={"dwell": 100.0}, simulation={"t_final": 300.0}))
+    small = [[[1.0, -1.0]], [[1.02, -1.0]], [[1.0, -1.02]]]
+    run = cortege.run(_shipped("example-4.2", formation={"dwell": 100.0, "targets": small, "start": [[1.0, -1.0]]},
+                               simulation={"t_final": 300.0}))
     row = run.checks.robots[1]
     eq, value = row.radius_that_applies()
-    assert eq == "(4.29)" and run.scalars()["bound"] == value
+    assert eq == "(4.29)" and not row.radius_vacuous and run.scalars()["bound"] == value
     labels = _labels(run.plot("error_envelope"))
-    assert not any("(4.14)" in lab for lab in labels)
-    assert any("(4.29)" in lab for lab in labels) == (not row.radius_vacuous)
+    assert f"robot 2: radius (4.29) = {value:.3g}" in labels and not any("(4.14)" in lab for lab in labels)
+
+    big = cortege.run(_shipped("example-4.2", formation={"dwell": 100.0}, simulation={"t_final": 300.0}))
+    assert big.checks.robots[1].radius_vacuous
+    assert not any("radius" in lab for lab in _labels(big.plot("error_envelope")))
+
+    plain = cortege.run("example-4.1")
+    eq, value = plain.checks.robots[1].radius_that_applies()
+    assert eq == "(4.14)" and f"robot 2: radius (4.14) = {value:.3g}" in _labels(plain.plot("error_envelope"))
 
 
 def test_a_noisy_delayed_run_draws_the_leaders_noisy_envelope():

@@ -318,27 +318,3 @@ def test_an_uncertified_noise_bound_is_not_applicable_not_violated():
     assert r.monte_carlo.status == "not applicable" and not r.monte_carlo.rows
     assert r.monte_carlo.to_dict()["reason"].startswith("the gain is not certified for this noise")
 
-
-def _far_ramp(x0: float) -> dict:
-    """Example 2.1(a)'s gain on a ramp starting at (x0, x0), the robot exactly on it: e(0) = 0, so
-    Theorem 2.1's envelope is 0 and the simulated error is round-off only."""
-    return {"name": "far", "reference": {"kind": "ramp", "velocity": [0.4, 0.4], "start": [x0, x0]},
-            "robots": [{"x": x0, "y": x0, "theta": math.pi / 4, "v": 0.4 * math.sqrt(2.0)}],
-            "design": {"theorem": "2.1", "alpha": 0.04, "gain": [-0.0007, -0.0469]},
-            "simulation": {"dt": 0.1, "t_final": 50.0, "record_interval": 1.0, "divergence_bound": 1e12}}
-
-
-def test_round_off_far_from_the_origin_is_not_a_violation():
-    """At |p| = 10⁸ m float64 resolves 1.5e-8 m: the error of a robot exactly on its reference is
-    ~1e-6 m of round-off against an envelope of 0.  The allowance V.round_off (10³·ε·max|p|) keeps
-    that from reading VIOLATED, and is the plain ATOL near the origin."""
-    import cortege
-    from cortege.analysis import verdict as V
-
-    near, far = cortege.run(_far_ramp(0.0)), cortege.run(_far_ramp(1e8))
-    assert V.round_off(near.dataset) == V.ATOL
-    assert V.round_off(far.dataset) == pytest.approx(1e3 * np.finfo(float).eps * (1e8 + 0.4 * 50), rel=1e-6)
-    row = far.verdict.bounds[0]
-    assert row.comparison.measured_max > 100 * V.ATOL  # the old absolute allowance called this VIOLATED
-    assert row.comparison.measured_max < 0.5 * V.round_off(far.dataset)
-    assert far.verdict.bounds_hold and row.status == "holds"

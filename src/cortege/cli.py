@@ -81,8 +81,7 @@ def run(scenario: str, out: Path | None, no_figures: bool, as_json: bool, animat
     long_run = sc.simulation.n_steps * sc.simulation.batch * sc.n_robots > 5_000_000
     SHOW_PROGRESS.set(bool(long_run))
     if not as_json:
-        for line in sc.advisories():
-            click.echo(f"cortege: warning: {line}", err=True)
+        _echo_advisories(sc)
     result = run_scenario(sc, out=out, figures=not no_figures)
     movie = None
     if animate:
@@ -93,18 +92,24 @@ def run(scenario: str, out: Path | None, no_figures: bool, as_json: bool, animat
         movie = make_animation(result, out / "animation.gif")
         # now with the animation; the figures are this run's (written just now), none with --no-figures
         write_run_report(out, result, movie.path, figures={} if no_figures else written_figures(out, result))
+    left = untouched_files(out, started)
+    if left:  # on stderr, so also with --json
+        names = ", ".join(f.name for f in left[:8]) + (f", … ({len(left)} in all)" if len(left) > 8 else "")
+        click.echo(f"cortege: warning: {out} also holds files this run did not write (an earlier run's?): {names}",
+                   err=True)
     if as_json:
         click.echo(dumps(result.summary()))
         return
     click.echo("\n".join(result.report_lines()))
     if movie is not None:
         _echo_animation(movie)
-    left = untouched_files(out, started)
-    if left:
-        names = ", ".join(f.name for f in left[:8]) + (f", … ({len(left)} in all)" if len(left) > 8 else "")
-        click.echo(f"cortege: warning: {out} also holds files this run did not write (an earlier run's?): {names}",
-                   err=True)
     click.echo(f"wrote {out}/ in {time.perf_counter() - t0:.2f} s (simulation {result.timings['simulate']:.2f} s)")
+
+
+def _echo_advisories(sc) -> None:
+    """The scenario's advisories (:meth:`cortege.scenario.Scenario.advisories`) on stderr."""
+    for line in sc.advisories():
+        click.echo(f"cortege: warning: {line}", err=True)
 
 
 def _echo_animation(movie) -> None:
@@ -153,8 +158,7 @@ def validate(scenario: str) -> None:
     from .scenario import load_scenario
 
     sc = load_scenario(scenario)
-    for line in sc.advisories():  # what cortege run would warn about (angles in degrees, …)
-        click.echo(f"cortege: warning: {line}", err=True)
+    _echo_advisories(sc)  # what cortege run would warn about (angles in degrees, …)
     kind = f"platoon of {sc.n_robots}" if sc.followers is not None else f"{sc.n_robots} robot(s)"
     click.echo(
         f"{scenario}: valid — {kind}, {sc.simulation.n_steps} steps, "
@@ -574,7 +578,7 @@ def _failed_points(spec, out: Path) -> list[str]:
         path = out / "points" / f"{point_key(p)}.json"
         if not path.is_file():
             continue
-        res = json.loads(path.read_text(encoding="utf-8"))["result"]
+        res = json.loads(path.read_text(encoding="utf-8")).get("result") or {}
         if res.get("status") != "ok":
             where = ", ".join(f"{k} = {v:g}" for k, v in p.items())
             lines.append(f"{where}: {res.get('status')}: {res.get('message') or '(no message)'}")

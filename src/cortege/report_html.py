@@ -31,6 +31,7 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 
 from ._version import __version__
+from .analysis.verdict import RTOL
 from .io import write_atomic
 
 #: verdict status → (text colour, background): certified and every applicable bound held (ok);
@@ -211,10 +212,9 @@ def _bounds_html(verdict) -> str:
     table = _table(["robot", "certified bound", "status", "bound (shown)", "bound, max over samples",
                     "simulated max", "allowance", "max ratio", "reason"], rows, numeric=(3, 4, 5, 6, 7),
                    optional=(8,))
-    table = ("<p class='meta'>A bound holds where every recorded sample has measured ≤ bound·(1 + 10⁻⁹) + "
-             "allowance; the max ratio is max measured / (bound + allowance) over the same samples. The "
-             "allowance is round-off: 10⁻⁹, or for an error envelope 10³·ε·max|p| when the run's positions "
-             "are large.</p>" + table)
+    table = ("<p class='meta'>A bound holds where every recorded sample has measured ≤ (bound + allowance)·"
+             f"(1 + {RTOL:g}) (the noise support's steady-state row: exactly, no allowance); the max ratio is "
+             "max measured / (bound + allowance) over the same samples.</p>" + table)
     if len(rows) <= LONG_TABLE:
         return table
     counts: dict[str, int] = {}

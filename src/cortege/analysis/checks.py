@@ -133,8 +133,7 @@ def tracking_checks(ds: xr.Dataset, scenario, cert, run: list[str], noise=None, 
     robots = []
     for r in range(e.shape[2]):
         steady = float(env[window, :, r].max())
-        row = V.check(name, r + 1, e[..., r], env[..., r], reasons=run, scale=scale, shown=steady, unit=" m",
-                      atol=V.round_off(ds))
+        row = V.check(name, r + 1, e[..., r], env[..., r], reasons=run, scale=scale, shown=steady, unit=" m")
         frow, level = None, None
         if cert.theorem == "2.2":
             fbb = fb_bound if np.ndim(fb_bound) == 0 else fb_bound[..., r]
@@ -232,7 +231,7 @@ def noise_check(ds: xr.Dataset, certificate, noise, steady_state_fraction: float
     unit = " m" if certificate.spec.target == "position" else " m/s"
     steady_row = V.check(STEADY_2_33.format(names[0][1:]), robot + 1, steady,
                          tight, reasons=reasons, unit=unit, rtol=0.0, atol=0.0)
-    env_row = V.check(LEMMA_2_1, robot + 1, err, env, reasons=reasons, unit=unit, atol=V.round_off(ds))
+    env_row = V.check(LEMMA_2_1, robot + 1, err, env, reasons=reasons, unit=unit)
     return NoiseCheck(**common, steady=steady_row, envelope=env_row, bound=certificate.bound,
                       bound_on_noise_support=tight, runs_above_bound=int(np.sum(steady >= certificate.bound)),
                       applicable=not reasons)
@@ -334,7 +333,6 @@ def platoon_checks(ds: xr.Dataset, design, trajectory, scenario, member_index: n
     adaptive = scenario.followers.robust_gain
     robots = []
     upstream_ok, prev_input = True, None
-    tol = V.round_off(ds)  # the error's float64 floor at this run's positions
     for i, lk in enumerate(design.links):
         cert = lk.certificate
         why = list(run)
@@ -356,10 +354,10 @@ def platoon_checks(ds: xr.Dataset, design, trajectory, scenario, member_index: n
         env_ei, env_pi = env_e[:, idx, i], env_p[:, idx, i]  # (T, batch)
         steady = float(env_ei[window].max())
         env_row = V.check(CHAIN_ENVELOPE, lk.robot, e[..., i], env_ei, reasons=why,
-                          scale=scales[i], shown=steady, unit=" m", atol=tol)
+                          scale=scales[i], shown=steady, unit=" m")
         steady_p = float(env_pi[window].max())
         pos_row = V.check(CHAIN_POSITION, lk.robot, np.hypot(ex[..., i], ey[..., i]),
-                          env_pi, reasons=why, scale=scales[i], shown=steady_p, unit=" m", atol=tol)
+                          env_pi, reasons=why, scale=scales[i], shown=steady_p, unit=" m")
         own = [] if lk.valid or not cert.certified else [
             f"the 'thesis' ρ rule needs sup V < 1 for Theorem 3.2 (ii); its comparison bound gives sup W = "
             f"{lk.level_sup:.3g}"]
@@ -528,7 +526,6 @@ def delayed_checks(ds: xr.Dataset, certification, trajectory, scenario, switchin
     scale = V.formation_scale(scenario.build_offsets(), scenario.followers.mu1)
     follow = {r["robot"]: r for r in (switching or {}).get("followers", [])}
     robots = []
-    tol = V.round_off(ds)  # the error's float64 floor at this run's positions
     for i in range(e.shape[2]):
         why = list(run)
         if i > 0:
@@ -541,7 +538,7 @@ def delayed_checks(ds: xr.Dataset, certification, trajectory, scenario, switchin
         if i == 0 and scenario.noise is not None:
             name = NOISY_LEADER_ENVELOPE
         row = V.check(name, i + 1, e[..., i], env[..., i], reasons=why, scale=scale_lead if i == 0 else scale,
-                      shown=steady, unit=" m", atol=tol)
+                      shown=steady, unit=" m")
         common = {"robot": i + 1, "envelope": row, "steady_state_envelope": steady,
                   "steady_state_error": float(e[window, :, i].max())}
         if i == 0:
@@ -586,8 +583,7 @@ def restarted_envelope_rows(ds, certificate, report: SafetyReport, v_min: float,
         slow = float(speed[k0:, :, i].min())
         if slow < v_min:
             why.append(f"speed fell to {slow:.3g} m/s after t₀, below the floor v_min = {v_min:g}")
-        rows.append(V.check(name, r.robot, np.linalg.norm(e[k0:, :, i], axis=-1), env, reasons=why, unit=" m",
-                            atol=V.round_off(ds)))
+        rows.append(V.check(name, r.robot, np.linalg.norm(e[k0:, :, i], axis=-1), env, reasons=why, unit=" m"))
     return rows
 
 

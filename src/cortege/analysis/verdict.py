@@ -39,9 +39,6 @@ RTOL = 1e-9
 #: Absolute allowance [same unit as the bound]: a robot that starts exactly on its target has a
 #: zero envelope, and its simulated error is round-off, not a violation.
 ATOL = 1e-9
-#: The allowance of an error formed from positions of magnitude |p|: this many times their
-#: round-off ε·|p| (:func:`round_off`), when that exceeds :data:`ATOL` (far from the origin, or late).
-ROUNDOFF_FACTOR = 1e3
 #: A bound is vacuous when it exceeds this many formation spacings (or μ₁ where given).
 SPACINGS_FOR_SCALE = 10.0
 
@@ -65,19 +62,6 @@ class Comparison:
     def to_dict(self) -> dict:
         """JSON-ready: a bound that does not exist (infinite) is None."""
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in self.__dict__.items()}
-
-
-def round_off(ds) -> float:
-    """The absolute allowance [m] of an error the run formed from its positions: the larger of
-    :data:`ATOL` and ``ROUNDOFF_FACTOR·ε·max|p|`` over the recorded robot and reference positions.
-    An error is a difference of positions (and the state integrates them): where |p| reaches 10⁶ m
-    (a 5·10⁶-s ramp) its float64 floor is ~10⁻⁹ m however exact the law, and an envelope that has
-    decayed to 0 must not call that floor a violation.  ≈ ATOL for any run near the origin."""
-    top = 0.0
-    for name in ("x", "y", "x_ref", "y_ref"):
-        if name in ds:
-            top = max(top, float(np.max(np.abs(ds[name].values))))
-    return max(ATOL, ROUNDOFF_FACTOR * float(np.finfo(float).eps) * top)
 
 
 def status_of(certified: bool, bounds_hold: bool | None, alarms: bool, bounds: bool, bounds_applicable: bool) -> str:

@@ -52,6 +52,7 @@ The package, module by module: :mod:`.numbers` (how every number is validated),
 
 from __future__ import annotations
 
+import errno
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -127,6 +128,15 @@ def shipped_scenarios() -> list[str]:
     return sorted(p.stem for p in folder.glob("*.toml"))
 
 
+def _is_file(path: Path) -> bool:
+    """``path.is_file()``, False where the name cannot be a file (longer than the file system
+    allows: a one-line TOML text)."""
+    try:
+        return path.is_file()
+    except OSError:
+        return False
+
+
 def load_scenario(source) -> Scenario:
     """A validated :class:`Scenario` from any of the forms a user has at hand.
 
@@ -154,22 +164,25 @@ def load_scenario(source) -> Scenario:
     path = Path(source)
     bare = isinstance(source, str) and "/" not in source and "\\" not in source
     shipped = shipped_path(source.removesuffix(".toml")) if bare else None
-    if not path.is_file() and shipped is not None and shipped.is_file():  # a folder of that name (a run's out) is not it
+    if not _is_file(path) and shipped is not None and _is_file(shipped):  # a folder of that name (a run's out) is not it
         path = shipped
     try:
         text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
+    except (FileNotFoundError, OSError) as missing:
+        if not isinstance(missing, FileNotFoundError) and getattr(missing, "errno", None) != errno.ENAMETOOLONG:
+            raise ScenarioError(f"{path}: cannot read the scenario file ({missing.__class__.__name__})") from None
         if isinstance(source, str) and "=" in source:  # meant as a one-line TOML text, not a file name
             try:
                 data = tomllib.loads(source)
             except tomllib.TOMLDecodeError as exc:
-                raise ScenarioError(f"scenario text: not valid TOML: {exc} (and no file of that name)") from None
+                raise ScenarioError(f"{source[:80]}: no such scenario file; read as a TOML text it is not valid "
+                                    f"TOML: {exc}") from None
             return parse_scenario(data, "scenario text")
         hint = ""
         if bare:
             hint = f" (nor a shipped scenario: {', '.join(shipped_scenarios())})"
         raise ScenarioError(f"{path}: no such scenario file{hint}") from None
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+    except UnicodeDecodeError as exc:
         raise ScenarioError(f"{path}: cannot read the scenario file ({exc.__class__.__name__})") from None
     try:
         data = tomllib.loads(text)
