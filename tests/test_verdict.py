@@ -7,7 +7,6 @@ change.  The console is the result's ``report_lines()``, what ``cortege run`` pr
 """
 
 import json
-import math
 import subprocess
 import sys
 import tomllib

@@ -23,7 +23,7 @@ from ..design import TrackingCertificate, TrackingSpec, certify_gain, design_tra
 from ..design.noise import BSearch, NoiseCertificate, NoiseSpec, certify_noise_gain, design_noise, search_b
 from ..io import summary_header
 from ..scenario import DesignSpec, Scenario
-from ..simulator import TrackingLoop, Trajectory, simulate
+from ..simulator import TrackingLoop, Trajectory
 from .protocol import RunKind, RunResult, run_dataset, safety_report_for, simulate_loop, sweep_point_by_running
 
 
