@@ -85,7 +85,7 @@ def _verdicts():
 def test_the_verdict_colour_is_one_rule_read_from_the_verdict_or_its_headline():
     for status, verdicts in _verdicts().items():
         for v in verdicts:
-            assert R.verdict_status(v) == status, v.headline()
+            assert v.status == status, v.headline()
             block = R.verdict_block(v.headline(), status)
             fg, bg = R.VERDICT_COLOURS[status]
             assert f"color:{fg};background:{bg}" in block and f"data-status='{status}'" in block
@@ -287,7 +287,7 @@ def test_a_run_report_renders_in_chromium_with_nothing_fetched(browser, tmp_path
     assert images[0][2:] == list(GIF_SIZE)
     assert errors == []
     assert requests and all(u.startswith(("data:", "file:")) for u in requests), requests
-    assert visible and colour == _rgb(R.VERDICT_COLOURS[R.verdict_status(run.verdict)][0])
+    assert visible and colour == _rgb(R.VERDICT_COLOURS[run.verdict.status][0])
     _screenshot_ok(tmp_path / "run.png", 200)
 
 

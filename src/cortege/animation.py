@@ -37,6 +37,7 @@ from .checks import finite_number
 from .frames import (AnimationError, Frames, Scene, check_member, find_run_file, frame_times, open_scene,
                      sample_frames, trail_segments, triangles)
 from .io import check_output_folder, write_atomic
+from .report_html import STATUS_COLOURS
 
 #: suffix → format
 FORMATS = {".gif": "gif", ".mp4": "mp4"}
@@ -55,8 +56,6 @@ TRAIL_POINTS = 40
 TRAIL_BANDS = 8
 #: the headline's lines in the title at most (the whole of it is in summary.json)
 HEADLINE_LINES = 3
-#: the verdict's colours by Verdict.status, as report.html draws them
-_STATUS_COLOURS = {"ok": "#1a7f37", "warn": "#9a6700", "fail": "#b42318"}
 
 
 @dataclass(frozen=True)
@@ -318,7 +317,7 @@ class _Stage:
         if len(wrapped) > HEADLINE_LINES:
             wrapped = wrapped[:HEADLINE_LINES]
             wrapped[-1] = wrapped[-1][: width - 1].rstrip() + "…"
-        colour = _STATUS_COLOURS.get(scene.status, "k")
+        colour = STATUS_COLOURS.get(scene.status, "k")
         fig.text(0.5, 1.0 - 22 / fig.bbox.height, "\n".join(wrapped), ha="center", va="top", fontsize=7.5,
                  color=colour, linespacing=1.15)
         return len(wrapped)

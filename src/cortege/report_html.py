@@ -7,7 +7,7 @@ is linked by its path next to the report instead of embedded).  It opens the sam
 attachment, a CI artefact or a laptop without a network.
 
 What a run's page shows, top to bottom: the verdict (:class:`cortege.analysis.verdict.Verdict`,
-coloured by :func:`verdict_status`, the one rule the notebook display uses too), its notes, the
+coloured by :attr:`~cortege.analysis.verdict.Verdict.status`, the one rule the notebook display uses too), its notes, the
 certificates the run relies on, every certified bound against what the simulation measured
 (``verdict.bounds``: the bound, its largest value over the compared samples, the measured
 maximum and their largest sample-by-sample ratio), the run's scalars and the lines ``cortege
@@ -38,6 +38,8 @@ from .io import write_atomic
 #: certified, nothing violated, but some bound does not apply in this run (warn); not certified, a
 #: bound violated, or an alarm such as a collision (fail)
 VERDICT_COLOURS = {"ok": ("#1a7f37", "#dafbe1"), "warn": ("#9a6700", "#fff8c5"), "fail": ("#b42318", "#fee4e2")}
+#: Verdict.status → the verdict's text colour, wherever it is drawn (report.html, the animation)
+STATUS_COLOURS = {status: fg for status, (fg, _) in VERDICT_COLOURS.items()}
 #: a bound check's status → its colour in the tables
 BOUND_COLOURS = {"holds": "#1a7f37", "vacuous": "#9a6700", "not applicable": "#57606a", "violated": "#b42318"}
 #: a reproduction row's verdict → its colour (the verdicts of :mod:`cortege.reproduce.report`, in its order)
@@ -90,12 +92,6 @@ footer { margin-top: 30px; color: var(--muted); font-size: 12px; }
 
 
 # --------------------------------------------------------------------------- the verdict, in one place
-def verdict_status(verdict) -> str:
-    """``"ok"``, ``"warn"`` or ``"fail"``: :attr:`cortege.analysis.verdict.Verdict.status`, the colour
-    of every rendering of a verdict."""
-    return verdict.status
-
-
 def verdict_block(headline: str, status: str, element_id: str | None = "verdict") -> str:
     """The verdict as a coloured block (inline colours, so it renders without the report's CSS,
     e.g. in a notebook)."""
@@ -325,7 +321,7 @@ def run_fragment(result, dpi: int = 72) -> str:
     v = result.verdict
     parts = [f"<div class='cortege-run'><h4>{html.escape(result.scenario.name)} "
              f"<small>({html.escape(result.scenario.kind)} run)</small></h4>",
-             verdict_block(v.headline(), verdict_status(v), element_id=None), _notes_html(v.notes),
+             verdict_block(v.headline(), v.status, element_id=None), _notes_html(v.notes),
              "<table>" + "".join(f"<tr><td>{k}</td><td>{x}</td></tr>" for k, x in _scalars_rows(result.scalars()))
              + "</table>",
              "<pre>" + html.escape("\n".join(result.detail_lines())) + "</pre>"]
@@ -358,7 +354,7 @@ def run_report_html(result, animation: Path | None = None, *, figures: Mapping[s
     meta = [x for x in (s.thesis, s.description) if x]
     body = [f"<header><h1>{html.escape(s.name)} <small>{html.escape(s.kind)} run</small></h1>",
             f"<p class='meta'>{html.escape(' · '.join(meta))}</p></header>" if meta else "</header>",
-            verdict_block(v.headline(), verdict_status(v))]
+            verdict_block(v.headline(), v.status)]
     if v.notes:
         more = v.notes[NOTES_SHOWN:]
         body.append(f"<h2>Notes</h2>{_notes_html(v.notes[:NOTES_SHOWN])}" + (
