@@ -30,9 +30,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection, LineCollection, PolyCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Circle as Disc
 
 from . import video
+from .plots import draw_obstacles
 from .checks import finite_number
 from .frames import (AnimationError, Frames, Scene, check_member, find_run_file, frame_times, open_scene,
                      sample_frames, trail_segments, triangles)
@@ -357,18 +357,9 @@ class _Stage:
             paths = frames.path if frames.path.ndim == 3 else frames.path[None]
             scenery.append(ax.add_collection(LineCollection(paths, colors="k", linestyles="--", linewidths=0.9,
                                                             alpha=0.55, zorder=1)))
-        reach = 1.0 + float(np.nanmax(np.abs(np.concatenate((frames.x.ravel(), frames.y.ravel())))))
-        for ob in scene.obstacles:
-            d = ob.to_dict()
-            if d["kind"] == "circle":
-                scenery.append(ax.add_patch(Disc(tuple(d["center"]), d["radius"], color="0.35", alpha=0.8,
-                                                 zorder=1.5)))
-            else:  # a wall: its boundary line, long enough for any view of the run
-                p, m = np.array(d["point"]), np.array(d["normal"])
-                far = 10.0 * (reach + float(np.abs(p).max()))
-                line = p[None] + np.array([-far, far])[:, None] * np.array([-m[1], m[0]])[None]
-                scenery += ax.plot(line[:, 0], line[:, 1], color="0.2", lw=2, zorder=1.5)
-        return scenery
+        # walls long enough for any view of the run
+        reach = 10.0 * (1.0 + float(np.nanmax(np.abs(np.concatenate((frames.x.ravel(), frames.y.ravel()))))))
+        return scenery + draw_obstacles(ax, scene.obstacles, reach, zorder=1.5)
 
     def _moving(self, ax, frames: Frames, colours: np.ndarray, radius, trail: float, step: float) -> list:
         """The animated artists (left out of the static layer), back to front: trails, links,

@@ -738,6 +738,26 @@ def sweep_map(ds: xr.Dataset, quantity: str | None = None):
 
 
 # --------------------------------------------------------------------------- safety
+def draw_obstacles(ax, obstacles, reach: float, zorder: float | None = None) -> list:
+    """The obstacles on ``ax``: circles filled grey, walls as their boundary line, drawn ``reach``
+    [m] beyond the farthest of the origin and their point each way (so across any view within
+    ``reach`` of the origin).  Returns the artists (the animation's static layer keeps them)."""
+    from matplotlib.patches import Circle as Disc
+
+    style = {} if zorder is None else {"zorder": zorder}
+    artists = []
+    for ob in obstacles:
+        d = ob.to_dict()
+        if d["kind"] == "circle":
+            artists.append(ax.add_patch(Disc(tuple(d["center"]), d["radius"], color="0.35", alpha=0.8, **style)))
+        else:
+            p, m = np.array(d["point"]), np.array(d["normal"])
+            far = reach + float(np.linalg.norm(p))
+            line = p[None] + np.array([-far, far])[:, None] * np.array([-m[1], m[0]])[None]
+            artists += ax.plot(line[:, 0], line[:, 1], color="0.2", lw=2, **style)
+    return artists
+
+
 def safety_paths(ds: xr.Dataset, obstacles, radius: float, title: str, epsilon: float = 1e-6):
     """Every robot's path (batch member 0) with the obstacles (circles filled, walls as lines, each
     grown by nothing: the robot discs of radius Dₛ/2 are drawn at the start and the end), and
@@ -762,14 +782,9 @@ def safety_paths(ds: xr.Dataset, obstacles, radius: float, title: str, epsilon: 
     for ob in obstacles:
         d = ob.to_dict()
         if d["kind"] == "circle":
-            ax.add_patch(Disc(tuple(d["center"]), d["radius"], color="0.35", alpha=0.8))
             lo = np.minimum(lo, np.array(d["center"]) - d["radius"])
             hi = np.maximum(hi, np.array(d["center"]) + d["radius"])
-        else:  # a wall: the boundary line across the view, hatched on the blocked side
-            p, m = np.array(d["point"]), np.array(d["normal"])
-            t = np.array([-1.0, 1.0]) * float(np.linalg.norm(hi - lo) + np.linalg.norm(p - (lo + hi) / 2))
-            line = p[None] + t[:, None] * np.array([-m[1], m[0]])[None]
-            ax.plot(line[:, 0], line[:, 1], color="0.2", lw=2)
+    draw_obstacles(ax, obstacles, float(np.linalg.norm(hi - lo) + np.linalg.norm((lo + hi) / 2)))
     ax.set_xlim(lo[0] - 0.5, hi[0] + 0.5)
     ax.set_ylim(lo[1] - 0.5, hi[1] + 0.5)
     ax.set_xlabel("x [m]")
