@@ -20,6 +20,8 @@ from cortege.errors import InfeasibleDesign
 from cortege.model import A, B
 from cortege.spacing import SpacingPolicy
 
+from . import theorems
+
 I2, Z2 = np.eye(2), np.zeros((2, 2))
 HEADWAY = SpacingPolicy("headway", headway=1.0)
 CACC = SpacingPolicy("cacc", headway=0.5)
@@ -27,19 +29,6 @@ OMEGA = np.concatenate(([0.0], np.logspace(-5, 4, 40001)))  # dense grid [rad/s]
 
 
 # --------------------------------------------------------------------------- independent models
-def headway_matrices(h, K):
-    """ė_p = e_v + h uᵢ, ė_v = uᵢ − uᵢ₋₁, uᵢ = Ke — written out here, not taken from the module."""
-    Acl = np.block([[h * K[:, :2], I2 + h * K[:, 2:]], [K[:, :2], K[:, 2:]]])
-    return Acl, np.vstack((Z2, -I2)), K
-
-
-def cacc_matrices(h, K):
-    """x = [e_p; e_v; u]: ė_p = e_v + hu, ė_v = u − w, hu̇ = −u + K₁e_p + K₂(e_v + hu) + w (θ = 0)."""
-    K1, K2 = K[:, :2], K[:, 2:]
-    Acl = np.block([[Z2, I2, h * I2], [Z2, Z2, I2], [K1 / h, K2 / h, K2 - I2 / h]])
-    return Acl, np.vstack((Z2, -I2, I2 / h)), np.hstack((Z2, Z2, I2))
-
-
 def sigma_max(Acl, Bw, C, omega=OMEGA):
     n = Acl.shape[0]
     M = 1j * omega[:, None, None] * np.eye(n) - Acl
@@ -89,7 +78,7 @@ def test_headway_synthesis_is_certified_and_really_string_stable(headway_cert):
     assert isinstance(cert, StringDesignCertificate)
     assert cert.status == "optimal" and cert.certified, cert.report_lines()
     assert cert.gamma == 1.0 and cert.alpha == 0.1 and cert.policy == HEADWAY
-    Acl, Bw, C = headway_matrices(1.0, cert.K)
+    Acl, Bw, C = theorems.headway_loop(1.0, cert.K)
     gains, _ = sigma_max(Acl, Bw, C)
     assert gains.max() <= 1.0 + 1e-9, (gains.max(), OMEGA[gains.argmax()])
     assert abs(gains[0] - 1.0) < 1e-9  # T(0) = I: the peak sits at DC, no margin below 1 exists
@@ -104,11 +93,11 @@ def test_headway_design_agrees_with_the_frequency_domain_certifier(headway_cert)
 
 
 def test_headway_chain_does_not_amplify_and_the_thesis_chain_does(headway_cert):
-    norms = chain_l2_norms(*headway_matrices(1.0, headway_cert.K))
+    norms = chain_l2_norms(*theorems.headway_loop(1.0, headway_cert.K))
     ratios = norms[1:] / norms[:-1]
     assert ratios.max() <= 1.0 + 1e-3, ratios  # discretisation slack only
     # the same K at constant spacing (h = 0) amplifies along the chain (Seiler, Pant & Hedrick)
-    growth = chain_l2_norms(*headway_matrices(0.0, headway_cert.K))
+    growth = chain_l2_norms(*theorems.headway_loop(0.0, headway_cert.K))
     assert growth[-1] > growth[1] * 1.05, growth
 
 
@@ -117,7 +106,7 @@ def test_headway_synthesis_over_headways(h, alpha):
     policy = SpacingPolicy("headway", headway=h)
     cert = design_string(policy, alpha)
     assert cert.certified, cert.report_lines()
-    Acl, Bw, C = headway_matrices(h, cert.K)
+    Acl, Bw, C = theorems.headway_loop(h, cert.K)
     assert sigma_max(Acl, Bw, C)[0].max() <= 1 + 1e-9
     assert np.linalg.eigvals(Acl).real.max() <= -alpha / 2
 
@@ -160,7 +149,7 @@ def test_constant_spacing_is_refused_without_calling_the_solver(monkeypatch):
 def test_constant_spacing_gains_always_peak_above_one(thesis_K):
     rng = np.random.default_rng(3)
     for K in [thesis_K] + [np.hstack((-a * I2, -b * I2)) for a, b in rng.uniform(0.05, 20.0, size=(20, 2))]:
-        Acl, Bw, C = headway_matrices(0.0, K)
+        Acl, Bw, C = theorems.headway_loop(0.0, K)
         assert sigma_max(Acl, Bw, C, np.logspace(-4, 3, 4001))[0].max() > 1.0
         assert not verify_string(SpacingPolicy(), K, np.eye(4), TrackingSpec(1e-3)).passed
 
@@ -184,7 +173,7 @@ def test_a_perturbed_storage_makes_the_brl_indefinite_and_is_refused(headway_cer
     P = cert.P.copy()
     P[0, 2] += 1e-3
     P[2, 0] += 1e-3
-    Acl, _, K = headway_matrices(1.0, cert.K)
+    Acl, _, K = theorems.headway_loop(1.0, cert.K)
     Mp = np.block([[Acl.T @ P + P @ Acl + K.T @ K, P @ np.vstack((Z2, -I2))], [np.vstack((Z2, -I2)).T @ P, -I2]])
     assert np.linalg.eigvalsh(Mp).max() > 0  # indefinite: no longer a BRL certificate
     assert not verify_string(HEADWAY, cert.K, P, cert.spec).passed
@@ -196,7 +185,7 @@ def test_certifying_a_given_headway_gain():
     assert good.certified and good.origin == "given", good.report_lines()
     bad = certify_string_gain(HEADWAY, [-1.0, -0.3], 0.1)
     assert not bad.certified and bad.status == "infeasible"
-    Acl, Bw, C = headway_matrices(1.0, bad.K)
+    Acl, Bw, C = theorems.headway_loop(1.0, bad.K)
     assert sigma_max(Acl, Bw, C)[0].max() > 1.0  # and indeed it amplifies
     unstable = certify_string_gain(HEADWAY, [1.0, -2.0], 0.1)
     assert not unstable.certified and "not Hurwitz" in unstable.reason
@@ -216,7 +205,7 @@ def test_headway_input_bound_variant():
     corners = np.array([[s1 * mu1, s2 * mu1, s3 * mu2, s4 * mu2]
                         for s1 in (-1, 1) for s2 in (-1, 1) for s3 in (-1, 1) for s4 in (-1, 1)])
     assert np.all(cert.admits_initial_error(corners))
-    Acl, Bw, C = headway_matrices(1.0, cert.K)
+    Acl, Bw, C = theorems.headway_loop(1.0, cert.K)
     assert sigma_max(Acl, Bw, C)[0].max() <= 1 + 1e-9
     # the bound along the unforced transients from every corner (uᵢ₋₁ ≡ 0)
     step = expm(Acl * 0.05)
@@ -242,7 +231,7 @@ def test_cacc_without_delay_is_certified_by_the_closed_form():
     cert = design_string(CACC, 0.1)
     assert cert.certified and "closed form" in cert.string_basis, cert.report_lines()
     assert cert.P.shape == (6, 6)
-    Acl, Bw, C = cacc_matrices(0.5, cert.K)
+    Acl, Bw, C = theorems.cacc_loop(0.5, cert.K)
     gains, T = sigma_max(Acl, Bw, C)
     expected = 1.0 / (1.0 + 1j * 0.5 * OMEGA)
     assert np.abs(T - expected[:, None, None] * I2).max() < 1e-9  # Γ = 1/(hs + 1)·I for this K
