@@ -122,11 +122,17 @@ def test_bad_safety_input_is_refused_naming_the_field(changes, message):
     assert message in str(exc.value)
 
 
-def test_engine_numba_with_a_filter_is_refused():
+def test_engine_numba_takes_a_centralised_filter_and_refuses_a_team_or_the_decentralised_mode():
     d = _crossing()
     d["simulation"]["engine"] = "numba"
-    with pytest.raises(ScenarioError, match="compiled kernel has no safety filter"):
+    with pytest.raises(ScenarioError, match="one shared reference, not a team's one per robot"):
         load_scenario(d)
+    w = load_scenario("wedge-obstacles").model_dump()
+    w["simulation"]["engine"] = "numba"
+    assert load_scenario(w).safety.mode == "centralised"
+    w["safety"]["mode"] = "decentralised"
+    with pytest.raises(ScenarioError, match="runs the centralised safety filter only"):
+        load_scenario(w)
 
 
 def test_team_needs_a_reference_per_robot_and_platoons_refuse_them():

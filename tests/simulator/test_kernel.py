@@ -56,16 +56,35 @@ def test_kernel_agrees_with_numpy_on_every_shipped_scenario(path):
     sc = sc.model_copy(update={"simulation": sim.model_copy(update={"t_final": horizon, "batch": min(sim.batch, 8)})})
     loop, kw = _inputs(sc)
     x0 = sc.initial_states()
-    if not kernel.supports(loop):  # a safety filter or a team: numpy only, said so
-        assert sc.safety is not None or sc.team
-        with pytest.raises(ValueError, match="no safety filter"):
+    if not kernel.supports(loop):  # a team (one reference per robot): numpy only, said so
+        assert sc.team
+        with pytest.raises(ValueError, match="one shared reference"):
             simulate(loop, x0, t_final=horizon, engine="numba", **kw)
-        loop = dataclasses.replace(loop, safety=None)  # the law the filter wraps still agrees
-        if not kernel.supports(loop):
-            pytest.skip("a team of trackers (one reference per robot): not in the kernel "
-                        "(refusal checked above)")
-    runs = [simulate(loop, x0, t_final=horizon, noise=sc.noise_stream(), engine=e, **kw) for e in ("numpy", "numba")]
+        pytest.skip("a team of trackers (one reference per robot): not in the kernel (refusal checked above)")
+    filters = []
+
+    def fresh(loop):
+        """The loop with a filter of its own (a filter keeps counters and neighbour lists)."""
+        if loop.safety is None:
+            return loop
+        filters.append(dataclasses.replace(loop.safety))
+        return dataclasses.replace(loop, safety=filters[-1])
+
+    runs = [simulate(fresh(loop), x0, t_final=horizon, noise=sc.noise_stream(), engine=e, **kw)
+            for e in ("numpy", "numba")]
     ref, fast = runs
+    assert fast.engine == "numba"
+    if filters:  # the same filter calls in the same order: counters and per-call series
+        a, b = (f.stats for f in filters)
+        assert a.calls == b.calls == 4 * ref.n_steps + 1
+        for name in ("rebuilds", "constraints", "closed_form", "qp_solves", "iterations", "infeasible", "stopped",
+                     "filtered", "far_active"):
+            assert getattr(a, name) == getattr(b, name), name
+        np.testing.assert_allclose(b.call_gaps, a.call_gaps, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(b.call_clearances, a.call_clearances, rtol=1e-12, atol=1e-12)
+        for name in ("filter_active", "filter_infeasible", "safe_stop"):
+            np.testing.assert_array_equal(fast.first_set[name], ref.first_set[name])
+            np.testing.assert_array_equal(fast.last_set[name], ref.last_set[name])
     assert _rel(fast.state, ref.state) < 1e-12
     for name in ref.outputs:
         assert _rel(fast.outputs[name], ref.outputs[name]) < 1e-12, name

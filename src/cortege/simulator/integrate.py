@@ -26,6 +26,7 @@ from ..checks import MAX_RECORDED_VALUES, finite_array, finite_number
 from ..errors import SimulationDiverged
 
 from . import warmup
+from .filtered import FilteredBlocks
 from .history import TOO_FAR, DelayLine, line_size
 from .loops import FILTER_MASKS
 from .threads import plan_for
@@ -211,7 +212,7 @@ def simulate(
 
     if engine == "numba" and not kernel.supports(loop):
         raise ValueError("the numba engine needs numba installed (pip install 'cortege[fast]') and a tracking or "
-                         "platoon loop with one shared reference and no safety filter; use "
+                         "platoon loop with one shared reference and no safety filter or a centralised one; use "
                          "engine='numpy' (or 'auto').")
     from ..progress import progress as progress_reporter
 
@@ -409,7 +410,10 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     lim = [float(x) if x is not None else 0.0 for x in (sat.u_max, sat.a_max, sat.omega_max)]
     names = list(loop.output_sizes)
     state_rec = np.empty((n_rec, batch, n, size))
-    n_out = 12 if ad is None else 14  # e, u, u_fb, u_robust, inputs (+ theta_hat, w_norm)
+    safety = getattr(loop, "safety", None)
+    blocks = None if safety is None else FilteredBlocks(safety, batch, n, size, ad is not None)
+    n_base = 12 if ad is None else 14  # e, u, u_fb, u_robust, inputs (+ theta_hat, w_norm)
+    n_out = n_base + (0 if blocks is None else 4)  # (+ u_nominal, u_correction)
     rec_out = np.empty((n_rec, batch, n, n_out))
     counts = np.zeros((4, batch, n), dtype=np.int64)
     variation = np.zeros((batch, n))
@@ -466,7 +470,9 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     empty_noise = np.zeros((1, batch, n, 4))
     sp_code = 0 if plain else kernel.POLICY_CODES[spacing.policy]
     variant = (sp_code, bool(ff), use_comm, ad is not None, noise is not None, use_delay, platoon)
-    plan = plan_for(kernel.plan_threads(batch, n, kernel.threads(), sp_code), batch * n, variant)
+    # a filtered run on one thread: the filter couples a member's robots at every stage
+    plan = plan_for(1 if blocks is not None else kernel.plan_threads(batch, n, kernel.threads(), sp_code), batch * n,
+                    variant)
     used: dict[int, int] = {}  # this run's steps per thread count
     announced, checked = False, set()
 
@@ -481,10 +487,13 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     while k0 < n_steps:
         par, m = plan.choose(block, n_steps - k0)
         fn = kernel.run_block_threaded if par > 1 else kernel.run_block
+        if blocks is not None:
+            fn = blocks.run_block
         times = (k0 + 0.5 * np.arange(2 * m + 1)) * dt
         ref, d, x_all = exo_arrays(times)
         if k0 == 0 and background:  # before any noise is drawn: the numpy run must see the same stream
-            sig = kernel.signature(fn, block_args(k0, m, ref, d, empty_noise, times, par, x_all))
+            probe = block_args(k0, m, ref, d, empty_noise, times, par, x_all)
+            sig = kernel.signature(fn, probe) if blocks is None else blocks.signature(probe)
             if (not kernel.is_ready(fn, sig)
                     and numpy_seconds(n_steps, batch * n, noise is not None, use_delay) < COMPILE_SECONDS):
                 state = warmup.spawn(loop, x0, dt, noise, delay, key=repr(sig))
@@ -496,9 +505,10 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         timed = True
         if fn not in checked:  # once per variant and run
             checked.add(fn)
-            sig = kernel.signature(fn, args)
-            timed = kernel.is_loaded(fn, sig)  # else this call loads or compiles it: not a measurement
-            if not announced and not kernel.is_ready(fn, sig):
+            sig = kernel.signature(fn, args) if blocks is None else blocks.signature(args)
+            dispatcher = fn if blocks is None else kernel.run_block_filtered
+            timed = kernel.is_loaded(dispatcher, sig)  # else this call loads or compiles it: not a measurement
+            if not announced and not kernel.is_ready(dispatcher, sig):
                 announced = kernel.announce_compiling()
         t0 = _time.perf_counter()
         fn(*args)
@@ -513,8 +523,8 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     t_end = np.array([n_steps * dt])
     ref, d, x_all = exo_arrays(t_end)
     last = np.ascontiguousarray(noise.block(n_steps, 1)) if noise is not None else empty_noise
-    rec = np.empty((batch, n, 17 if ad is None else 19))
-    kernel.final_outputs(X, dt, n_steps, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2],
+    rec = np.empty((batch, n, (17 if ad is None else 19) + (0 if blocks is None else 4)))
+    (kernel if blocks is None else blocks).final_outputs(X, dt, n_steps, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2],
                          sat.active, float(loop.v_min), last, noise is not None, tau_arrays(t_end), use_delay, dmask,
                          dbuf, dcount, dsize, dinit, nbuf, rec, *policy(x_all))
     if int(rec[..., 16].astype(np.int64).max()) & 16:
@@ -522,19 +532,28 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     state_rec[-1] = X
     rec_out[-1, ..., :12] = rec[..., 4:16]
     if ad is not None:
-        rec_out[-1, ..., 12:] = rec[..., 17:19]
+        rec_out[-1, ..., 12:14] = rec[..., 17:19]
+    if blocks is not None:  # u_nominal, u_correction
+        rec_out[-1, ..., n_base:] = rec[..., blocks.base:blocks.base + 4]
     worst = max(float(np.max(np.abs(X))), float(np.max(np.abs(rec_out[-1]))))
     if not math.isfinite(worst) or worst > divergence_bound:
         raise _diverged(n_steps * dt, "non-finite values" if not math.isfinite(worst) else f"a magnitude {worst:.3g}")
     wall = _time.perf_counter() - start
     slices = {"e": slice(0, 4), "u": slice(4, 6), "u_fb": slice(6, 8), "u_robust": slice(8, 10), "inputs": slice(10, 12),
-              "theta_hat": slice(12, 13), "w_norm": slice(13, 14)}
+              "theta_hat": slice(12, 13), "w_norm": slice(13, 14), "u_nominal": slice(n_base, n_base + 2),
+              "u_correction": slice(n_base + 2, n_base + 4)}
     outputs = {name: rec_out[..., slices[name]] for name in names}
     count_names = ["u_max", "a_max", "omega_max"] + (["outside_layer"] if platoon else [])
     count_dict = {name: counts[f] for f, name in enumerate(count_names)}
+    first_set, last_set = {}, {}
+    if blocks is not None:  # the filter's masks, dated (the numpy engine dates every mask of a filtered run)
+        for f, name in enumerate(FILTER_MASKS):
+            count_dict[name] = blocks.counts[f]
+            first_set[name], last_set[name] = blocks.first[f], blocks.last[f]
     return Trajectory(
         time=np.arange(n_rec) * (record_every * dt), state=state_rec, outputs=outputs, counts=count_dict,
         variation={"u": variation} if platoon else {}, dt=dt, n_steps=n_steps, record_every=record_every,
+        first_set=first_set, last_set=last_set,
         wall_time=wall,
         engine="numba",
         threads=dict(sorted(used.items())),

@@ -57,12 +57,18 @@ try:  # optional extra
     import numba
     from numba import njit, prange
 
+    from ..safety.compiled import check as filter_check
+
     AVAILABLE = True
 except ImportError:  # pragma: no cover - exercised only without numba
     AVAILABLE = False
 
 # status codes returned by the kernel
 OK, DIVERGED, DELAY_TOO_FAR = 0, 1, 2
+#: a safety filter's call the kernel hands to SafetyFilter.apply (:mod:`cortege.safety.compiled`)
+NEED_FILTER = 3
+#: the slots of the per-point values the filtered path keeps between its two passes (``_keep``)
+KEPT = 20
 #: spacing policies as the kernel numbers them (``sp[0]``)
 POLICY_CODES = {"constant": 0, "headway": 1, "cacc": 2, "leader-predecessor": 3}
 HEADWAY, CACC, LEADER_PREDECESSOR = 1, 2, 3
@@ -133,10 +139,124 @@ if AVAILABLE:
             return X[b, i, 4], X[b, i, 5]
         return X[b, i, 4] + a * KK[sk, b, i, 4], X[b, i, 5] + a * KK[sk, b, i, 5]
 
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _realise(u0, u1, c, s_, v, vx, vy, du0, du1, dth, u_max, a_max, w_max, sat, v_min, KK, X, Xn, sg, b, i, cacc,
+                 ad, combine, dt6):
+        """Point (b, i) at stage sg from its demanded planar acceleration u: ‖u‖ ≤ u_max, the inverse
+        of (2.5), |a| ≤ a_max, |ω| ≤ ω_max, (2.1) into KK[sg]; stage 4 (``combine``) the RK4 update into
+        Xn — :func:`~cortege.simulator.loops.realise` point by point.  Returns (a, ω, the applied u, the
+        three clip flags).  The filtered path's second pass calls it; :func:`_steps` has the same lines
+        written out for the unfiltered path, where this inline function (numba 0.68) halved the speed
+        (both are checked against the numpy engine: tests/simulator/test_kernel.py).  At most 30
+        arguments (also :func:`_record`): CPython passes a longer call as one tuple, which numba
+        cannot inline."""
+        cu = False
+        if u_max > 0.0:
+            nu = math.sqrt(u0 * u0 + u1 * u1)
+            if nu > u_max:
+                cu = True
+                sc = u_max / nu
+                u0, u1 = u0 * sc, u1 * sc
+        a = c * u0 + s_ * u1
+        veff = min(v, -v_min) if v < 0.0 else max(v, v_min)
+        w = (c * u1 - s_ * u0) / veff
+        ca = False
+        cw = False
+        if a_max > 0.0:
+            ca = abs(a) > a_max
+            a = min(max(a, -a_max), a_max)
+        if w_max > 0.0:
+            cw = abs(w) > w_max
+            w = min(max(w, -w_max), w_max)
+        if sat:
+            u0 = c * a - v * s_ * w
+            u1 = s_ * a + v * c * w
+        KK[sg, b, i, 0], KK[sg, b, i, 1], KK[sg, b, i, 2], KK[sg, b, i, 3] = vx, vy, w, a
+        if cacc:
+            KK[sg, b, i, 4], KK[sg, b, i, 5] = du0, du1
+        if ad is not None:
+            KK[sg, b, i, 4] = dth
+        if combine:
+            Xn[b, i, 0] = X[b, i, 0] + dt6 * (KK[0, b, i, 0] + 2.0 * (KK[1, b, i, 0] + KK[2, b, i, 0]) + vx)
+            Xn[b, i, 1] = X[b, i, 1] + dt6 * (KK[0, b, i, 1] + 2.0 * (KK[1, b, i, 1] + KK[2, b, i, 1]) + vy)
+            Xn[b, i, 2] = X[b, i, 2] + dt6 * (KK[0, b, i, 2] + 2.0 * (KK[1, b, i, 2] + KK[2, b, i, 2]) + w)
+            Xn[b, i, 3] = X[b, i, 3] + dt6 * (KK[0, b, i, 3] + 2.0 * (KK[1, b, i, 3] + KK[2, b, i, 3]) + a)
+            if cacc:
+                Xn[b, i, 4] = X[b, i, 4] + dt6 * (KK[0, b, i, 4] + 2.0 * (KK[1, b, i, 4] + KK[2, b, i, 4]) + du0)
+                Xn[b, i, 5] = X[b, i, 5] + dt6 * (KK[0, b, i, 5] + 2.0 * (KK[1, b, i, 5] + KK[2, b, i, 5]) + du1)
+            if ad is not None:
+                Xn[b, i, 4] = X[b, i, 4] + dt6 * (KK[0, b, i, 4] + 2.0 * (KK[1, b, i, 4] + KK[2, b, i, 4]) + dth)
+        return a, w, u0, u1, cu, ca, cw
+
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _record(rr, b, i, vx, vy, w, a, e0, e1, e2, e3, u0, u1, fb0, fb1, r0, r1, cu, ca, cw, outside, bad, ad, th,
+                nw):
+        """Stage 1's outputs and packed flags of point (b, i) into rr (slots 0–16, + 17, 18 adaptive)."""
+        rr[b, i, 0], rr[b, i, 1], rr[b, i, 2], rr[b, i, 3] = vx, vy, w, a
+        rr[b, i, 4], rr[b, i, 5], rr[b, i, 6], rr[b, i, 7] = e0, e1, e2, e3
+        rr[b, i, 8], rr[b, i, 9], rr[b, i, 10], rr[b, i, 11] = u0, u1, fb0, fb1
+        rr[b, i, 12], rr[b, i, 13], rr[b, i, 14], rr[b, i, 15] = r0, r1, a, w
+        rr[b, i, 16] = (1.0 if cu else 0.0) + (2.0 if ca else 0.0) + (4.0 if cw else 0.0) \
+            + (8.0 if outside else 0.0) + (16.0 if bad else 0.0)
+        if ad is not None:
+            rr[b, i, 17], rr[b, i, 18] = th, nw
+
+
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _keep(sf, b, i, u0, u1, c, s_, v, vx, vy, du0, du1, dth, e0, e1, e2, e3, fb0, fb1, r0, r1, outside, bad, th,
+              nw):
+        """The filtered path's first pass at point (b, i): the law's u (UN, the filter's û) and what
+        :func:`_realise` needs in the second pass (SC)."""
+        UN, SC = sf[0], sf[2]
+        UN[b, i, 0], UN[b, i, 1] = u0, u1
+        SC[b, i, 0], SC[b, i, 1], SC[b, i, 2], SC[b, i, 3], SC[b, i, 4] = c, s_, v, vx, vy
+        SC[b, i, 5], SC[b, i, 6], SC[b, i, 7] = du0, du1, dth
+        SC[b, i, 8], SC[b, i, 9], SC[b, i, 10], SC[b, i, 11] = e0, e1, e2, e3
+        SC[b, i, 12], SC[b, i, 13], SC[b, i, 14], SC[b, i, 15] = fb0, fb1, r0, r1
+        SC[b, i, 16], SC[b, i, 17] = (1.0 if outside else 0.0), (1.0 if bad else 0.0)
+        SC[b, i, 18], SC[b, i, 19] = th, nw
+
+    @njit(cache=True, error_model="numpy")
+    def _filter_check(sf, P):
+        """:func:`cortege.safety.compiled.check` of this stage (P: PP[sg]), its record in the next slot."""
+        res = sf[5]
+        ok = filter_check(P, sf[0], sf[10], sf[6], sf[7], sf[8], sf[9], sf[11], sf[12], sf[13], sf[14], sf[15],
+                          sf[16], sf[17], res[2])
+        if ok:
+            res[2] += 1
+        return ok
+
+    @njit(cache=True, error_model="numpy")
+    def _second_pass(sf, resume, u_max, a_max, w_max, sat, v_min, KK, X, Xn, rr, sg, cacc, ad, combine, full, dt6):
+        """The filtered path's second pass: every point realised from the filter's u — û itself when
+        the compiled check kept it, else SafetyFilter.apply's answer (UF, its masks FB) — with
+        u_nominal and u_correction (stage 1) and the step's filter masks (FM, or-ed over the stages)."""
+        UN, UF, SC, FB, FM = sf[0], sf[1], sf[2], sf[3], sf[4]
+        base = 17 if ad is None else 19
+        for b in range(UN.shape[0]):
+            for i in range(UN.shape[1]):
+                n0, n1 = UN[b, i, 0], UN[b, i, 1]
+                u0, u1, bits = n0, n1, 0
+                if resume:
+                    u0, u1, bits = UF[b, i, 0], UF[b, i, 1], FB[b, i]
+                if full:
+                    FM[b, i] = bits
+                    rr[b, i, base], rr[b, i, base + 1], rr[b, i, base + 2], rr[b, i, base + 3] = n0, n1, u0 - n0, u1 - n1
+                else:
+                    FM[b, i] |= bits
+                vx, vy = SC[b, i, 3], SC[b, i, 4]
+                a, w, u0, u1, cu, ca, cw = _realise(u0, u1, SC[b, i, 0], SC[b, i, 1], SC[b, i, 2], vx, vy, SC[b, i, 5],
+                                                    SC[b, i, 6], SC[b, i, 7], u_max, a_max, w_max, sat, v_min, KK, X,
+                                                    Xn, sg, b, i, cacc, ad, combine, dt6)
+                if full:
+                    _record(rr, b, i, vx, vy, w, a, SC[b, i, 8], SC[b, i, 9], SC[b, i, 10], SC[b, i, 11], u0, u1,
+                            SC[b, i, 12], SC[b, i, 13], SC[b, i, 14], SC[b, i, 15], cu, ca, cw, SC[b, i, 16] != 0.0,
+                            SC[b, i, 17] != 0.0, ad, SC[b, i, 18], SC[b, i, 19])
+
     @njit(cache=True, error_model="numpy")
     def _steps(lo, hi, k0, j0, m, nst, Xa, Xb, KK, PP, rr, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
                a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit, nbuf, dt,
-               book, do_book, track_var, has_prev, record_every, bound, sp, ff, link, lc0, halo, ad):
+               book, do_book, track_var, has_prev, record_every, bound, sp, ff, link, lc0, halo, ad, sf=None):
         """Steps k0 + j0 … k0 + j0 + m − 1 of points q = b·n + i in [lo, hi) (block rows j0 … j0 + m − 1 of the
         exogenous arrays), from state Xa, Xb the other buffer; returns (status, block row reached) — on a
         status other than OK, the state at the start of that step is in Xa if (row − j0) is even, else Xb,
@@ -197,6 +317,9 @@ if AVAILABLE:
                 rec_idx += 1
                 next_rec += record_every
             for sg in range(nst):
+                if sf is not None:
+                    if sf[5][0] == jj and sg < sf[5][1]:
+                        continue  # a resumed step: its stages before the one Python answered are done (KK kept)
                 sk = sg - 1 if sg > 0 else 0
                 ak = 0.0 if sg == 0 else (h if sg < 3 else dt)
                 t = tk if sg == 0 else (tk + h if sg < 3 else tk + dt)
@@ -205,6 +328,9 @@ if AVAILABLE:
                 full = sg == 0
                 push = full and use_delay
                 combine = sg == 3
+                resume = False  # a safety filter's stage answered by Python: only the second pass runs
+                if sf is not None:
+                    resume = sf[5][0] == jj and sf[5][1] == sg
                 # the pass's first point (b, i): ``back`` halo points below lo and, for cacc, never robot 2
                 # (its predecessor's broadcast is the leader's law, so the pass starts at the leader)
                 back = 3 - sg if halo > 0 else 0
@@ -239,7 +365,11 @@ if AVAILABLE:
                                 cbuf[cslot, b, i - 1, 0], cbuf[cslot, b, i - 1, 1] = c0_, c1_
                 tb = -1  # the batch member whose taps (one delay per member) are held below; weights g (w is ω)
                 mode, s0, s1, s2, s3, g0, g1, g2, g3, hs = 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0
-                for _ in range(ls, hi):
+                stop = hi
+                if sf is not None:
+                    if resume:
+                        stop = ls
+                for _ in range(ls, stop):
                     x, y, v, c, s_, vx, vy = _stage_point(X, ak, KK, sk, PP, sg, b, i)
                     p = pred[i]
                     if p < 0:
@@ -385,58 +515,72 @@ if AVAILABLE:
                     elif ff is not None:
                         u0 = u0 + xr[i, 2]
                         u1 = u1 + xr[i, 3]
-                    cu = False
-                    if u_max > 0.0:
-                        nu = math.sqrt(u0 * u0 + u1 * u1)
-                        if nu > u_max:
-                            cu = True
-                            sc = u_max / nu
-                            u0, u1 = u0 * sc, u1 * sc
-                    a = c * u0 + s_ * u1
-                    veff = min(v, -v_min) if v < 0.0 else max(v, v_min)
-                    w = (c * u1 - s_ * u0) / veff
-                    ca = False
-                    cw = False
-                    if a_max > 0.0:
-                        ca = abs(a) > a_max
-                        a = min(max(a, -a_max), a_max)
-                    if w_max > 0.0:
-                        cw = abs(w) > w_max
-                        w = min(max(w, -w_max), w_max)
-                    if sat:
-                        u0 = c * a - v * s_ * w
-                        u1 = s_ * a + v * c * w
-                    KK[sg, b, i, 0], KK[sg, b, i, 1], KK[sg, b, i, 2], KK[sg, b, i, 3] = vx, vy, w, a
-                    if cacc:
-                        KK[sg, b, i, 4], KK[sg, b, i, 5] = du0, du1
-                    if ad is not None:
-                        KK[sg, b, i, 4] = dth
-                    if combine:
-                        Xn[b, i, 0] = X[b, i, 0] + dt6 * (KK[0, b, i, 0] + 2.0 * (KK[1, b, i, 0] + KK[2, b, i, 0]) + vx)
-                        Xn[b, i, 1] = X[b, i, 1] + dt6 * (KK[0, b, i, 1] + 2.0 * (KK[1, b, i, 1] + KK[2, b, i, 1]) + vy)
-                        Xn[b, i, 2] = X[b, i, 2] + dt6 * (KK[0, b, i, 2] + 2.0 * (KK[1, b, i, 2] + KK[2, b, i, 2]) + w)
-                        Xn[b, i, 3] = X[b, i, 3] + dt6 * (KK[0, b, i, 3] + 2.0 * (KK[1, b, i, 3] + KK[2, b, i, 3]) + a)
+                    if sf is None:  # _realise and _record written out: as inline functions they halved the kernel's speed
+                        cu = False
+                        if u_max > 0.0:
+                            nu = math.sqrt(u0 * u0 + u1 * u1)
+                            if nu > u_max:
+                                cu = True
+                                sc = u_max / nu
+                                u0, u1 = u0 * sc, u1 * sc
+                        a = c * u0 + s_ * u1
+                        veff = min(v, -v_min) if v < 0.0 else max(v, v_min)
+                        w = (c * u1 - s_ * u0) / veff
+                        ca = False
+                        cw = False
+                        if a_max > 0.0:
+                            ca = abs(a) > a_max
+                            a = min(max(a, -a_max), a_max)
+                        if w_max > 0.0:
+                            cw = abs(w) > w_max
+                            w = min(max(w, -w_max), w_max)
+                        if sat:
+                            u0 = c * a - v * s_ * w
+                            u1 = s_ * a + v * c * w
+                        KK[sg, b, i, 0], KK[sg, b, i, 1], KK[sg, b, i, 2], KK[sg, b, i, 3] = vx, vy, w, a
                         if cacc:
-                            Xn[b, i, 4] = X[b, i, 4] + dt6 * (KK[0, b, i, 4] + 2.0 * (KK[1, b, i, 4] + KK[2, b, i, 4]) + du0)
-                            Xn[b, i, 5] = X[b, i, 5] + dt6 * (KK[0, b, i, 5] + 2.0 * (KK[1, b, i, 5] + KK[2, b, i, 5]) + du1)
+                            KK[sg, b, i, 4], KK[sg, b, i, 5] = du0, du1
                         if ad is not None:
-                            Xn[b, i, 4] = X[b, i, 4] + dt6 * (KK[0, b, i, 4] + 2.0 * (KK[1, b, i, 4] + KK[2, b, i, 4]) + dth)
-                    if full:  # outputs and flags are only needed at stage 1 (recording, counts)
-                        rr[b, i, 0], rr[b, i, 1], rr[b, i, 2], rr[b, i, 3] = vx, vy, w, a
-                        rr[b, i, 4], rr[b, i, 5], rr[b, i, 6], rr[b, i, 7] = e0, e1, e2, e3
-                        rr[b, i, 8], rr[b, i, 9], rr[b, i, 10], rr[b, i, 11] = u0, u1, fb0, fb1
-                        rr[b, i, 12], rr[b, i, 13], rr[b, i, 14], rr[b, i, 15] = r0, r1, a, w
-                        rr[b, i, 16] = (1.0 if cu else 0.0) + (2.0 if ca else 0.0) + (4.0 if cw else 0.0) \
-                            + (8.0 if outside else 0.0) + (16.0 if bad else 0.0)
-                        if ad is not None:
-                            rr[b, i, 17], rr[b, i, 18] = th, nw
+                            KK[sg, b, i, 4] = dth
+                        if combine:
+                            Xn[b, i, 0] = X[b, i, 0] + dt6 * (KK[0, b, i, 0] + 2.0 * (KK[1, b, i, 0] + KK[2, b, i, 0]) + vx)
+                            Xn[b, i, 1] = X[b, i, 1] + dt6 * (KK[0, b, i, 1] + 2.0 * (KK[1, b, i, 1] + KK[2, b, i, 1]) + vy)
+                            Xn[b, i, 2] = X[b, i, 2] + dt6 * (KK[0, b, i, 2] + 2.0 * (KK[1, b, i, 2] + KK[2, b, i, 2]) + w)
+                            Xn[b, i, 3] = X[b, i, 3] + dt6 * (KK[0, b, i, 3] + 2.0 * (KK[1, b, i, 3] + KK[2, b, i, 3]) + a)
+                            if cacc:
+                                Xn[b, i, 4] = X[b, i, 4] + dt6 * (KK[0, b, i, 4] + 2.0 * (KK[1, b, i, 4] + KK[2, b, i, 4]) + du0)
+                                Xn[b, i, 5] = X[b, i, 5] + dt6 * (KK[0, b, i, 5] + 2.0 * (KK[1, b, i, 5] + KK[2, b, i, 5]) + du1)
+                            if ad is not None:
+                                Xn[b, i, 4] = X[b, i, 4] + dt6 * (KK[0, b, i, 4] + 2.0 * (KK[1, b, i, 4] + KK[2, b, i, 4]) + dth)
+                        if full:  # outputs and flags are only needed at stage 1 (recording, counts)
+                            rr[b, i, 0], rr[b, i, 1], rr[b, i, 2], rr[b, i, 3] = vx, vy, w, a
+                            rr[b, i, 4], rr[b, i, 5], rr[b, i, 6], rr[b, i, 7] = e0, e1, e2, e3
+                            rr[b, i, 8], rr[b, i, 9], rr[b, i, 10], rr[b, i, 11] = u0, u1, fb0, fb1
+                            rr[b, i, 12], rr[b, i, 13], rr[b, i, 14], rr[b, i, 15] = r0, r1, a, w
+                            rr[b, i, 16] = (1.0 if cu else 0.0) + (2.0 if ca else 0.0) + (4.0 if cw else 0.0) \
+                                + (8.0 if outside else 0.0) + (16.0 if bad else 0.0)
+                            if ad is not None:
+                                rr[b, i, 17], rr[b, i, 18] = th, nw
+                    else:  # the law's u for the safety filter, and what the second pass needs (``_keep``)
+                        _keep(sf, b, i, u0, u1, c, s_, v, vx, vy, du0, du1, dth, e0, e1, e2, e3, fb0, fb1, r0, r1,
+                              outside, bad, th, nw)
                     i += 1
                     if i == n:
                         i = 0
                         b += 1
+                if sf is not None:  # the filter between the law's pass and the robots' (one thread: lo = 0, hi = all)
+                    if not resume:
+                        res = sf[5]
+                        if not _filter_check(sf, PP[sg]):
+                            res[0], res[1] = jj, sg
+                            return NEED_FILTER, jj
+                    else:
+                        sf[5][0] = -1
+                    _second_pass(sf, resume, u_max, a_max, w_max, sat, v_min, KK, X, Xn, rr, sg, cacc, ad, combine,
+                                 full, dt6)
             if do_book:
                 status = _book_range(lo, hi, b_lo, i_lo, X, rr, counts, variation, prev_u, rec_state, rec_out, track_var,
-                                     has_prev or jj > j0, idx, bound, ad)
+                                     has_prev or jj > j0, idx, bound, ad, sf, k)
                 if status != OK:
                     return status, jj
             X, Xn = Xn, X
@@ -446,7 +590,7 @@ if AVAILABLE:
 
     @njit(cache=True, inline="always", error_model="numpy")
     def _book_range(lo, hi, b_lo, i_lo, X, r1, counts, variation, prev_u, rec_state, rec_out, track_var, has_prev,
-                    idx, bound, ad):
+                    idx, bound, ad, sf, k):
         """Stage-1 bookkeeping of points [lo, hi) — point lo is (b_lo, i_lo) — at a step from state X:
         clip and layer counts, the total variation of u, and (``idx`` ≥ 0) record ``idx`` of X and the outputs.  Returns
         DELAY_TOO_FAR if a delayed read fell outside the line, DIVERGED if a recorded value is
@@ -482,6 +626,20 @@ if AVAILABLE:
                         rec_out[idx, b, i, 12 + c] = r1[b, i, 17 + c]
                         if not (abs(r1[b, i, 17 + c]) <= bound):
                             status = DIVERGED
+                if sf is not None:  # u_nominal, u_correction
+                    src, dst = (17, 12) if ad is None else (19, 14)
+                    for c in range(4):
+                        rec_out[idx, b, i, dst + c] = r1[b, i, src + c]
+                        if not (abs(r1[b, i, src + c]) <= bound):
+                            status = DIVERGED
+            if sf is not None:  # the filter's masks of the step (any stage): counts, first and last step
+                bits = sf[4][b, i]
+                for f in range(3):
+                    if bits & (1 << f):
+                        sf[18][f, b, i] += 1
+                        if sf[19][f, b, i] < 0:
+                            sf[19][f, b, i] = k
+                        sf[20][f, b, i] = k
             i += 1
             if i == n:
                 i = 0
@@ -612,6 +770,22 @@ if AVAILABLE:
         _finish(worst, row, k0, m, status, use_delay, dcount_arr, dc0, link, lc0, track_var, has_prev)
 
     @njit(cache=True, error_model="numpy")
+    def run_block_filtered(Xa, Xb, KK, PP, r1, k0, j0, m, nst, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max,
+                           a_max, w_max, sat, v_min, noise, use_noise, taus, use_delay, dmask, dbuf, dc0, dsize, dinit,
+                           nbuf, record_every, rec_state, rec_out, counts, variation, prev_u, has_prev, do_book,
+                           track_var, bound, sp, ff, link, lc0, ad, sf):
+        """Rows j0 … m − 1 of a block with a safety filter (``sf``, :mod:`cortege.simulator.filtered`),
+        on one thread, from state Xa (Xb the other buffer), the work arrays the caller's (they outlive
+        a call: a call stops with NEED_FILTER at a stage whose filter call Python answers, and the
+        next call resumes there); ``nst`` = 1: the final outputs.  Returns :func:`_steps`'s
+        (status, row)."""
+        B, n = Xa.shape[0], Xa.shape[1]
+        book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(1, dtype=np.int64))
+        return _steps(I0, B * n, k0, j0, m - j0, nst, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer, robust,
+                      u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit,
+                      nbuf, dt, book, do_book, track_var, has_prev, record_every, bound, sp, ff, link, lc0, I0, ad, sf)
+
+    @njit(cache=True, error_model="numpy")
     def final_outputs(X, dt, k, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
                       noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf, rec, sp, ff,
                       link, ad):
@@ -648,12 +822,14 @@ def plan_threads(batch: int, robots: int, n_threads: int, policy_code: int = 0) 
 
 
 def supports(loop) -> bool:
-    """Whether the kernel implements this loop (the tracking and platoon loops, the platoon's with
-    or without an adaptive robust gain, without a safety filter (the numpy engine runs those) and
-    with a reference shared by every robot)."""
+    """Whether the kernel implements this loop: the tracking and platoon loops, the platoon's with
+    or without an adaptive robust gain, with a reference shared by every robot, and without a safety
+    filter or with a centralised one (:mod:`.filtered`; the decentralised mode runs on numpy)."""
     from .loops import PlatoonLoop, TrackingLoop
 
-    return (AVAILABLE and isinstance(loop, (TrackingLoop, PlatoonLoop)) and getattr(loop, "safety", None) is None
+    safety = getattr(loop, "safety", None)
+    return (AVAILABLE and isinstance(loop, (TrackingLoop, PlatoonLoop))
+            and (safety is None or getattr(safety, "mode", None) == "centralised")
             and not getattr(loop.reference, "per_robot", False))
 
 
