@@ -11,6 +11,19 @@ neighbour list to rebuild, a cutoff to grow, coincident robots, a non-finite val
 ``apply`` itself: :func:`check` returns False and the kernel hands the call to Python, so a call
 either keeps û exactly as ``apply`` would or is ``apply``'s own answer.
 
+Most pairs are proven to keep their condition without the barrier's roots and divisions: with
+g = r − Dₛ ≥ 0, s = √(2αg), |nᵀΔv| ≤ |Δv| and divisor ≥ s, (pair_barrier) gives
+``b − nᵀΔu ≤ −γs + γ|Δv| + α|Δv|/s + |Δu|``, which is ≤ 0 when γs² ≥ As + C with A = γ‖Δv‖₁ + ‖Δu‖₁,
+C = α‖Δv‖₁; both As ≤ γs²/2 and C ≤ γs²/2 hold once ``g ≥ max(2A²/(αγ²), ‖Δv‖₁/γ)``, i.e.
+``r² ≥ (Dₛ + that)²``.  Such a pair's condition holds with room (0 ≤ the tolerance); the others
+are evaluated exactly.  (The tolerance's max|b| is then over the evaluated pairs only: smaller,
+so a call is handed to ``apply`` a little sooner, never later.)  r is √(Δx² + Δy²), np.hypot's
+value to an ulp.
+
+numba caches each file's functions on its own: after editing this file, clear the kernel's cache
+(``__pycache__/kernel.*.nb?``) or set a fresh NUMBA_CACHE_DIR — the kernel's cached code keeps
+the old check (seen with numba 0.68).
+
 ``fp`` (float parameters, :func:`parameters`): Dₛ, γ, the cutoff in use, the skin, 1.0 when the
 cutoff grows with the speeds (``cutoff=None``), min aᵢ, Dₛ/2, max aᵢ.
 """
@@ -32,13 +45,14 @@ except ImportError:  # pragma: no cover - exercised only without numba
     AVAILABLE = False
 
 #: fp's slots
-DS, GAMMA, CUTOFF, SKIN, GROWN, A_MIN, HALF, A_SCALE = range(8)
+DS, GAMMA, CUTOFF, SKIN, GROWN, A_MIN, HALF, A_SCALE, LISTS = range(9)
 
 
-def parameters(f, cutoff: float, acc: np.ndarray) -> np.ndarray:
-    """The ``fp`` array of filter ``f`` with the cutoff in use and the tiled accelerations."""
+def parameters(f, cutoff: float, acc: np.ndarray, lists: bool) -> np.ndarray:
+    """The ``fp`` array of filter ``f`` with the cutoff in use, the tiled accelerations, and whether
+    every batch member has its neighbour list (else the call goes to apply, which makes them)."""
     return np.array([f.radius, f.gain, cutoff, f.skin, 1.0 if f.cutoff is None else 0.0,
-                     float(np.min(acc)), 0.5 * f.radius, float(np.max(acc))])
+                     float(np.min(acc)), 0.5 * f.radius, float(np.max(acc)), 1.0 if lists else 0.0])
 
 
 if AVAILABLE:
@@ -56,16 +70,84 @@ if AVAILABLE:
         return n0, n1, (-gamma * h - alpha * rdot / divisor) - tangential
 
     @njit(cache=True, error_model="numpy")
-    def check(P, U, acc, fp, ci, cj, ref, centers, radii, wpts, wnorm, out_gap, out_clear, out_count, k):
+    def build_pairs(Q, base, n, reach, out_i, out_j, off, cap):
+        """:func:`~.neighbours.pairs_within` of robots base … base + n − 1 of Q (rows x, y): every pair
+        with Δx² + Δy² < reach² (its predicate, bit for bit), i < j, sorted by (i, j), as global
+        indices into out_i, out_j[off:off + cap]; returns the count, −1 if more than cap, −2 if the
+        positions span too many cells.  Cells of side ``reach`` sorted by key, each robot's candidates
+        from its 3 × 3 cells (O(n log n)), a robot's partners sorted by insertion."""
+        if n < 2:
+            return 0
+        r2 = reach * reach
+        x0, y0 = Q[base, 0], Q[base, 1]
+        for i in range(n):
+            x0, y0 = min(x0, Q[base + i, 0]), min(y0, Q[base + i, 1])
+        cx = np.empty(n, dtype=np.int64)
+        cy = np.empty(n, dtype=np.int64)
+        top_x, top_y = 0, 0
+        for i in range(n):
+            fx, fy = (Q[base + i, 0] - x0) / reach, (Q[base + i, 1] - y0) / reach
+            if not (fx < 1e9 and fy < 1e9):
+                return -2
+            cx[i], cy[i] = int(fx), int(fy)
+            top_x, top_y = max(top_x, cx[i]), max(top_y, cy[i])
+        width = top_y + 3
+        key = np.empty(n, dtype=np.int64)
+        for i in range(n):
+            key[i] = (cx[i] + 1) * width + (cy[i] + 1)
+        order = np.argsort(key, kind="mergesort")
+        sk = key[order]
+        tmp = np.empty(n, dtype=np.int64)
+        count = 0
+        for i in range(n):
+            m = 0
+            xi, yi = Q[base + i, 0], Q[base + i, 1]
+            for dx in range(-1, 2):
+                for dy in range(-1, 2):
+                    kk = (cx[i] + 1 + dx) * width + (cy[i] + 1 + dy)
+                    lo = np.searchsorted(sk, kk, side="left")
+                    hi = np.searchsorted(sk, kk, side="right")
+                    for s in range(lo, hi):
+                        j = order[s]
+                        if j > i:
+                            d0, d1 = xi - Q[base + j, 0], yi - Q[base + j, 1]
+                            if d0 * d0 + d1 * d1 < r2:
+                                tmp[m] = j
+                                m += 1
+            for a in range(1, m):  # insertion sort: a handful of partners
+                v = tmp[a]
+                b = a - 1
+                while b >= 0 and tmp[b] > v:
+                    tmp[b + 1] = tmp[b]
+                    b -= 1
+                tmp[b + 1] = v
+            if count + m > cap:
+                return -1
+            for a in range(m):
+                out_i[off + count + a] = base + i
+                out_j[off + count + a] = base + tmp[a]
+            count += m
+        return count
+
+    @njit(cache=True, error_model="numpy")
+    def check(P, U, acc, fp, ci, cj, seg, rebuilt, ref, centers, radii, wpts, wnorm, out_gap, out_clear, out_count,
+              k):
         """Whether ``SafetyFilter.apply`` would return û = U unchanged for the stage state P (B, n, ≥ 4:
         x, y, v cos θ, v sin θ per point: finite exactly when x, y, θ, v are), and if so
         the call's record in slot k of ``out_gap`` (min ‖pᵢ − pⱼ‖ − Dₛ over the candidates, +inf: none),
         ``out_clear`` (min obstacle clearance, +inf: none) and ``out_count`` (constraints).  False —
         apply must answer the call — when a value is non-finite, the grown cutoff is too small for
         the speeds, a robot moved more than skin/2 since its member's list was built (``ref``, the
-        positions then), two robots or a robot and a circle's centre coincide, or a barrier
-        condition is violated beyond ``VIOLATION_RTOL·(max|b| + max aᵢ)``."""
+        positions then) and its list cannot be rebuilt here, two robots or a robot and a circle's
+        centre coincide, or a barrier condition is violated beyond ``VIOLATION_RTOL·(max|b| + max aᵢ)``.
+
+        Candidates: member b's list is ci, cj[b·cap : b·cap + seg[b]] (global indices; cap = len/B).
+        A member whose robot moved more than skin/2 since its build gets its list rebuilt here
+        (:func:`build_pairs` at cutoff + skin, ``NeighbourList.pairs``'s rule), ``ref`` its robots' rows
+        updated and ``rebuilt[b]`` counted — after the finiteness and cutoff tests, as apply orders them."""
         B, n = P.shape[0], P.shape[1]
+        if fp[LISTS] == 0.0:
+            return False
         Ds, gamma, cut, skin, half = fp[DS], fp[GAMMA], fp[CUTOFF], fp[SKIN], fp[HALF]
         limit = 0.25 * skin * skin
         vmax2 = 0.0
@@ -73,11 +155,6 @@ if AVAILABLE:
         for b in range(B):
             for i in range(n):
                 total += ((P[b, i, 0] + P[b, i, 1]) + (P[b, i, 2] + P[b, i, 3])) + (U[b, i, 0] + U[b, i, 1])
-                q = b * n + i
-                d0 = P[b, i, 0] - ref[q, 0]
-                d1 = P[b, i, 1] - ref[q, 1]
-                if d0 * d0 + d1 * d1 > limit:
-                    return False
                 vv = P[b, i, 2] * P[b, i, 2] + P[b, i, 3] * P[b, i, 3]
                 if vv > vmax2:
                     vmax2 = vv
@@ -88,24 +165,52 @@ if AVAILABLE:
             need = Ds + max(3.0 * Ds, closing * closing / (4.0 * fp[A_MIN]) + closing / gamma)
             if need > cut:
                 return False
-        rmin = math.inf
+        Q = P.reshape(B * n, P.shape[2])  # global indices b·n + i, without a division per pair
+        V = U.reshape(B * n, 2)
+        cap = ci.shape[0] // B
+        for b in range(B):  # NeighbourList.needs_rebuild, per member
+            moved = 0.0
+            for i in range(n):
+                q = b * n + i
+                d0 = Q[q, 0] - ref[q, 0]
+                d1 = Q[q, 1] - ref[q, 1]
+                moved = max(moved, d0 * d0 + d1 * d1)
+            if moved > limit:
+                got = build_pairs(Q, b * n, n, cut + skin, ci, cj, b * cap, cap)
+                if got < 0:
+                    return False  # apply rebuilds it; the caller makes room
+                seg[b] = got
+                rebuilt[b] += 1
+                for i in range(n):
+                    ref[b * n + i, 0], ref[b * n + i, 1] = Q[b * n + i, 0], Q[b * n + i, 1]
+        r2min = math.inf
         worst, bmax = -math.inf, 0.0
-        for k2 in range(ci.shape[0]):
-            gi, gj = ci[k2], cj[k2]
-            bi, ii = gi // n, gi % n
-            bj, jj = gj // n, gj % n
-            d0 = P[bi, ii, 0] - P[bj, jj, 0]
-            d1 = P[bi, ii, 1] - P[bj, jj, 1]
-            r = math.hypot(d0, d1)
-            if r <= R_COINCIDENT * Ds:
-                return False
-            rmin = min(rmin, r)
-            alpha = acc[gi] + acc[gj]
-            n0, n1, bb = _barrier_b(r, d0, d1, P[bi, ii, 2] - P[bj, jj, 2], P[bi, ii, 3] - P[bj, jj, 3], alpha, Ds,
-                                    gamma)
-            worst = max(worst, bb - (n0 * (U[bi, ii, 0] - U[bj, jj, 0]) + n1 * (U[bi, ii, 1] - U[bj, jj, 1])))
-            bmax = max(bmax, abs(bb))
-        count = ci.shape[0]
+        inv_g, inv_g2 = 1.0 / gamma, 1.0 / (gamma * gamma)
+        count = 0
+        for b in range(B):
+            count += seg[b]
+            for k2 in range(b * cap, b * cap + seg[b]):
+                gi, gj = ci[k2], cj[k2]
+                d0 = Q[gi, 0] - Q[gj, 0]
+                d1 = Q[gi, 1] - Q[gj, 1]
+                r2 = d0 * d0 + d1 * d1
+                r2min = min(r2min, r2)
+                dv0, dv1 = Q[gi, 2] - Q[gj, 2], Q[gi, 3] - Q[gj, 3]
+                du0, du1 = V[gi, 0] - V[gj, 0], V[gi, 1] - V[gj, 1]
+                alpha = acc[gi] + acc[gj]
+                # a proof without roots that the condition holds (module docstring)
+                l1v = abs(dv0) + abs(dv1)
+                lead = gamma * l1v + (abs(du0) + abs(du1))
+                reach = Ds + max(2.0 * lead * lead * inv_g2 / alpha, l1v * inv_g)
+                if r2 >= reach * reach:
+                    continue
+                r = math.sqrt(r2)  # np.hypot's value to an ulp
+                if r <= R_COINCIDENT * Ds:
+                    return False
+                n0, n1, bb = _barrier_b(r, d0, d1, dv0, dv1, alpha, Ds, gamma)
+                worst = max(worst, bb - (n0 * du0 + n1 * du1))
+                bmax = max(bmax, abs(bb))
+        rmin = math.sqrt(r2min)
         if count and worst > VIOLATION_RTOL * (bmax + fp[A_SCALE]):
             return False
         clear = math.inf

@@ -26,6 +26,9 @@ from ..safety import compiled
 
 #: the masks a filter call reports, as the kernel packs them (FilterStep's, in order; loops.FILTER_MASKS)
 ACTIVE, INFEASIBLE, STOPPED = 1, 2, 4
+#: the least room per batch member for the candidate pairs (twice the largest list when repacked); a
+#: rebuild in the kernel that needs more hands the call to apply, and the arrays grow
+MIN_CAPACITY = 64
 
 
 class FilteredBlocks:
@@ -54,45 +57,76 @@ class FilteredBlocks:
         self.kernel_seconds = 0.0
         self.kernel_calls = 0
         self.python_calls = 0
-        self._lists_key = None
-        self._pairs = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
-        self._ref = np.full((batch * n, 2), np.inf)  # no list yet: every call goes to apply first
+        self._lists_key = None  # the state of the filter's lists that the kernel's arrays hold
+        self._cap = 0  # room per member in the kernel's candidate arrays
 
     # ------------------------------------------------------------------ the filter's state
-    def _sync(self) -> tuple:
-        """The filter's neighbour lists, cutoff and accelerations as the kernel reads them (``fp``, the
-        candidates as global indices, each robot's position at its member's last build)."""
+    def _key(self) -> tuple:
         c = self.f._cache
-        key = (id(c.lists), len(c.lists), tuple(nl.rebuilds for nl in c.lists), c.cutoff)
+        return id(c.lists), len(c.lists), tuple(nl.rebuilds for nl in c.lists), c.cutoff
+
+    def _sync(self) -> tuple:
+        """The filter's neighbour lists, cutoff and accelerations as the kernel reads them (``fp``; the
+        candidates as global indices, member b's in ci, cj[b·cap : b·cap + seg[b]] with room to
+        rebuild; each robot's position at its member's last build), repacked when apply changed them."""
+        c = self.f._cache
+        B, n = self.B, self.n
+        lists = len(c.lists) == B and all(nl._reference is not None for nl in c.lists)
+        key = self._key()
         if key != self._lists_key:
             self._lists_key = key
-            n = self.n
-            if len(c.lists) == self.B and all(nl._reference is not None for nl in c.lists):
-                self._pairs = (np.concatenate([nl._i + k * n for k, nl in enumerate(c.lists)]).astype(np.int64),
-                               np.concatenate([nl._j + k * n for k, nl in enumerate(c.lists)]).astype(np.int64))
-                self._ref = np.ascontiguousarray(np.concatenate([nl._reference for nl in c.lists]), dtype=float)
-            else:
-                self._pairs = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
-                self._ref = np.full((self.B * n, 2), np.inf)
-        acc = c.tiled if c.tiled is not None and c.tiled.shape == (self.B * self.n,) else None
-        if acc is None or c.cutoff is None and self.f.cutoff is None:
-            acc = np.ones(self.B * self.n)
-            self._ref = np.full((self.B * self.n, 2), np.inf)  # before apply's first call
-        fp = compiled.parameters(self.f, self.f.effective_cutoff, acc)
+            sizes = [len(nl._i) for nl in c.lists] if lists else [0]
+            cap = max(MIN_CAPACITY, 2 * max(sizes), self._cap)
+            self._cap = cap
+            ci = np.zeros(B * cap, dtype=np.int64)
+            cj = np.zeros(B * cap, dtype=np.int64)
+            seg = np.zeros(B, dtype=np.int64)
+            ref = np.full((B * n, 2), np.inf)
+            if lists:
+                for k, nl in enumerate(c.lists):
+                    m = len(nl._i)
+                    ci[k * cap:k * cap + m] = nl._i + k * n
+                    cj[k * cap:k * cap + m] = nl._j + k * n
+                    seg[k] = m
+                    ref[k * n:(k + 1) * n] = nl._reference
+            self._lists = (ci, cj, seg, np.zeros(B, dtype=np.int64), ref)
+        acc = c.tiled if c.tiled is not None and c.tiled.shape == (B * n,) else np.ones(B * n)
+        fp = compiled.parameters(self.f, self.f.effective_cutoff, acc, lists and c.tiled is not None)
         return fp, acc
+
+    def _write_back(self) -> None:
+        """The lists the kernel rebuilt into the filter's NeighbourList objects (and its rebuild count)."""
+        ci, cj, seg, rebuilt, ref = self._lists
+        if not rebuilt.any():
+            return
+        c = self.f._cache
+        n, cap = self.n, self._cap
+        for k in np.flatnonzero(rebuilt):
+            nl = c.lists[k]
+            m = int(seg[k])
+            nl._i = (ci[k * cap:k * cap + m] - k * n).astype(np.intp)
+            nl._j = (cj[k * cap:k * cap + m] - k * n).astype(np.intp)
+            nl._reference = ref[k * n:(k + 1) * n].copy()
+            nl.rebuilds += int(rebuilt[k])
+            c.add("rebuilds", int(rebuilt[k]))
+        rebuilt[:] = 0
+        self._lists_key = self._key()  # the kernel's arrays are these lists
 
     def _sf(self, calls: int) -> tuple:
         fp, acc = self._sync()
         centers, radii, points, normals = self.obstacles
+        ci, cj, seg, rebuilt, ref = self._lists
         self.gap = np.empty(calls)
         self.clear = np.empty(calls)
         self.count = np.zeros(calls, dtype=np.int64)
-        return (self.UN, self.UF, self.SC, self.FB, self.FM, self.res, fp, self._pairs[0], self._pairs[1], self._ref,
+        return (self.UN, self.UF, self.SC, self.FB, self.FM, self.res, fp, ci, cj, ref,
                 np.ascontiguousarray(acc, dtype=float), centers, radii, points, normals, self.gap, self.clear,
-                self.count, self.counts, self.first, self.last)
+                self.count, self.counts, self.first, self.last, seg, rebuilt)
 
     def _flush(self, seconds: float, stopped: bool) -> None:
-        """Fold the kernel-checked calls since the last flush into the filter's counters, in order."""
+        """Fold the kernel-checked calls since the last flush into the filter's counters, in order, and
+        the lists the kernel rebuilt into its neighbour lists."""
+        self._write_back()
         k = int(self.res[2])
         self.res[2] = 0
         calls = k + (1 if stopped else 0)  # the stage it stopped at ran its law pass too

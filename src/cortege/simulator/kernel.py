@@ -140,118 +140,33 @@ if AVAILABLE:
         return X[b, i, 4] + a * KK[sk, b, i, 4], X[b, i, 5] + a * KK[sk, b, i, 5]
 
     @njit(cache=True, inline="always", error_model="numpy")
-    def _realise(u0, u1, c, s_, v, vx, vy, du0, du1, dth, u_max, a_max, w_max, sat, v_min, KK, X, Xn, sg, b, i, cacc,
-                 ad, combine, dt6):
-        """Point (b, i) at stage sg from its demanded planar acceleration u: ‖u‖ ≤ u_max, the inverse
-        of (2.5), |a| ≤ a_max, |ω| ≤ ω_max, (2.1) into KK[sg]; stage 4 (``combine``) the RK4 update into
-        Xn — :func:`~cortege.simulator.loops.realise` point by point.  Returns (a, ω, the applied u, the
-        three clip flags).  The filtered path's second pass calls it; :func:`_steps` has the same lines
-        written out for the unfiltered path, where this inline function (numba 0.68) halved the speed
-        (both are checked against the numpy engine: tests/simulator/test_kernel.py).  At most 30
-        arguments (also :func:`_record`): CPython passes a longer call as one tuple, which numba
-        cannot inline."""
-        cu = False
-        if u_max > 0.0:
-            nu = math.sqrt(u0 * u0 + u1 * u1)
-            if nu > u_max:
-                cu = True
-                sc = u_max / nu
-                u0, u1 = u0 * sc, u1 * sc
-        a = c * u0 + s_ * u1
-        veff = min(v, -v_min) if v < 0.0 else max(v, v_min)
-        w = (c * u1 - s_ * u0) / veff
-        ca = False
-        cw = False
-        if a_max > 0.0:
-            ca = abs(a) > a_max
-            a = min(max(a, -a_max), a_max)
-        if w_max > 0.0:
-            cw = abs(w) > w_max
-            w = min(max(w, -w_max), w_max)
-        if sat:
-            u0 = c * a - v * s_ * w
-            u1 = s_ * a + v * c * w
-        KK[sg, b, i, 0], KK[sg, b, i, 1], KK[sg, b, i, 2], KK[sg, b, i, 3] = vx, vy, w, a
-        if cacc:
-            KK[sg, b, i, 4], KK[sg, b, i, 5] = du0, du1
-        if ad is not None:
-            KK[sg, b, i, 4] = dth
-        if combine:
-            Xn[b, i, 0] = X[b, i, 0] + dt6 * (KK[0, b, i, 0] + 2.0 * (KK[1, b, i, 0] + KK[2, b, i, 0]) + vx)
-            Xn[b, i, 1] = X[b, i, 1] + dt6 * (KK[0, b, i, 1] + 2.0 * (KK[1, b, i, 1] + KK[2, b, i, 1]) + vy)
-            Xn[b, i, 2] = X[b, i, 2] + dt6 * (KK[0, b, i, 2] + 2.0 * (KK[1, b, i, 2] + KK[2, b, i, 2]) + w)
-            Xn[b, i, 3] = X[b, i, 3] + dt6 * (KK[0, b, i, 3] + 2.0 * (KK[1, b, i, 3] + KK[2, b, i, 3]) + a)
-            if cacc:
-                Xn[b, i, 4] = X[b, i, 4] + dt6 * (KK[0, b, i, 4] + 2.0 * (KK[1, b, i, 4] + KK[2, b, i, 4]) + du0)
-                Xn[b, i, 5] = X[b, i, 5] + dt6 * (KK[0, b, i, 5] + 2.0 * (KK[1, b, i, 5] + KK[2, b, i, 5]) + du1)
-            if ad is not None:
-                Xn[b, i, 4] = X[b, i, 4] + dt6 * (KK[0, b, i, 4] + 2.0 * (KK[1, b, i, 4] + KK[2, b, i, 4]) + dth)
-        return a, w, u0, u1, cu, ca, cw
-
-    @njit(cache=True, inline="always", error_model="numpy")
-    def _record(rr, b, i, vx, vy, w, a, e0, e1, e2, e3, u0, u1, fb0, fb1, r0, r1, cu, ca, cw, outside, bad, ad, th,
-                nw):
-        """Stage 1's outputs and packed flags of point (b, i) into rr (slots 0–16, + 17, 18 adaptive)."""
-        rr[b, i, 0], rr[b, i, 1], rr[b, i, 2], rr[b, i, 3] = vx, vy, w, a
-        rr[b, i, 4], rr[b, i, 5], rr[b, i, 6], rr[b, i, 7] = e0, e1, e2, e3
-        rr[b, i, 8], rr[b, i, 9], rr[b, i, 10], rr[b, i, 11] = u0, u1, fb0, fb1
-        rr[b, i, 12], rr[b, i, 13], rr[b, i, 14], rr[b, i, 15] = r0, r1, a, w
-        rr[b, i, 16] = (1.0 if cu else 0.0) + (2.0 if ca else 0.0) + (4.0 if cw else 0.0) \
-            + (8.0 if outside else 0.0) + (16.0 if bad else 0.0)
-        if ad is not None:
-            rr[b, i, 17], rr[b, i, 18] = th, nw
-
-
-    @njit(cache=True, inline="always", error_model="numpy")
-    def _keep(sf, b, i, u0, u1, c, s_, v, vx, vy, du0, du1, dth, e0, e1, e2, e3, fb0, fb1, r0, r1, outside, bad, th,
-              nw):
-        """The filtered path's first pass at point (b, i): the law's u (UN, the filter's û) and what
-        :func:`_realise` needs in the second pass (SC)."""
+    def _keep(sf, b, i, u0, u1, c, s_, v, du0, du1, dth, e0, e1, e2, e3, fb0, fb1, r0, r1, outside, bad, th, nw,
+              full, cacc, ad):
+        """The filtered path's first pass at point (b, i): the law's u (UN, the filter's û) and what the
+        robots' pass reads back (SC; v cos θ, v sin θ it reads from PP): c, s, v; dθ̂ or the CACC
+        filter's rate where the loop has them; stage 1's outputs and flags only at stage 1."""
         UN, SC = sf[0], sf[2]
         UN[b, i, 0], UN[b, i, 1] = u0, u1
-        SC[b, i, 0], SC[b, i, 1], SC[b, i, 2], SC[b, i, 3], SC[b, i, 4] = c, s_, v, vx, vy
-        SC[b, i, 5], SC[b, i, 6], SC[b, i, 7] = du0, du1, dth
-        SC[b, i, 8], SC[b, i, 9], SC[b, i, 10], SC[b, i, 11] = e0, e1, e2, e3
-        SC[b, i, 12], SC[b, i, 13], SC[b, i, 14], SC[b, i, 15] = fb0, fb1, r0, r1
-        SC[b, i, 16], SC[b, i, 17] = (1.0 if outside else 0.0), (1.0 if bad else 0.0)
-        SC[b, i, 18], SC[b, i, 19] = th, nw
+        SC[b, i, 0], SC[b, i, 1], SC[b, i, 2] = c, s_, v
+        if cacc:
+            SC[b, i, 5], SC[b, i, 6] = du0, du1
+        if ad is not None:
+            SC[b, i, 7] = dth
+        if full:
+            SC[b, i, 8], SC[b, i, 9], SC[b, i, 10], SC[b, i, 11] = e0, e1, e2, e3
+            SC[b, i, 12], SC[b, i, 13], SC[b, i, 14], SC[b, i, 15] = fb0, fb1, r0, r1
+            SC[b, i, 16], SC[b, i, 17] = (1.0 if outside else 0.0), (1.0 if bad else 0.0)
+            SC[b, i, 18], SC[b, i, 19] = th, nw
 
     @njit(cache=True, error_model="numpy")
     def _filter_check(sf, P):
         """:func:`cortege.safety.compiled.check` of this stage (P: PP[sg]), its record in the next slot."""
         res = sf[5]
-        ok = filter_check(P, sf[0], sf[10], sf[6], sf[7], sf[8], sf[9], sf[11], sf[12], sf[13], sf[14], sf[15],
-                          sf[16], sf[17], res[2])
+        ok = filter_check(P, sf[0], sf[10], sf[6], sf[7], sf[8], sf[21], sf[22], sf[9], sf[11], sf[12], sf[13],
+                          sf[14], sf[15], sf[16], sf[17], res[2])
         if ok:
             res[2] += 1
         return ok
-
-    @njit(cache=True, error_model="numpy")
-    def _second_pass(sf, resume, u_max, a_max, w_max, sat, v_min, KK, X, Xn, rr, sg, cacc, ad, combine, full, dt6):
-        """The filtered path's second pass: every point realised from the filter's u — û itself when
-        the compiled check kept it, else SafetyFilter.apply's answer (UF, its masks FB) — with
-        u_nominal and u_correction (stage 1) and the step's filter masks (FM, or-ed over the stages)."""
-        UN, UF, SC, FB, FM = sf[0], sf[1], sf[2], sf[3], sf[4]
-        base = 17 if ad is None else 19
-        for b in range(UN.shape[0]):
-            for i in range(UN.shape[1]):
-                n0, n1 = UN[b, i, 0], UN[b, i, 1]
-                u0, u1, bits = n0, n1, 0
-                if resume:
-                    u0, u1, bits = UF[b, i, 0], UF[b, i, 1], FB[b, i]
-                if full:
-                    FM[b, i] = bits
-                    rr[b, i, base], rr[b, i, base + 1], rr[b, i, base + 2], rr[b, i, base + 3] = n0, n1, u0 - n0, u1 - n1
-                else:
-                    FM[b, i] |= bits
-                vx, vy = SC[b, i, 3], SC[b, i, 4]
-                a, w, u0, u1, cu, ca, cw = _realise(u0, u1, SC[b, i, 0], SC[b, i, 1], SC[b, i, 2], vx, vy, SC[b, i, 5],
-                                                    SC[b, i, 6], SC[b, i, 7], u_max, a_max, w_max, sat, v_min, KK, X,
-                                                    Xn, sg, b, i, cacc, ad, combine, dt6)
-                if full:
-                    _record(rr, b, i, vx, vy, w, a, SC[b, i, 8], SC[b, i, 9], SC[b, i, 10], SC[b, i, 11], u0, u1,
-                            SC[b, i, 12], SC[b, i, 13], SC[b, i, 14], SC[b, i, 15], cu, ca, cw, SC[b, i, 16] != 0.0,
-                            SC[b, i, 17] != 0.0, ad, SC[b, i, 18], SC[b, i, 19])
 
     @njit(cache=True, error_model="numpy")
     def _steps(lo, hi, k0, j0, m, nst, Xa, Xb, KK, PP, rr, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
@@ -369,153 +284,199 @@ if AVAILABLE:
                 if sf is not None:
                     if resume:
                         stop = ls
-                for _ in range(ls, stop):
-                    x, y, v, c, s_, vx, vy = _stage_point(X, ak, KK, sk, PP, sg, b, i)
-                    p = pred[i]
-                    if p < 0:
-                        e0, e1, e2, e3 = x - rp0, y - rp1, vx - rv0, vy - rv1
-                    else:
-                        e0 = (x - PP[sg, b, p, 0]) - d[i, 0]
-                        e1 = (y - PP[sg, b, p, 1]) - d[i, 1]
-                        if headway:
-                            e0 = e0 + hw * vx
-                            e1 = e1 + hw * vy
-                        e2 = vx - PP[sg, b, p, 2]
-                        e3 = vy - PP[sg, b, p, 3]
-                        if ff is not None:
-                            e2 = e2 - xr[i, 0]
-                            e3 = e3 - xr[i, 1]
-                    uf0, uf1, cc0, cc1 = 0.0, 0.0, 0.0, 0.0
-                    if cacc and p >= 0:  # the filter state, and the broadcast uᵢ (+ d̈ᵢ) for the successor
-                        uf0, uf1 = _filter_point(X, ak, KK, sk, b, i)
-                        cc0, cc1 = uf0, uf1
-                        if ff is not None:
-                            cc0, cc1 = uf0 + xr[i, 2], uf1 + xr[i, 3]
-                        PP[sg, b, i, 4], PP[sg, b, i, 5] = cc0, cc1
-                        if link is not None:
-                            if full:
-                                cbuf[cslot, b, i, 0], cbuf[cslot, b, i, 1] = cc0, cc1
-                    m0, m1, m2, m3 = e0, e1, e2, e3
-                    bad = False
-                    if push:
-                        dbuf[slot, b, i, 0], dbuf[slot, b, i, 1], dbuf[slot, b, i, 2], dbuf[slot, b, i, 3] = e0, e1, e2, e3
-                        if use_noise:
-                            for cc in range(4):
-                                nbuf[slot, b, i, cc] = noise[jj, b, i, cc]
-                    if use_delay and dmask[i]:
-                        if b != tb:
-                            sd = t - taus[jx, b]
-                            mode, s0, s1, s2, s3, g0, g1, g2, g3 = _taps(dcount, dsize, dt, sd)
-                            hs = _held_slot(dcount, dsize, dt, sd) if use_noise else 0
-                            tb = b
-                        if mode == 0:
-                            m0, m1, m2, m3 = dinit[b, i, 0], dinit[b, i, 1], dinit[b, i, 2], dinit[b, i, 3]
-                        elif mode == 1:
-                            m0 = (((0.0 + g0 * dbuf[s0, b, i, 0]) + g1 * dbuf[s1, b, i, 0]) + g2 * dbuf[s2, b, i, 0]) \
-                                + g3 * dbuf[s3, b, i, 0]
-                            m1 = (((0.0 + g0 * dbuf[s0, b, i, 1]) + g1 * dbuf[s1, b, i, 1]) + g2 * dbuf[s2, b, i, 1]) \
-                                + g3 * dbuf[s3, b, i, 1]
-                            m2 = (((0.0 + g0 * dbuf[s0, b, i, 2]) + g1 * dbuf[s1, b, i, 2]) + g2 * dbuf[s2, b, i, 2]) \
-                                + g3 * dbuf[s3, b, i, 2]
-                            m3 = (((0.0 + g0 * dbuf[s0, b, i, 3]) + g1 * dbuf[s1, b, i, 3]) + g2 * dbuf[s2, b, i, 3]) \
-                                + g3 * dbuf[s3, b, i, 3]
-                        else:
-                            m0, m1, m2, m3 = 0.0, 0.0, 0.0, 0.0
-                            bad = True
-                        if use_noise:
-                            if hs < 0:
-                                bad = True
+                for pss in range(1 if sf is None else 2):  # a filter's: the laws' pass, the filter, the robots' pass
+                    if pss == 1:
+                        if sf is not None:  # the filter (one thread: lo = 0, hi = all)
+                            if not resume:
+                                res = sf[5]
+                                if not _filter_check(sf, PP[sg]):
+                                    res[0], res[1] = jj, sg
+                                    return NEED_FILTER, jj
                             else:
-                                m0, m1, m2, m3 = m0 + nbuf[hs, b, i, 0], m1 + nbuf[hs, b, i, 1], m2 + nbuf[hs, b, i, 2], \
-                                    m3 + nbuf[hs, b, i, 3]
-                    elif use_noise:
-                        m0 = e0 + noise[jj, b, i, 0]
-                        m1 = e1 + noise[jj, b, i, 1]
-                        m2 = e2 + noise[jj, b, i, 2]
-                        m3 = e3 + noise[jj, b, i, 3]
-                    q2, q3 = m2, m3
-                    if cacc and p >= 0:  # ė_p = e_v + h uᵢ (− ḋᵢ): the filter's feedback acts on [e_p; ė_p]
-                        q2 = m2 + hw * uf0
-                        q3 = m3 + hw * uf1
-                        if ff is None:
-                            q2 = q2 - xr[i, 0]
-                            q3 = q3 - xr[i, 1]
-                    fb0 = K[i, 0, 0] * m0 + K[i, 0, 1] * m1 + K[i, 0, 2] * q2 + K[i, 0, 3] * q3
-                    fb1 = K[i, 1, 0] * m0 + K[i, 1, 1] * m1 + K[i, 1, 2] * q2 + K[i, 1, 3] * q3
-                    if lp and p >= 0:  # + g (vᵢ − v¹ (− Vᵢ)); the member's leader is its robot 0
-                        rl0 = vx - PP[sg, b, 0, 2]
-                        rl1 = vy - PP[sg, b, 0, 3]
-                        if ff is not None:
-                            rl0 = rl0 - xr[i, 4]
-                            rl1 = rl1 - xr[i, 5]
-                        fb0 = fb0 + g[i] * rl0
-                        fb1 = fb1 + g[i] * rl1
-                    r0 = 0.0
-                    r1 = 0.0
-                    outside = False
-                    th, nw, dth = 0.0, 0.0, 0.0  # adaptive: Θ̂ (stage value), ‖w‖, dΘ̂/dt
-                    if ad is not None:
-                        th = X[b, i, 4] if ak == 0.0 else X[b, i, 4] + ak * KK[sk, b, i, 4]
-                    if robust:
-                        w0 = BtP[i, 0, 0] * m0 + BtP[i, 0, 1] * m1 + BtP[i, 0, 2] * m2 + BtP[i, 0, 3] * m3
-                        w1 = BtP[i, 1, 0] * m0 + BtP[i, 1, 1] * m1 + BtP[i, 1, 2] * m2 + BtP[i, 1, 3] * m3
-                        nrm = math.sqrt(w0 * w0 + w1 * w1)
-                        outside = nrm >= layer[i]
-                        if ad is None:
-                            coef = -(rho[i] / max(nrm, layer[i]))
-                        else:  # followers: ρᵢ → Θ̂ᵢ, dΘ̂ᵢ/dt = γₐ‖w‖ or γₐ(‖w‖ − σΘ̂), projected; the leader: ρ¹
-                            nw = nrm
+                                sf[5][0] = -1
+                        b, i = 0, 0
+                    for _ in range(ls, stop if pss == 0 else hi):
+                        if pss == 0:
+                            x, y, v, c, s_, vx, vy = _stage_point(X, ak, KK, sk, PP, sg, b, i)
+                            p = pred[i]
                             if p < 0:
-                                coef = -(rho[i] / max(nrm, layer[i]))
+                                e0, e1, e2, e3 = x - rp0, y - rp1, vx - rv0, vy - rv1
                             else:
-                                coef = -(th / max(nrm, layer[i]))
-                                if ad[0] != 0.0:
-                                    dth = ad[1] * (nrm - ad[2] * th)
+                                e0 = (x - PP[sg, b, p, 0]) - d[i, 0]
+                                e1 = (y - PP[sg, b, p, 1]) - d[i, 1]
+                                if headway:
+                                    e0 = e0 + hw * vx
+                                    e1 = e1 + hw * vy
+                                e2 = vx - PP[sg, b, p, 2]
+                                e3 = vy - PP[sg, b, p, 3]
+                                if ff is not None:
+                                    e2 = e2 - xr[i, 0]
+                                    e3 = e3 - xr[i, 1]
+                            uf0, uf1, cc0, cc1 = 0.0, 0.0, 0.0, 0.0
+                            if cacc and p >= 0:  # the filter state, and the broadcast uᵢ (+ d̈ᵢ) for the successor
+                                uf0, uf1 = _filter_point(X, ak, KK, sk, b, i)
+                                cc0, cc1 = uf0, uf1
+                                if ff is not None:
+                                    cc0, cc1 = uf0 + xr[i, 2], uf1 + xr[i, 3]
+                                PP[sg, b, i, 4], PP[sg, b, i, 5] = cc0, cc1
+                                if link is not None:
+                                    if full:
+                                        cbuf[cslot, b, i, 0], cbuf[cslot, b, i, 1] = cc0, cc1
+                            m0, m1, m2, m3 = e0, e1, e2, e3
+                            bad = False
+                            if push:
+                                dbuf[slot, b, i, 0], dbuf[slot, b, i, 1], dbuf[slot, b, i, 2], dbuf[slot, b, i, 3] = e0, e1, e2, e3
+                                if use_noise:
+                                    for cc in range(4):
+                                        nbuf[slot, b, i, cc] = noise[jj, b, i, cc]
+                            if use_delay and dmask[i]:
+                                if b != tb:
+                                    sd = t - taus[jx, b]
+                                    mode, s0, s1, s2, s3, g0, g1, g2, g3 = _taps(dcount, dsize, dt, sd)
+                                    hs = _held_slot(dcount, dsize, dt, sd) if use_noise else 0
+                                    tb = b
+                                if mode == 0:
+                                    m0, m1, m2, m3 = dinit[b, i, 0], dinit[b, i, 1], dinit[b, i, 2], dinit[b, i, 3]
+                                elif mode == 1:
+                                    m0 = (((0.0 + g0 * dbuf[s0, b, i, 0]) + g1 * dbuf[s1, b, i, 0]) + g2 * dbuf[s2, b, i, 0]) \
+                                        + g3 * dbuf[s3, b, i, 0]
+                                    m1 = (((0.0 + g0 * dbuf[s0, b, i, 1]) + g1 * dbuf[s1, b, i, 1]) + g2 * dbuf[s2, b, i, 1]) \
+                                        + g3 * dbuf[s3, b, i, 1]
+                                    m2 = (((0.0 + g0 * dbuf[s0, b, i, 2]) + g1 * dbuf[s1, b, i, 2]) + g2 * dbuf[s2, b, i, 2]) \
+                                        + g3 * dbuf[s3, b, i, 2]
+                                    m3 = (((0.0 + g0 * dbuf[s0, b, i, 3]) + g1 * dbuf[s1, b, i, 3]) + g2 * dbuf[s2, b, i, 3]) \
+                                        + g3 * dbuf[s3, b, i, 3]
                                 else:
-                                    dth = ad[1] * nrm
-                                if ad[3] != 0.0 and th >= ad[4] and dth > 0.0:
-                                    dth = 0.0
-                        r0, r1 = coef * w0, coef * w1
-                    u0 = fb0 + r0
-                    u1 = fb1 + r1
-                    du0, du1 = 0.0, 0.0
-                    if p < 0:
-                        u0 = u0 + ra0
-                        u1 = u1 + ra1
-                        if cacc or lp:  # the leader's broadcast command
-                            PP[sg, b, i, 4], PP[sg, b, i, 5] = u0, u1
-                            if link is not None:
-                                if full:
-                                    cbuf[cslot, b, i, 0], cbuf[cslot, b, i, 1] = u0, u1
-                    elif cacc:
-                        u0, u1 = cc0, cc1  # the filter state (+ d̈ᵢ) is the applied acceleration
-                        if link is None:
-                            rc0, rc1 = PP[sg, b, p, 4], PP[sg, b, p, 5]
-                        elif cmode == 0:  # before t = 0: the first broadcast
-                            rc0, rc1 = cbuf[0, b, p, 0], cbuf[0, b, p, 1]
-                        elif cmode == 1:
-                            rc0 = (((0.0 + cg0 * cbuf[cs0, b, p, 0]) + cg1 * cbuf[cs1, b, p, 0]) + cg2 * cbuf[cs2, b, p, 0]) \
-                                + cg3 * cbuf[cs3, b, p, 0]
-                            rc1 = (((0.0 + cg0 * cbuf[cs0, b, p, 1]) + cg1 * cbuf[cs1, b, p, 1]) + cg2 * cbuf[cs2, b, p, 1]) \
-                                + cg3 * cbuf[cs3, b, p, 1]
-                        else:
-                            rc0, rc1 = 0.0, 0.0
-                            bad = True
-                        du0 = ((-uf0 + fb0) + rc0) / hw
-                        du1 = ((-uf1 + fb1) + rc1) / hw
-                    elif lp:  # uᵢ = f + (1 − C1) uᵢ₋₁, f = (K_lp e + g(…) + robust) + C1 u¹ (+ F)
-                        u0 = u0 + lp_c1 * PP[sg, b, 0, 4]
-                        u1 = u1 + lp_c1 * PP[sg, b, 0, 5]
-                        if ff is not None:
-                            u0 = u0 + xr[i, 6]
-                            u1 = u1 + xr[i, 7]
-                        u0 = u0 + lp_a * PP[sg, b, p, 4]
-                        u1 = u1 + lp_a * PP[sg, b, p, 5]
-                        PP[sg, b, i, 4], PP[sg, b, i, 5] = u0, u1
-                    elif ff is not None:
-                        u0 = u0 + xr[i, 2]
-                        u1 = u1 + xr[i, 3]
-                    if sf is None:  # _realise and _record written out: as inline functions they halved the kernel's speed
+                                    m0, m1, m2, m3 = 0.0, 0.0, 0.0, 0.0
+                                    bad = True
+                                if use_noise:
+                                    if hs < 0:
+                                        bad = True
+                                    else:
+                                        m0, m1, m2, m3 = m0 + nbuf[hs, b, i, 0], m1 + nbuf[hs, b, i, 1], m2 + nbuf[hs, b, i, 2], \
+                                            m3 + nbuf[hs, b, i, 3]
+                            elif use_noise:
+                                m0 = e0 + noise[jj, b, i, 0]
+                                m1 = e1 + noise[jj, b, i, 1]
+                                m2 = e2 + noise[jj, b, i, 2]
+                                m3 = e3 + noise[jj, b, i, 3]
+                            q2, q3 = m2, m3
+                            if cacc and p >= 0:  # ė_p = e_v + h uᵢ (− ḋᵢ): the filter's feedback acts on [e_p; ė_p]
+                                q2 = m2 + hw * uf0
+                                q3 = m3 + hw * uf1
+                                if ff is None:
+                                    q2 = q2 - xr[i, 0]
+                                    q3 = q3 - xr[i, 1]
+                            fb0 = K[i, 0, 0] * m0 + K[i, 0, 1] * m1 + K[i, 0, 2] * q2 + K[i, 0, 3] * q3
+                            fb1 = K[i, 1, 0] * m0 + K[i, 1, 1] * m1 + K[i, 1, 2] * q2 + K[i, 1, 3] * q3
+                            if lp and p >= 0:  # + g (vᵢ − v¹ (− Vᵢ)); the member's leader is its robot 0
+                                rl0 = vx - PP[sg, b, 0, 2]
+                                rl1 = vy - PP[sg, b, 0, 3]
+                                if ff is not None:
+                                    rl0 = rl0 - xr[i, 4]
+                                    rl1 = rl1 - xr[i, 5]
+                                fb0 = fb0 + g[i] * rl0
+                                fb1 = fb1 + g[i] * rl1
+                            r0 = 0.0
+                            r1 = 0.0
+                            outside = False
+                            th, nw, dth = 0.0, 0.0, 0.0  # adaptive: Θ̂ (stage value), ‖w‖, dΘ̂/dt
+                            if ad is not None:
+                                th = X[b, i, 4] if ak == 0.0 else X[b, i, 4] + ak * KK[sk, b, i, 4]
+                            if robust:
+                                w0 = BtP[i, 0, 0] * m0 + BtP[i, 0, 1] * m1 + BtP[i, 0, 2] * m2 + BtP[i, 0, 3] * m3
+                                w1 = BtP[i, 1, 0] * m0 + BtP[i, 1, 1] * m1 + BtP[i, 1, 2] * m2 + BtP[i, 1, 3] * m3
+                                nrm = math.sqrt(w0 * w0 + w1 * w1)
+                                outside = nrm >= layer[i]
+                                if ad is None:
+                                    coef = -(rho[i] / max(nrm, layer[i]))
+                                else:  # followers: ρᵢ → Θ̂ᵢ, dΘ̂ᵢ/dt = γₐ‖w‖ or γₐ(‖w‖ − σΘ̂), projected; the leader: ρ¹
+                                    nw = nrm
+                                    if p < 0:
+                                        coef = -(rho[i] / max(nrm, layer[i]))
+                                    else:
+                                        coef = -(th / max(nrm, layer[i]))
+                                        if ad[0] != 0.0:
+                                            dth = ad[1] * (nrm - ad[2] * th)
+                                        else:
+                                            dth = ad[1] * nrm
+                                        if ad[3] != 0.0 and th >= ad[4] and dth > 0.0:
+                                            dth = 0.0
+                                r0, r1 = coef * w0, coef * w1
+                            u0 = fb0 + r0
+                            u1 = fb1 + r1
+                            du0, du1 = 0.0, 0.0
+                            if p < 0:
+                                u0 = u0 + ra0
+                                u1 = u1 + ra1
+                                if cacc or lp:  # the leader's broadcast command
+                                    PP[sg, b, i, 4], PP[sg, b, i, 5] = u0, u1
+                                    if link is not None:
+                                        if full:
+                                            cbuf[cslot, b, i, 0], cbuf[cslot, b, i, 1] = u0, u1
+                            elif cacc:
+                                u0, u1 = cc0, cc1  # the filter state (+ d̈ᵢ) is the applied acceleration
+                                if link is None:
+                                    rc0, rc1 = PP[sg, b, p, 4], PP[sg, b, p, 5]
+                                elif cmode == 0:  # before t = 0: the first broadcast
+                                    rc0, rc1 = cbuf[0, b, p, 0], cbuf[0, b, p, 1]
+                                elif cmode == 1:
+                                    rc0 = (((0.0 + cg0 * cbuf[cs0, b, p, 0]) + cg1 * cbuf[cs1, b, p, 0]) + cg2 * cbuf[cs2, b, p, 0]) \
+                                        + cg3 * cbuf[cs3, b, p, 0]
+                                    rc1 = (((0.0 + cg0 * cbuf[cs0, b, p, 1]) + cg1 * cbuf[cs1, b, p, 1]) + cg2 * cbuf[cs2, b, p, 1]) \
+                                        + cg3 * cbuf[cs3, b, p, 1]
+                                else:
+                                    rc0, rc1 = 0.0, 0.0
+                                    bad = True
+                                du0 = ((-uf0 + fb0) + rc0) / hw
+                                du1 = ((-uf1 + fb1) + rc1) / hw
+                            elif lp:  # uᵢ = f + (1 − C1) uᵢ₋₁, f = (K_lp e + g(…) + robust) + C1 u¹ (+ F)
+                                u0 = u0 + lp_c1 * PP[sg, b, 0, 4]
+                                u1 = u1 + lp_c1 * PP[sg, b, 0, 5]
+                                if ff is not None:
+                                    u0 = u0 + xr[i, 6]
+                                    u1 = u1 + xr[i, 7]
+                                u0 = u0 + lp_a * PP[sg, b, p, 4]
+                                u1 = u1 + lp_a * PP[sg, b, p, 5]
+                                PP[sg, b, i, 4], PP[sg, b, i, 5] = u0, u1
+                            elif ff is not None:
+                                u0 = u0 + xr[i, 2]
+                                u1 = u1 + xr[i, 3]
+                            if sf is not None:  # the law's u for the safety filter, and what the robots' pass needs
+                                _keep(sf, b, i, u0, u1, c, s_, v, du0, du1, dth, e0, e1, e2, e3, fb0, fb1, r0, r1,
+                                      outside, bad, th, nw, full, cacc, ad)
+                                i += 1
+                                if i == n:
+                                    i = 0
+                                    b += 1
+                                continue
+                        elif sf is not None:  # the robots' pass: the filter's u (û, or apply's answer)
+                            n0, n1 = sf[0][b, i, 0], sf[0][b, i, 1]
+                            u0, u1, bits = n0, n1, 0
+                            if resume:
+                                u0, u1, bits = sf[1][b, i, 0], sf[1][b, i, 1], sf[3][b, i]
+                            SC = sf[2]
+                            c, s_, v = SC[b, i, 0], SC[b, i, 1], SC[b, i, 2]
+                            vx, vy = PP[sg, b, i, 2], PP[sg, b, i, 3]
+                            du0, du1, dth = 0.0, 0.0, 0.0
+                            if cacc:
+                                du0, du1 = SC[b, i, 5], SC[b, i, 6]
+                            if ad is not None:
+                                dth = SC[b, i, 7]
+                            e0, e1, e2, e3, fb0, fb1, r0, r1, th, nw = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+                            outside, bad = False, False
+                            if full:
+                                e0, e1, e2, e3 = SC[b, i, 8], SC[b, i, 9], SC[b, i, 10], SC[b, i, 11]
+                                fb0, fb1, r0, r1 = SC[b, i, 12], SC[b, i, 13], SC[b, i, 14], SC[b, i, 15]
+                                outside, bad = SC[b, i, 16] != 0.0, SC[b, i, 17] != 0.0
+                                th, nw = SC[b, i, 18], SC[b, i, 19]
+                            if full:  # u_nominal, u_correction; the step's filter masks, or-ed over its stages
+                                base = 17 if ad is None else 19
+                                rr[b, i, base], rr[b, i, base + 1] = n0, n1
+                                rr[b, i, base + 2], rr[b, i, base + 3] = u0 - n0, u1 - n1
+                                sf[4][b, i] = bits
+                            else:
+                                sf[4][b, i] |= bits
                         cu = False
                         if u_max > 0.0:
                             nu = math.sqrt(u0 * u0 + u1 * u1)
@@ -561,23 +522,10 @@ if AVAILABLE:
                                 + (8.0 if outside else 0.0) + (16.0 if bad else 0.0)
                             if ad is not None:
                                 rr[b, i, 17], rr[b, i, 18] = th, nw
-                    else:  # the law's u for the safety filter, and what the second pass needs (``_keep``)
-                        _keep(sf, b, i, u0, u1, c, s_, v, vx, vy, du0, du1, dth, e0, e1, e2, e3, fb0, fb1, r0, r1,
-                              outside, bad, th, nw)
-                    i += 1
-                    if i == n:
-                        i = 0
-                        b += 1
-                if sf is not None:  # the filter between the law's pass and the robots' (one thread: lo = 0, hi = all)
-                    if not resume:
-                        res = sf[5]
-                        if not _filter_check(sf, PP[sg]):
-                            res[0], res[1] = jj, sg
-                            return NEED_FILTER, jj
-                    else:
-                        sf[5][0] = -1
-                    _second_pass(sf, resume, u_max, a_max, w_max, sat, v_min, KK, X, Xn, rr, sg, cacc, ad, combine,
-                                 full, dt6)
+                        i += 1
+                        if i == n:
+                            i = 0
+                            b += 1
             if do_book:
                 status = _book_range(lo, hi, b_lo, i_lo, X, rr, counts, variation, prev_u, rec_state, rec_out, track_var,
                                      has_prev or jj > j0, idx, bound, ad, sf, k)
