@@ -12,10 +12,11 @@ Two cases, each at N robots:
   crossing, 25 s; a 10³-robot lattice through its own centre jams into components of hundreds of
   robots and takes minutes).
 
-For each: robot-steps per second of the filtered run (numpy engine: the kernel has no filter yet,
-issue 14), of the same loop unfiltered on the numpy engine and on the compiled kernel, the ratios
-(the issue-13 target: filtered within 3× of unfiltered at 10³ robots), the filter's share of the
-filtered run's time and its p50/p99 per step.  Ratios measured in this process; absolute numbers
+For each: robot-steps per second of the filtered run on the numpy engine and (the centralised
+mode, one shared reference: the column) on the compiled kernel (cortege.simulator.filtered), of the
+same loop unfiltered on the numpy engine and on the kernel, the ratios (the issue-13 target: filtered
+within 3× of unfiltered at 10³ robots, numpy against numpy and kernel against kernel), the filter's
+share of the numpy filtered run's time and its p50/p99 per step.  Ratios measured in this process; absolute numbers
 vary with the machine's load; each rate is the median of ``--repeats`` interleaved runs.
 
     .venv/bin/python bench/bench_safety.py [--sizes 10 100 1000 10000] [--budget 1.0] [--mode centralised]
@@ -93,8 +94,9 @@ def main(argv=None) -> None:
         simulate(loop, x0, dt=DT, t_final=10 * DT, engine="numba")
     print(f"safety filter ({args.mode}) cost, robot-steps/s; ratios in this process (target: filtered ≥ "
           f"1/{TARGET_RATIO:g} of unfiltered numpy at 10³ robots)")
-    print(f"{'case':>6} {'N':>6} {'steps':>6} {'filtered':>10} {'numpy':>10} {'kernel':>10} "
-          f"{'numpy/filt':>10} {'kern/filt':>10} {'filter %':>8} {'p50 ms':>8} {'p99 ms':>8} {'active %':>8}")
+    print(f"{'case':>6} {'N':>6} {'steps':>6} {'filtered':>10} {'filt kern':>10} {'numpy':>10} {'kernel':>10} "
+          f"{'numpy/filt':>10} {'kern/filt':>10} {'k/filt k':>9} {'filter %':>8} {'p50 ms':>8} {'p99 ms':>8} "
+          f"{'active %':>8}")
     verdicts = []
     for case in args.cases:
         for n in args.sizes:
@@ -121,17 +123,23 @@ def main(argv=None) -> None:
                       "numpy": lambda: rate(bare, x0, steps, "numpy")[0]}
             if kernel.supports(bare):
                 thunks["kernel"] = lambda: rate(bare, x0, steps, "numba")[0]
+            if kernel.supports(filtered):
+                rate(dataclasses.replace(bare, safety=dataclasses.replace(safety)), x0, 8, "numba")  # compile
+                thunks["filtered kernel"] = lambda: rate(dataclasses.replace(bare, safety=dataclasses.replace(safety)),
+                                                         x0, steps, "numba")[0]
             m = medians(thunks, 1 if case == "crowd" else args.repeats)
             f_rate, n_rate, k_rate = m["filtered"], m["numpy"], m.get("kernel", math.nan)
-            print(f"{case:>6} {n:>6} {steps:>6} {f_rate:>10.3g} {n_rate:>10.3g} {k_rate:>10.3g} "
-                  f"{n_rate / f_rate:>10.3g} {k_rate / f_rate:>10.3g} {100 * share:>8.3g} "
+            fk_rate = m.get("filtered kernel", math.nan)
+            print(f"{case:>6} {n:>6} {steps:>6} {f_rate:>10.3g} {fk_rate:>10.3g} {n_rate:>10.3g} {k_rate:>10.3g} "
+                  f"{n_rate / f_rate:>10.3g} {k_rate / f_rate:>10.3g} {k_rate / fk_rate:>9.3g} {100 * share:>8.3g} "
                   f"{1e3 * np.percentile(per_step, 50):>8.3g} {1e3 * np.percentile(per_step, 99):>8.3g} "
                   f"{100 * active:>8.3g}")
             if n == 1000 and case == "column":
-                verdicts.append((case, n_rate / f_rate))
-    for case, ratio in verdicts:
-        status = "PASS" if ratio <= TARGET_RATIO else "FAIL"
-        print(f"target {case} at 10³ robots: unfiltered numpy / filtered = {ratio:.3g} (≤ {TARGET_RATIO:g}): {status}")
+                verdicts.append((case, "unfiltered numpy / filtered numpy", n_rate / f_rate))
+                verdicts.append((case, "unfiltered kernel / filtered kernel", k_rate / fk_rate))
+    for case, what, ratio in verdicts:
+        status = "PASS" if ratio <= TARGET_RATIO else ("FAIL" if math.isfinite(ratio) else "N/A")
+        print(f"target {case} at 10³ robots: {what} = {ratio:.3g} (≤ {TARGET_RATIO:g}): {status}")
 
 
 if __name__ == "__main__":

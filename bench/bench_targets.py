@@ -551,25 +551,48 @@ def target_h(args) -> None:
     bare, x0 = platoon(n)
     safety = SafetyFilter(radius=0.3, acceleration=1.0)
     filtered = dataclasses.replace(bare, safety=safety)
-    in_kernel = kernel.supports(filtered)
-    engine = "numba" if in_kernel else "numpy"
+    if not kernel.supports(filtered):
+        report("h", "safety filter in the kernel", "not in the kernel (numpy engine only)", math.nan, "<= 3", "FAIL")
+        return
 
-    def filt(s):
+    def filt(s, engine="numba"):
         return lambda: run(dataclasses.replace(bare, safety=dataclasses.replace(safety)), x0, s, engine)
 
     filt(4)()
     sf = calibrate(lambda s: filt(s)(), args.call, start=4)
+    sn = max(4, sf // 30)
     kernel_thunk(bare, x0, 8)()
     sk = calibrate(lambda s: kernel_thunk(bare, x0, s)(), args.call)
-    t = interleave({"filtered": filt(sf), "kernel": kernel_thunk(bare, x0, sk)}, args.repeats)
-    rf, rk = n * sf / t["filtered"], n * sk / t["kernel"]
-    ratio = rk / rf
-    if in_kernel:
-        report("h", "safety filter in the kernel: filtered/unfiltered", f"filtered {rf:.3g} rs/s, unfiltered "
-               f"{rk:.3g}", ratio, "<= 3", judge(ratio <= 3))
-    else:
-        report("h", "safety filter in the kernel", f"not in the kernel (numpy engine only): numpy filtered "
-               f"{rf:.3g} rs/s vs unfiltered kernel {rk:.3g}", ratio, "<= 3", "FAIL")
+    t = interleave({"filtered": filt(sf), "kernel": kernel_thunk(bare, x0, sk),
+                    "kernel/1": kernel_thunk(bare, x0, sk, threads=1), "numpy": filt(sn, "numpy")}, args.repeats)
+    rf, rk, r1, rn = n * sf / t["filtered"], n * sk / t["kernel"], n * sk / t["kernel/1"], n * sn / t["numpy"]
+    report("h", "safety filter in the kernel: filtered/unfiltered", f"filtered kernel {rf:.3g} rs/s (one thread), "
+           f"unfiltered kernel {rk:.3g} ({kernel.threads()} threads)", rk / rf, "<= 3", judge(rk / rf <= 3))
+    report("h", "  the same, both on one thread", f"unfiltered kernel on 1 thread {r1:.3g} rs/s", r1 / rf, "",
+           "INFO")
+    report("h", "  numpy filtered / kernel filtered (speed-up)", f"numpy filtered {rn:.3g} rs/s", rf / rn, "", "INFO")
+    # a run where the filter acts: most calls are still the kernel's, the working set's are apply's
+    from cortege.scenario import load_scenario
+    from cortege.runs.platoon import design_for, loop_for
+    from cortege.runs.tracking import certificates_for
+
+    sc = load_scenario(shipped_path("wedge-obstacles"))
+    leader = certificates_for(sc.design, None)[0]
+    follower = certificates_for(sc.followers.as_design(), None)[0]
+    wedge = loop_for(sc, design_for(sc, leader, follower))
+    x0w, sim = sc.initial_states(), sc.simulation
+    horizon = 20.0
+
+    def wedge_run(engine):
+        f = dataclasses.replace(wedge.safety)
+        from cortege.simulator import simulate
+
+        return lambda: simulate(dataclasses.replace(wedge, safety=f), x0w, dt=sim.dt, t_final=horizon, engine=engine)
+
+    wedge_run("numba")()
+    t = interleave({"numba": wedge_run("numba"), "numpy": wedge_run("numpy")}, max(1, args.repeats // 2))
+    report("h", "  wedge-obstacles (filter acting), numpy/kernel", f"{len(x0w[0])} robots, {horizon:g} s: kernel "
+           f"{t['numba']:.2f} s, numpy {t['numpy']:.2f} s", t["numpy"] / t["numba"], "", "INFO")
 
 
 # --------------------------------------------------------------------------- main
