@@ -494,8 +494,11 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         if k0 == 0 and background:  # before any noise is drawn: the numpy run must see the same stream
             probe = block_args(k0, m, ref, d, empty_noise, times, par, x_all)
             sig = kernel.signature(fn, probe) if blocks is None else blocks.signature(probe)
-            if (not kernel.is_ready(fn, sig)
-                    and numpy_seconds(n_steps, batch * n, noise is not None, use_delay) < COMPILE_SECONDS):
+            dispatcher = fn if blocks is None else kernel.run_block_filtered
+            # a filtered numpy run costs ≈ 3× an unfiltered one (docs/performance.md, bench_safety.py)
+            slow = 1.0 if blocks is None else 3.0
+            if (not kernel.is_ready(dispatcher, sig)
+                    and slow * numpy_seconds(n_steps, batch * n, noise is not None, use_delay) < COMPILE_SECONDS):
                 state = warmup.spawn(loop, x0, dt, noise, delay, key=repr(sig))
                 if state:
                     kernel.announce_background(state)
