@@ -122,11 +122,10 @@ def test_bad_safety_input_is_refused_naming_the_field(changes, message):
     assert message in str(exc.value)
 
 
-def test_engine_numba_takes_a_centralised_filter_and_refuses_a_team_or_the_decentralised_mode():
+def test_engine_numba_takes_a_centralised_filter_and_a_team_and_refuses_the_decentralised_mode():
     d = _crossing()
     d["simulation"]["engine"] = "numba"
-    with pytest.raises(ScenarioError, match="one shared reference, not a team's one per robot"):
-        load_scenario(d)
+    assert load_scenario(d).team
     w = load_scenario("wedge-obstacles").model_dump()
     w["simulation"]["engine"] = "numba"
     assert load_scenario(w).safety.mode == "centralised"

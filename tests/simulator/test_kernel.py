@@ -56,11 +56,7 @@ def test_kernel_agrees_with_numpy_on_every_shipped_scenario(path):
     sc = sc.model_copy(update={"simulation": sim.model_copy(update={"t_final": horizon, "batch": min(sim.batch, 8)})})
     loop, kw = _inputs(sc)
     x0 = sc.initial_states()
-    if not kernel.supports(loop):  # a team (one reference per robot): numpy only, said so
-        assert sc.team
-        with pytest.raises(ValueError, match="one shared reference"):
-            simulate(loop, x0, t_final=horizon, engine="numba", **kw)
-        pytest.skip("a team of trackers (one reference per robot): not in the kernel (refusal checked above)")
+    assert kernel.supports(loop)  # every shipped scenario: teams and the centralised filter included
     filters = []
 
     def fresh(loop):

@@ -63,7 +63,7 @@ def example_safety(out: Path) -> ExampleReport:
         "beyond", "as written the estimate only grows under noise; the σ-modification keeps it bounded. Neither "
                   "is certified: the runs say NOT CERTIFIED"))
     notes = ("swap-16: Dₛ = 0.4 m, braking 1 m/s², the centralised filter (one exact QP per evaluation), RK4 at "
-             "dt = 0.01 s on the numpy engine (a team: the kernel takes one shared reference).",
+             "dt = 0.01 s (the kernel keeps û where every barrier condition holds, apply answers the rest).",
              "adaptive-noise: 3 robots at 0.5 m/s, uniform noise ±0.02 m, ±0.05 m/s; γₐ = 1, σ = 0.5.")
     return ExampleReport("safety", "Beyond the thesis: collision avoidance and the adaptive robust gain (Section 5.2)",
                          tuple(rows), figs, notes, verdict=swap.verdict.headline(), status=swap.verdict.status)

@@ -17,8 +17,12 @@ g = r − Dₛ ≥ 0, s = √(2αg), |nᵀΔv| ≤ |Δv| and divisor ≥ s, (pai
 C = α‖Δv‖₁; both As ≤ γs²/2 and C ≤ γs²/2 hold once ``g ≥ max(2A²/(αγ²), ‖Δv‖₁/γ)``, i.e.
 ``r² ≥ (Dₛ + that)²``.  Such a pair's condition holds with room (0 ≤ the tolerance); the others
 are evaluated exactly.  (The tolerance's max|b| is then over the evaluated pairs only: smaller,
-so a call is handed to ``apply`` a little sooner, never later.)  r is √(Δx² + Δy²), np.hypot's
-value to an ulp.
+so a call is handed to ``apply`` a little sooner, never later.)  An evaluated pair's r is
+``math.hypot``, np.hypot's value bit for bit (both libm's): near r = Dₛ one ulp of r moves b by
+more than the tolerance.  The call's closest pair is found on Δx² + Δy² and its gap is its hypot.
+
+Not replicated: apply tests finiteness on the sum of (x, y, θ, v); this check on (x, y, v cos θ,
+v sin θ) and û, which differ only for states near overflow (1e308), far beyond any divergence bound.
 
 numba caches each file's functions on its own: after editing this file, clear the kernel's cache
 (``__pycache__/kernel.*.nb?``) or set a fresh NUMBA_CACHE_DIR — the kernel's cached code keeps
@@ -74,11 +78,14 @@ if AVAILABLE:
         """:func:`~.neighbours.pairs_within` of robots base … base + n − 1 of Q (rows x, y): every pair
         with Δx² + Δy² < reach² (its predicate, bit for bit), i < j, sorted by (i, j), as global
         indices into out_i, out_j[off:off + cap]; returns the count, −1 if more than cap, −2 if the
-        positions span too many cells.  Cells of side ``reach`` sorted by key, each robot's candidates
+        positions span too many cells.  Cells of side ``reach``·(1 + 10⁻⁶) sorted by key, each robot's candidates
         from its 3 × 3 cells (O(n log n)), a robot's partners sorted by insertion."""
         if n < 2:
             return 0
         r2 = reach * reach
+        # cells a little wider than reach: the rounding of (x − x0)/side (< 2.2e-7 cells below 1e9 cells)
+        # cannot put a pair within reach two cells apart (tests/safety/test_compiled.py has one it did)
+        side = reach * (1.0 + 1e-6)
         x0, y0 = Q[base, 0], Q[base, 1]
         for i in range(n):
             x0, y0 = min(x0, Q[base + i, 0]), min(y0, Q[base + i, 1])
@@ -86,7 +93,7 @@ if AVAILABLE:
         cy = np.empty(n, dtype=np.int64)
         top_x, top_y = 0, 0
         for i in range(n):
-            fx, fy = (Q[base + i, 0] - x0) / reach, (Q[base + i, 1] - y0) / reach
+            fx, fy = (Q[base + i, 0] - x0) / side, (Q[base + i, 1] - y0) / side
             if not (fx < 1e9 and fy < 1e9):
                 return -2
             cx[i], cy[i] = int(fx), int(fy)
@@ -183,7 +190,7 @@ if AVAILABLE:
                 rebuilt[b] += 1
                 for i in range(n):
                     ref[b * n + i, 0], ref[b * n + i, 1] = Q[b * n + i, 0], Q[b * n + i, 1]
-        r2min = math.inf
+        r2min, kmin = math.inf, -1
         worst, bmax = -math.inf, 0.0
         inv_g, inv_g2 = 1.0 / gamma, 1.0 / (gamma * gamma)
         count = 0
@@ -194,7 +201,8 @@ if AVAILABLE:
                 d0 = Q[gi, 0] - Q[gj, 0]
                 d1 = Q[gi, 1] - Q[gj, 1]
                 r2 = d0 * d0 + d1 * d1
-                r2min = min(r2min, r2)
+                if r2 < r2min:
+                    r2min, kmin = r2, k2
                 dv0, dv1 = Q[gi, 2] - Q[gj, 2], Q[gi, 3] - Q[gj, 3]
                 du0, du1 = V[gi, 0] - V[gj, 0], V[gi, 1] - V[gj, 1]
                 alpha = acc[gi] + acc[gj]
@@ -204,13 +212,15 @@ if AVAILABLE:
                 reach = Ds + max(2.0 * lead * lead * inv_g2 / alpha, l1v * inv_g)
                 if r2 >= reach * reach:
                     continue
-                r = math.sqrt(r2)  # np.hypot's value to an ulp
+                r = math.hypot(d0, d1)  # np.hypot's value bit for bit (libm's hypot in both): near r = Dₛ an ulp matters
                 if r <= R_COINCIDENT * Ds:
                     return False
                 n0, n1, bb = _barrier_b(r, d0, d1, dv0, dv1, alpha, Ds, gamma)
                 worst = max(worst, bb - (n0 * du0 + n1 * du1))
                 bmax = max(bmax, abs(bb))
-        rmin = math.sqrt(r2min)
+        rmin = math.inf  # the closest pair's np.hypot (apply's r), bit for bit
+        if kmin >= 0:
+            rmin = math.hypot(Q[ci[kmin], 0] - Q[cj[kmin], 0], Q[ci[kmin], 1] - Q[cj[kmin], 1])
         if count and worst > VIOLATION_RTOL * (bmax + fp[A_SCALE]):
             return False
         clear = math.inf

@@ -211,9 +211,6 @@ class Scenario(_Model):
         if self.obstacles and self.safety is None:
             raise ValueError("[[obstacles]] need a [safety] section (radius = Dₛ, the smallest distance between robot "
                              "centres): without the filter nothing keeps the robots away from them")
-        if self.simulation.engine == "numba" and self.team:
-            raise ValueError("simulation.engine = \"numba\": the compiled kernel takes one shared reference, not a "
-                             "team's one per robot; use engine = \"auto\" (the numpy engine runs it)")
         if self.simulation.engine == "numba" and self.safety is not None and self.safety.mode != "centralised":
             raise ValueError("simulation.engine = \"numba\": the compiled kernel runs the centralised safety filter "
                              "only; set safety.mode = \"centralised\" or engine = \"auto\" (the numpy engine runs "

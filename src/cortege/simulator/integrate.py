@@ -211,8 +211,8 @@ def simulate(
     from . import kernel
 
     if engine == "numba" and not kernel.supports(loop):
-        raise ValueError("the numba engine needs numba installed (pip install 'cortege[fast]') and a tracking or "
-                         "platoon loop with one shared reference and no safety filter or a centralised one; use "
+        raise ValueError("the numba engine needs numba installed (pip install 'cortege[fast]'), a tracking loop (one "
+                         "reference, or a team's) or a platoon loop, and no safety filter or a centralised one; use "
                          "engine='numpy' (or 'auto').")
     from ..progress import progress as progress_reporter
 
@@ -448,11 +448,13 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         x_const = None if plain else np.zeros((1, n, 8))  # [ḋ, d̈, V, F]: ḋ = 0, no feed-forward
 
     def exo_arrays(times):
+        """The block's reference rows (T, 1, 6), or (T, n, 6) for a team; offsets; feed-forward rows."""
         if constant_d:
             pos, vel, acc = loop.reference.evaluate(times)
-            return np.ascontiguousarray(np.concatenate([pos, vel, acc], axis=-1)), d_const, x_const
+            ref = np.concatenate([pos, vel, acc], axis=-1)
+            return np.ascontiguousarray(ref if ref.ndim == 3 else ref[:, None]), d_const, x_const
         exo = loop.exogenous(times)
-        ref = np.concatenate([exo[0], exo[1], exo[2]], axis=-1)  # (T, 6)
+        ref = np.concatenate([exo[0], exo[1], exo[2]], axis=-1)[:, None]  # (T, 1, 6)
         d = np.concatenate((np.zeros((times.size, 1, 2)), exo[3]), axis=1)
         if plain:
             return np.ascontiguousarray(ref), np.ascontiguousarray(d), None

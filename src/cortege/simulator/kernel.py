@@ -40,6 +40,12 @@ carries Θ̂ᵢ in state component 4 (S = 5): a follower's robust term uses its 
 anyway) is its fifth derivative, 0 for the leader; Θ̂ and ‖w‖ are recorded in two more slots
 (``theta_hat``, ``w_norm``).  Θ̂ᵢ is the robot's own, so it needs no halo beyond the existing one.
 
+The reference rows are (T, 1, 6), one reference for every robot, or (T, n, 6), a team of trackers
+with one each.  A centralised safety filter (``sf``, :mod:`.filtered`) splits each stage into the
+laws' pass, the compiled check of the barrier conditions (:mod:`cortege.safety.compiled`) and the
+robots' pass, on one thread; a call the check cannot keep at û returns NEED_FILTER, Python answers
+it with ``SafetyFilter.apply``, and the next call resumes at that stage.
+
 It performs the numpy path's floating-point operations in the same order, so the two agree
 to round-off (tests/simulator/test_kernel.py asserts 1e-12 relative on every shipped
 scenario); the numpy path stays the reference.  numba is an optional extra
@@ -266,7 +272,8 @@ if AVAILABLE:
                 cmode, cs0, cs1, cs2, cs3, cg0, cg1, cg2, cg3 = 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0
                 if link is not None:  # θ is one constant: the link's taps are the same for every point
                     cmode, cs0, cs1, cs2, cs3, cg0, cg1, cg2, cg3 = _taps(ccount, csize, dt, t - theta)
-                rp0, rp1, rv0, rv1, ra0, ra1 = ref[jx, 0], ref[jx, 1], ref[jx, 2], ref[jx, 3], ref[jx, 4], ref[jx, 5]
+                rrow = ref[jx]  # (1, 6) one shared reference, or (n, 6) one per robot (a team)
+                team = rrow.shape[0] > 1
                 d = d_all[d_row]
                 if i > 0 and pred[i] >= 0:  # the first point's predecessor (the neighbouring range has the same values)
                     _stage_point(X, ak, KK, sk, PP, sg, b, i - 1)
@@ -300,7 +307,8 @@ if AVAILABLE:
                             x, y, v, c, s_, vx, vy = _stage_point(X, ak, KK, sk, PP, sg, b, i)
                             p = pred[i]
                             if p < 0:
-                                e0, e1, e2, e3 = x - rp0, y - rp1, vx - rv0, vy - rv1
+                                ri = i if team else 0
+                                e0, e1, e2, e3 = x - rrow[ri, 0], y - rrow[ri, 1], vx - rrow[ri, 2], vy - rrow[ri, 3]
                             else:
                                 e0 = (x - PP[sg, b, p, 0]) - d[i, 0]
                                 e1 = (y - PP[sg, b, p, 1]) - d[i, 1]
@@ -407,8 +415,9 @@ if AVAILABLE:
                             u1 = fb1 + r1
                             du0, du1 = 0.0, 0.0
                             if p < 0:
-                                u0 = u0 + ra0
-                                u1 = u1 + ra1
+                                ri = i if team else 0
+                                u0 = u0 + rrow[ri, 4]
+                                u1 = u1 + rrow[ri, 5]
                                 if cacc or lp:  # the leader's broadcast command
                                     PP[sg, b, i, 4], PP[sg, b, i, 5] = u0, u1
                                     if link is not None:
@@ -770,15 +779,15 @@ def plan_threads(batch: int, robots: int, n_threads: int, policy_code: int = 0) 
 
 
 def supports(loop) -> bool:
-    """Whether the kernel implements this loop: the tracking and platoon loops, the platoon's with
-    or without an adaptive robust gain, with a reference shared by every robot, and without a safety
+    """Whether the kernel implements this loop: the tracking loop (one reference shared, or one per
+    robot: a team) and the platoon loop with or without an adaptive robust gain, without a safety
     filter or with a centralised one (:mod:`.filtered`; the decentralised mode runs on numpy)."""
     from .loops import PlatoonLoop, TrackingLoop
 
     safety = getattr(loop, "safety", None)
     return (AVAILABLE and isinstance(loop, (TrackingLoop, PlatoonLoop))
             and (safety is None or getattr(safety, "mode", None) == "centralised")
-            and not getattr(loop.reference, "per_robot", False))
+            and (not getattr(loop.reference, "per_robot", False) or isinstance(loop, TrackingLoop)))
 
 
 #: what a first run says while the kernel compiles (tests and bench/ look for it)
