@@ -107,3 +107,18 @@ def test_numba_engine_refuses_the_decentralised_filter():
     assert not kernel.supports(loop)
     with pytest.raises(ValueError, match="a centralised one"):
         simulate(loop, _perturbed(loop, 1), dt=0.01, t_final=0.1, engine="numba")
+
+
+def test_the_kernel_names_the_compiled_check_it_was_written_against():
+    """numba caches kernel.py's functions keyed on kernel.py alone, the check's machine code inside
+    them: an edit of safety/compiled.py that left kernel.py untouched would keep running the old
+    check from the cache.  Editing compiled.py means updating kernel.COMPILED_DIGEST."""
+    import hashlib
+    from pathlib import Path
+
+    from cortege.safety import compiled
+
+    digest = hashlib.sha256(Path(compiled.__file__).read_bytes()).hexdigest()[:16]
+    assert kernel.COMPILED_DIGEST == digest, (
+        f"safety/compiled.py changed: set COMPILED_DIGEST = {digest!r} in simulator/kernel.py (so that numba's "
+        "cache of the kernel, keyed on kernel.py, is rebuilt with the new check)")

@@ -24,9 +24,10 @@ more than the tolerance.  The call's closest pair is found on Δx² + Δy² and 
 Not replicated: apply tests finiteness on the sum of (x, y, θ, v); this check on (x, y, v cos θ,
 v sin θ) and û, which differ only for states near overflow (1e308), far beyond any divergence bound.
 
-numba caches each file's functions on its own: after editing this file, clear the kernel's cache
-(``__pycache__/kernel.*.nb?``) or set a fresh NUMBA_CACHE_DIR — the kernel's cached code keeps
-the old check (seen with numba 0.68).
+numba caches each file's functions on its own, and the kernel's cached code keeps the check it was
+compiled with (seen with numba 0.68): an edit of this file must also set ``COMPILED_DIGEST`` in
+:mod:`cortege.simulator.kernel` to this file's new digest (a test says which), which makes numba
+rebuild the kernel.
 
 ``fp`` (float parameters, :func:`parameters`): Dₛ, γ, the cutoff in use, the skin, 1.0 when the
 cutoff grows with the speeds (``cutoff=None``), min aᵢ, Dₛ/2, max aᵢ.

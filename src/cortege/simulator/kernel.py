@@ -69,6 +69,12 @@ try:  # optional extra
 except ImportError:  # pragma: no cover - exercised only without numba
     AVAILABLE = False
 
+#: sha-256 (first 16 hex digits) of cortege/safety/compiled.py, whose check the kernel's functions call.
+#: numba's on-disk cache of this file's functions is keyed on this file alone and keeps the machine code
+#: of the check it was compiled with: an edit of compiled.py must change this file too, or a checkout
+#: that pulls only compiled.py runs the old check (tests/simulator/test_kernel_filter.py asserts it)
+COMPILED_DIGEST = "b91ea3c00fb5571f"
+
 # status codes returned by the kernel
 OK, DIVERGED, DELAY_TOO_FAR = 0, 1, 2
 #: a safety filter's call the kernel hands to SafetyFilter.apply (:mod:`cortege.safety.compiled`)
