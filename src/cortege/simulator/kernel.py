@@ -152,12 +152,11 @@ if AVAILABLE:
         return X[b, i, 4] + a * KK[sk, b, i, 4], X[b, i, 5] + a * KK[sk, b, i, 5]
 
     @njit(cache=True, inline="always", error_model="numpy")
-    def _keep(sf, b, i, u0, u1, c, s_, v, du0, du1, dth, e0, e1, e2, e3, fb0, fb1, r0, r1, outside, bad, th, nw,
+    def _keep(UN, SC, b, i, u0, u1, c, s_, v, du0, du1, dth, e0, e1, e2, e3, fb0, fb1, r0, r1, outside, bad, th, nw,
               full, cacc, ad):
         """The filtered path's first pass at point (b, i): the law's u (UN, the filter's û) and what the
         robots' pass reads back (SC; v cos θ, v sin θ it reads from PP): c, s, v; dθ̂ or the CACC
         filter's rate where the loop has them; stage 1's outputs and flags only at stage 1."""
-        UN, SC = sf[0], sf[2]
         UN[b, i, 0], UN[b, i, 1] = u0, u1
         SC[b, i, 0], SC[b, i, 1], SC[b, i, 2] = c, s_, v
         if cacc:
@@ -233,6 +232,8 @@ if AVAILABLE:
         cslot = (lc0 + j0) % csize  # likewise the link's
         next_rec = k0 + j0 + (record_every - (k0 + j0) % record_every) % record_every  # next recorded step
         rec_idx = next_rec // record_every
+        if sf is not None:  # the filter's arrays out of the tuple once (not re-read from it in the point loops)
+            fUN, fUF, fSC, fFB, fFM, fres = sf[0], sf[1], sf[2], sf[3], sf[4], sf[5]
         for jj in range(j0, j0 + m):
             k = k0 + jj
             tk = k * dt
@@ -245,7 +246,7 @@ if AVAILABLE:
                 next_rec += record_every
             for sg in range(nst):
                 if sf is not None:
-                    if sf[5][0] == jj and sg < sf[5][1]:
+                    if fres[0] == jj and sg < fres[1]:
                         continue  # a resumed step: its stages before the one Python answered are done (KK kept)
                 sk = sg - 1 if sg > 0 else 0
                 ak = 0.0 if sg == 0 else (h if sg < 3 else dt)
@@ -257,7 +258,7 @@ if AVAILABLE:
                 combine = sg == 3
                 resume = False  # a safety filter's stage answered by Python: only the second pass runs
                 if sf is not None:
-                    resume = sf[5][0] == jj and sf[5][1] == sg
+                    resume = fres[0] == jj and fres[1] == sg
                 # the pass's first point (b, i): ``back`` halo points below lo and, for cacc, never robot 2
                 # (its predecessor's broadcast is the leader's law, so the pass starts at the leader)
                 back = 3 - sg if halo > 0 else 0
@@ -301,12 +302,11 @@ if AVAILABLE:
                     if pss == 1:
                         if sf is not None:  # the filter (one thread: lo = 0, hi = all)
                             if not resume:
-                                res = sf[5]
                                 if not _filter_check(sf, PP[sg]):
-                                    res[0], res[1] = jj, sg
+                                    fres[0], fres[1] = jj, sg
                                     return NEED_FILTER, jj
                             else:
-                                sf[5][0] = -1
+                                fres[0] = -1
                         b, i = 0, 0
                     for _ in range(ls, stop if pss == 0 else hi):
                         if pss == 0:
@@ -458,7 +458,7 @@ if AVAILABLE:
                                 u0 = u0 + xr[i, 2]
                                 u1 = u1 + xr[i, 3]
                             if sf is not None:  # the law's u for the safety filter, and what the robots' pass needs
-                                _keep(sf, b, i, u0, u1, c, s_, v, du0, du1, dth, e0, e1, e2, e3, fb0, fb1, r0, r1,
+                                _keep(fUN, fSC, b, i, u0, u1, c, s_, v, du0, du1, dth, e0, e1, e2, e3, fb0, fb1, r0, r1,
                                       outside, bad, th, nw, full, cacc, ad)
                                 i += 1
                                 if i == n:
@@ -466,11 +466,11 @@ if AVAILABLE:
                                     b += 1
                                 continue
                         elif sf is not None:  # the robots' pass: the filter's u (û, or apply's answer)
-                            n0, n1 = sf[0][b, i, 0], sf[0][b, i, 1]
+                            n0, n1 = fUN[b, i, 0], fUN[b, i, 1]
                             u0, u1, bits = n0, n1, 0
                             if resume:
-                                u0, u1, bits = sf[1][b, i, 0], sf[1][b, i, 1], sf[3][b, i]
-                            SC = sf[2]
+                                u0, u1, bits = fUF[b, i, 0], fUF[b, i, 1], fFB[b, i]
+                            SC = fSC
                             c, s_, v = SC[b, i, 0], SC[b, i, 1], SC[b, i, 2]
                             vx, vy = PP[sg, b, i, 2], PP[sg, b, i, 3]
                             du0, du1, dth = 0.0, 0.0, 0.0
@@ -489,9 +489,9 @@ if AVAILABLE:
                                 base = 17 if ad is None else 19
                                 rr[b, i, base], rr[b, i, base + 1] = n0, n1
                                 rr[b, i, base + 2], rr[b, i, base + 3] = u0 - n0, u1 - n1
-                                sf[4][b, i] = bits
+                                fFM[b, i] = bits
                             else:
-                                sf[4][b, i] |= bits
+                                fFM[b, i] |= bits
                         cu = False
                         if u_max > 0.0:
                             nu = math.sqrt(u0 * u0 + u1 * u1)
@@ -561,6 +561,8 @@ if AVAILABLE:
         n = X.shape[1]
         status = OK
         b, i = b_lo, i_lo
+        if sf is not None:  # out of the tuple once
+            fFM, fcount, ffirst, flast = sf[4], sf[18], sf[19], sf[20]
         for _ in range(lo, hi):
             flags = int(r1[b, i, 16])
             if flags & 16:
@@ -596,13 +598,13 @@ if AVAILABLE:
                         if not (abs(r1[b, i, src + c]) <= bound):
                             status = DIVERGED
             if sf is not None:  # the filter's masks of the step (any stage): counts, first and last step
-                bits = sf[4][b, i]
+                bits = fFM[b, i]
                 for f in range(3):
                     if bits & (1 << f):
-                        sf[18][f, b, i] += 1
-                        if sf[19][f, b, i] < 0:
-                            sf[19][f, b, i] = k
-                        sf[20][f, b, i] = k
+                        fcount[f, b, i] += 1
+                        if ffirst[f, b, i] < 0:
+                            ffirst[f, b, i] = k
+                        flast[f, b, i] = k
             i += 1
             if i == n:
                 i = 0
