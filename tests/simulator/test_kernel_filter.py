@@ -11,9 +11,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cortege.safety import Circle, SafetyFilter, Wall
+from cortege.control import AdaptiveGain, gain_matrix
+from cortege.safety import Circle, SafetyFilter, Wall, compiled
 from cortege.signals.noise import NoiseStream
-from cortege.simulator import filtered, kernel, simulate
+from cortege.signals.references import Ramp
+from cortege.simulator import TrackingLoop, filtered, integrate, kernel, simulate
+from cortege.spacing import SpacingPolicy
 
 from ._platoons import NOISE
 from .test_kernel_adaptive import _chain, _perturbed, _rel
@@ -31,14 +34,15 @@ def _filter(**kw):
 
 
 def _runs(loop, x0, seed=None, **kw):
-    """(numpy run, its filter), (numba run, its filter, the calls apply answered), each with a fresh copy of
-    the loop's filter and (seed) a fresh noise stream."""
+    """(numpy run, its filter), (numba run, its filter, the calls apply answered, its FilteredBlocks), each
+    with a fresh copy of the loop's filter and (seed) a fresh noise stream."""
     out = []
-    answered = []
+    answered, blocks = [], []
     original = filtered.FilteredBlocks._apply
 
     def spy(self, X, sg, dt):
         answered.append(sg)
+        blocks[:] = [self]
         return original(self, X, sg, dt)
 
     for e in ("numpy", "numba"):
@@ -51,17 +55,22 @@ def _runs(loop, x0, seed=None, **kw):
             filtered.FilteredBlocks._apply = original
         out.append((tr, f))
     assert out[0][0].engine == "numpy" and out[1][0].engine == "numba"
-    return out[0], out[1] + (len(answered),)
+    return out[0], out[1] + (len(answered), blocks[0] if blocks else None)
 
 
 def _agree(ref, fast):
-    (a, fa), (b, fb, _) = ref, fast
+    (a, fa), (b, fb) = ref, fast[:2]
     assert _rel(b.state, a.state) < 1e-12
     assert set(b.outputs) == set(a.outputs) >= {"u_nominal", "u_correction"}
     for name in a.outputs:
         assert _rel(b.outputs[name], a.outputs[name]) < 1e-12, name
     for name in a.counts:
         np.testing.assert_array_equal(b.counts[name], a.counts[name], err_msg=name)
+    assert set(b.variation) == set(a.variation)
+    for name in a.variation:
+        assert _rel(b.variation[name], a.variation[name]) < 1e-12, name
+    assert set(b.first_set) == set(a.first_set) == set(b.last_set) == {"filter_active", "filter_infeasible",
+                                                                       "safe_stop"}
     for name in ("filter_active", "filter_infeasible", "safe_stop"):
         np.testing.assert_array_equal(b.first_set[name], a.first_set[name], err_msg=name)
         np.testing.assert_array_equal(b.last_set[name], a.last_set[name], err_msg=name)
@@ -83,12 +92,12 @@ def test_filtered_kernel_agrees_with_numpy_call_for_call():
     x0 = _perturbed(loop, 3)
     ref, fast = _runs(loop, x0, seed=11, dt=0.01, t_final=6.0)
     _agree(ref, fast)
-    s, answered = ref[1].stats, fast[2]
+    s, answered, blocks = ref[1].stats, fast[2], fast[3]
     assert s.filtered > 0 and s.closed_form + s.qp_solves > 0  # the filter acted
     assert int(ref[0].counts["filter_active"].sum()) > 0
-    assert s.rebuilds > 20  # the kernel rebuilt lists (apply answered fewer calls than there were rebuilds)
-    assert answered < s.rebuilds
+    assert s.rebuilds > 20 and blocks.kernel_rebuilds > s.rebuilds // 2  # most lists rebuilt in the kernel
     assert answered < 0.5 * s.calls  # most calls were the kernel's
+    assert blocks.kernel_calls + answered == s.calls
 
 
 def test_filtered_kernel_with_a_growing_cutoff_and_lists_that_outgrow_their_room(monkeypatch):
@@ -122,3 +131,77 @@ def test_the_kernel_names_the_compiled_check_it_was_written_against():
     assert kernel.COMPILED_DIGEST == digest, (
         f"safety/compiled.py changed: set COMPILED_DIGEST = {digest!r} in simulator/kernel.py (so that numba's "
         "cache of the kernel, keyed on kernel.py, is rebuilt with the new check)")
+
+
+def _every_entry_to_apply(monkeypatch):
+    """Every kernel entry's first check hands its call to apply (fp's LISTS slot cleared): with blocks of
+    3 steps that is a NEED_FILTER at stage 0 of every block's first row, at every stage of the rows after
+    a resume, at the last row, and at the final-outputs call. Returns the (row, stage, nst) answered."""
+    answered = []
+    sf, run, apply = filtered.FilteredBlocks._sf, filtered.FilteredBlocks._run, filtered.FilteredBlocks._apply
+
+    def forced_sf(self, calls):
+        out = sf(self, calls)
+        fp = out[6].copy()
+        fp[compiled.LISTS] = 0.0
+        return out[:6] + (fp,) + out[7:]
+
+    def spy_run(self, X, k0, m, nst, *a):
+        self._nst = nst
+        return run(self, X, k0, m, nst, *a)
+
+    def spy_apply(self, X, sg, dt):
+        answered.append((int(self.res[0]), sg, self._nst))
+        return apply(self, X, sg, dt)
+
+    monkeypatch.setattr(filtered.FilteredBlocks, "_sf", forced_sf)
+    monkeypatch.setattr(filtered.FilteredBlocks, "_run", spy_run)
+    monkeypatch.setattr(filtered.FilteredBlocks, "_apply", spy_apply)
+    monkeypatch.setattr(integrate, "KERNEL_BLOCK_POINTS", 0)  # blocks of `block` steps, whatever the size
+    return answered
+
+
+@pytest.mark.parametrize("variant", ["thesis", "cacc-link", "adaptive-lp"])
+def test_filtered_kernel_resumes_at_every_stage_row_and_block_edge(monkeypatch, variant):
+    """Blocks of 3 steps and every kernel entry handed to apply at once: the resumed stages, the state
+    buffer's parity after an odd row, the delay/link lines and the step's masks across re-entries all
+    still give the numpy run, call for call."""
+    loop = _chain(4, spacing=0.8)
+    if variant == "cacc-link":
+        loop = dataclasses.replace(loop, rho=np.zeros(4), spacing=SpacingPolicy("cacc", headway=0.5, comm_delay=0.15))
+    elif variant == "adaptive-lp":
+        loop = dataclasses.replace(loop, spacing=SpacingPolicy("leader-predecessor", c1=0.4),
+                                   adaptive=AdaptiveGain("sigma", rate=5.0, sigma=0.2, initial=0.02, theta_max=0.08))
+    loop = dataclasses.replace(loop, safety=_filter())
+    x0 = _perturbed(loop, 3)
+    answered = _every_entry_to_apply(monkeypatch)
+    ref, fast = _runs(loop, x0, seed=11, dt=0.01, t_final=1.0, block=3, record_interval=0.02)
+    _agree(ref, fast)
+    assert set(ref[0].variation) == {"u"}  # compared in _agree
+    assert ref[1].stats.filtered > 0  # the filter acted
+    assert len(answered) == ref[1].stats.calls == 401  # every call was apply's …
+    assert (0, 0, 4) in answered and (2, 3, 4) in answered and (0, 0, 1) in answered  # … block edges, final call
+    assert {sg for _, sg, _ in answered} == {0, 1, 2, 3}
+
+
+@pytest.mark.parametrize("first", [1, 4])
+def test_a_filter_reused_for_another_robot_count(first):
+    """A filter keeps its neighbour lists between runs; a run with another number of robots must not
+    take the old ones (the kernel took a 1-robot list for 3 robots — no pair constraint at all — and
+    failed to broadcast a 4-robot one): both engines rebuild, the filter acts, the runs agree."""
+    K = gain_matrix([-2.0, -2.5])
+    x_first = np.zeros((1, first, 4))
+    x_first[0, :, 0] = 3.0 * np.arange(first)  # far apart: no pair acts
+    x0 = np.array([[[-0.35, 0.0, 0.0, 0.5], [0.0, 0.0, 0.0, 0.0], [0.35, 0.0, np.pi, 0.5]]])  # closing at 1 m/s
+    runs = []
+    for engine in ("numpy", "numba"):
+        f = SafetyFilter(radius=0.3, acceleration=1.0, gain=2.0, skin=1.0)
+        loop = TrackingLoop(Ramp([0.0, 0.0]), K, safety=f)
+        simulate(loop, x_first, dt=0.01, t_final=0.1, engine=engine)
+        runs.append((simulate(loop, x0, dt=0.01, t_final=0.3, engine=engine), f))
+    (a, fa), (b, fb) = runs
+    assert b.engine == "numba"
+    np.testing.assert_allclose(b.state, a.state, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(b.counts["filter_active"], a.counts["filter_active"])
+    assert int(a.counts["filter_active"].sum()) > 0
+    assert fb.stats.rebuilds == fa.stats.rebuilds and fb.stats.qp_solves == fa.stats.qp_solves

@@ -54,8 +54,8 @@ class FilteredBlocks:
         self.last = np.full((3, batch, n), -1, dtype=np.int64)
         arrays = _obstacle_arrays(safety)
         self.obstacles = arrays
-        self.kernel_seconds = 0.0
-        self.kernel_calls = 0
+        self.kernel_calls = 0  # filter calls kept at û by the compiled check
+        self.kernel_rebuilds = 0  # neighbour lists rebuilt in the kernel
         self.python_calls = 0
         self._lists_key = None  # the state of the filter's lists that the kernel's arrays hold
         self._cap = 0  # room per member in the kernel's candidate arrays
@@ -71,7 +71,9 @@ class FilteredBlocks:
         rebuild; each robot's position at its member's last build), repacked when apply changed them."""
         c = self.f._cache
         B, n = self.B, self.n
-        lists = len(c.lists) == B and all(nl._reference is not None for nl in c.lists)
+        # a filter keeps its lists between runs: one built for another robot count is not this run's
+        lists = len(c.lists) == B and all(nl._reference is not None and nl._reference.shape == (n, 2)
+                                          for nl in c.lists)
         key = self._key()
         if key != self._lists_key:
             self._lists_key = key
@@ -90,8 +92,9 @@ class FilteredBlocks:
                     seg[k] = m
                     ref[k * n:(k + 1) * n] = nl._reference
             self._lists = (ci, cj, seg, np.zeros(B, dtype=np.int64), ref)
-        acc = c.tiled if c.tiled is not None and c.tiled.shape == (B * n,) else np.ones(B * n)
-        fp = compiled.parameters(self.f, self.f.effective_cutoff, acc, lists and c.tiled is not None)
+        tiled = c.tiled is not None and c.tiled.shape == (B * n,) and c.tiled_n == n
+        acc = c.tiled if tiled else np.ones(B * n)
+        fp = compiled.parameters(self.f, self.f.effective_cutoff, acc, lists and tiled)
         return fp, acc
 
     def _write_back(self) -> None:
@@ -109,6 +112,7 @@ class FilteredBlocks:
             nl._reference = ref[k * n:(k + 1) * n].copy()
             nl.rebuilds += int(rebuilt[k])
             c.add("rebuilds", int(rebuilt[k]))
+            self.kernel_rebuilds += int(rebuilt[k])
         rebuilt[:] = 0
         self._lists_key = self._key()  # the kernel's arrays are these lists
 

@@ -64,8 +64,9 @@ class Trajectory:
     variation : name → shape (batch, robot), total variation ``Σ‖y_k − y_{k−1}‖`` of each
               output in ``loop.varying`` at step resolution (measures chattering).
     first_set, last_set : name → shape (batch, robot), the first and last step index at which a
-              count's mask was set (−1: never); the numpy engine only (the safety filter's
-              interventions are dated from them at step resolution).
+              safety filter's mask (``filter_active``, ``filter_infeasible``, ``safe_stop``) was
+              set (−1: never), both engines; empty without a filter (its interventions are dated
+              from them at step resolution).
     engine  : the engine that ran ("numpy" or "numba").
     """
 
@@ -351,8 +352,8 @@ def _simulate_numpy(loop, x0, dt, n_steps, record_every, divergence_bound, block
         outputs=out_rec,
         counts=counts,
         variation=variation,
-        first_set=first_set if dated else {},
-        last_set=last_set if dated else {},
+        first_set={k: first_set[k] for k in FILTER_MASKS if k in first_set} if dated else {},
+        last_set={k: last_set[k] for k in FILTER_MASKS if k in last_set} if dated else {},
         dt=dt,
         n_steps=n_steps,
         record_every=record_every,
