@@ -857,9 +857,9 @@ def set_threads(n: int) -> int:
 
 
 def announce_background(state: str = "started") -> None:
-    """Say on stderr (and the ``cortege`` logger) that this run uses numpy while the kernel compiles
-    in a background process (:mod:`.warmup`) — one this run ``"started"``, or one still ``"running"``
-    from an earlier run."""
+    """Say on stderr (once per process; the ``cortege`` logger every time) that this run uses numpy
+    while the kernel compiles in a background process (:mod:`.warmup`) — one this run ``"started"``,
+    or one still ``"running"`` from an earlier run."""
     import logging
     import sys
 
@@ -869,7 +869,13 @@ def announce_background(state: str = "started") -> None:
     else:
         text = f"{COMPILING}: in a background process; {same}"
     logging.getLogger("cortege").info(text)
-    print(f"cortege: {text}", file=sys.stderr, flush=True)
+    if text not in _SAID:  # once per process: a command running several simulations says it once
+        _SAID.add(text)
+        print(f"cortege: {text}", file=sys.stderr, flush=True)
+
+
+#: the background-compilation lines already printed by this process
+_SAID: set[str] = set()
 
 
 def threads() -> int:
