@@ -206,7 +206,12 @@ if AVAILABLE:
         γₐ, σ, 1.0 with a projection else 0.0, Θ_max) with an adaptive robust gain (Θ̂ in state
         component 4; stage 1 then also fills rr slots 17, 18 with Θ̂ and ‖w‖), else None.  The whole
         block runs in this one call (no call per step or stage: each would pass ~50 arrays, whose
-        reference counting cost ~2 µs per step)."""
+        reference counting cost ~2 µs per step).  ``sf`` (one thread, lo = 0, hi = all points): the
+        safety filter's arrays (:class:`.filtered.FilteredBlocks`), or None; with it each stage is the
+        laws' pass, the compiled check and the robots' pass, and a call the check cannot keep at û
+        returns (NEED_FILTER, row) with sf[5] = (row, stage) — the state at that step's start in Xa if
+        (row − j0) is even, else Xb — and the next call (j0 = row, UF and FB holding apply's answer)
+        skips that step's earlier stages and that stage's laws' pass."""
         n = Xa.shape[1]
         counts, variation, prev_u, rec_state, rec_out = book[0], book[1], book[2], book[3], book[4]  # once
         if sp is None:  # the thesis's loop
