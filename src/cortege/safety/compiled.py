@@ -30,7 +30,8 @@ compiled with (seen with numba 0.68): an edit of this file must also set ``COMPI
 rebuild the kernel.
 
 ``fp`` (float parameters, :func:`parameters`): Dₛ, γ, the cutoff in use, the skin, 1.0 when the
-cutoff grows with the speeds (``cutoff=None``), min aᵢ, Dₛ/2, max aᵢ.
+cutoff grows with the speeds (``cutoff=None``), min aᵢ, Dₛ/2, max aᵢ, 1.0 when every batch member
+has its neighbour list.
 """
 
 from __future__ import annotations

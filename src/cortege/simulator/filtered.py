@@ -52,11 +52,9 @@ class FilteredBlocks:
         self.counts = np.zeros((3, batch, n), dtype=np.int64)
         self.first = np.full((3, batch, n), -1, dtype=np.int64)
         self.last = np.full((3, batch, n), -1, dtype=np.int64)
-        arrays = _obstacle_arrays(safety)
-        self.obstacles = arrays
+        self.obstacles = _obstacle_arrays(safety)
         self.kernel_calls = 0  # filter calls kept at û by the compiled check
         self.kernel_rebuilds = 0  # neighbour lists rebuilt in the kernel
-        self.python_calls = 0
         self._lists_key = None  # the state of the filter's lists that the kernel's arrays hold
         self._cap = 0  # room per member in the kernel's candidate arrays
 
@@ -159,7 +157,6 @@ class FilteredBlocks:
         u, step = self.f.apply(Xs, self.UN)
         self.UF[:] = u
         self.FB[:] = (step.active * ACTIVE) | (step.infeasible * INFEASIBLE) | (step.stopped * STOPPED)
-        self.python_calls += 1
 
     # ------------------------------------------------------------------ kernel.run_block's interface
     def _args(self, cur, other, j0, X, k0, m, nst, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max,

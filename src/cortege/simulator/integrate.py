@@ -479,6 +479,12 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     used: dict[int, int] = {}  # this run's steps per thread count
     announced, checked = False, set()
 
+    def compiled_as(fn, args):
+        """(the numba dispatcher a block call runs, its argument types) for ``kernel.is_ready``/``is_loaded``."""
+        if blocks is None:
+            return fn, kernel.signature(fn, args)
+        return kernel.run_block_filtered, blocks.signature(args)
+
     def block_args(k0, m, ref, d, delta, times, par, x_all):
         """run_block's (or run_block_threaded's, with ``par``) arguments for steps k0 … k0+m−1."""
         return (X, k0, m, dt, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2], sat.active,
@@ -495,9 +501,7 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         times = (k0 + 0.5 * np.arange(2 * m + 1)) * dt
         ref, d, x_all = exo_arrays(times)
         if k0 == 0 and background:  # before any noise is drawn: the numpy run must see the same stream
-            probe = block_args(k0, m, ref, d, empty_noise, times, par, x_all)
-            sig = kernel.signature(fn, probe) if blocks is None else blocks.signature(probe)
-            dispatcher = fn if blocks is None else kernel.run_block_filtered
+            dispatcher, sig = compiled_as(fn, block_args(k0, m, ref, d, empty_noise, times, par, x_all))
             # a filtered numpy run costs ≈ 3× an unfiltered one (docs/performance.md, bench_safety.py)
             slow = 1.0 if blocks is None else 3.0
             if (not kernel.is_ready(dispatcher, sig)
@@ -511,8 +515,7 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         timed = True
         if fn not in checked:  # once per variant and run
             checked.add(fn)
-            sig = kernel.signature(fn, args) if blocks is None else blocks.signature(args)
-            dispatcher = fn if blocks is None else kernel.run_block_filtered
+            dispatcher, sig = compiled_as(fn, args)
             timed = kernel.is_loaded(dispatcher, sig)  # else this call loads or compiles it: not a measurement
             if not announced and not kernel.is_ready(dispatcher, sig):
                 announced = kernel.announce_compiling()
@@ -530,9 +533,10 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     ref, d, x_all = exo_arrays(t_end)
     last = np.ascontiguousarray(noise.block(n_steps, 1)) if noise is not None else empty_noise
     rec = np.empty((batch, n, (17 if ad is None else 19) + (0 if blocks is None else 4)))
-    (kernel if blocks is None else blocks).final_outputs(X, dt, n_steps, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2],
-                         sat.active, float(loop.v_min), last, noise is not None, tau_arrays(t_end), use_delay, dmask,
-                         dbuf, dcount, dsize, dinit, nbuf, rec, *policy(x_all))
+    (kernel if blocks is None else blocks).final_outputs(
+        X, dt, n_steps, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2], sat.active,
+        float(loop.v_min), last, noise is not None, tau_arrays(t_end), use_delay, dmask, dbuf, dcount, dsize, dinit,
+        nbuf, rec, *policy(x_all))
     if int(rec[..., 16].astype(np.int64).max()) & 16:
         raise ValueError(TOO_FAR)
     state_rec[-1] = X
@@ -552,7 +556,7 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     count_names = ["u_max", "a_max", "omega_max"] + (["outside_layer"] if platoon else [])
     count_dict = {name: counts[f] for f, name in enumerate(count_names)}
     first_set, last_set = {}, {}
-    if blocks is not None:  # the filter's masks, dated (the numpy engine dates every mask of a filtered run)
+    if blocks is not None:  # the filter's masks, dated (as the numpy engine dates them)
         for f, name in enumerate(FILTER_MASKS):
             count_dict[name] = blocks.counts[f]
             first_set[name], last_set[name] = blocks.first[f], blocks.last[f]
