@@ -555,20 +555,26 @@ def target_h(args) -> None:
         report("h", "safety filter in the kernel", "not in the kernel (numpy engine only)", math.nan, "<= 3", "FAIL")
         return
 
-    def filt(s, engine="numba"):
-        return lambda: run(dataclasses.replace(bare, safety=dataclasses.replace(safety)), x0, s, engine)
+    def filt(s, engine="numba", threads=None):
+        if threads is None:
+            return lambda: run(dataclasses.replace(bare, safety=dataclasses.replace(safety)), x0, s, engine)
+        return kernel_thunk(dataclasses.replace(bare, safety=dataclasses.replace(safety)), x0, s, threads=threads)
 
     filt(4)()
+    filt(4, threads=1)()
     sf = calibrate(lambda s: filt(s)(), args.call, start=4)
     sn = max(4, sf // 30)
     kernel_thunk(bare, x0, 8)()
     sk = calibrate(lambda s: kernel_thunk(bare, x0, s)(), args.call)
-    t = interleave({"filtered": filt(sf), "kernel": kernel_thunk(bare, x0, sk),
+    t = interleave({"filtered": filt(sf), "filtered/1": filt(sf, threads=1), "kernel": kernel_thunk(bare, x0, sk),
                     "kernel/1": kernel_thunk(bare, x0, sk, threads=1), "numpy": filt(sn, "numpy")}, args.repeats)
     rf, rk, r1, rn = n * sf / t["filtered"], n * sk / t["kernel"], n * sk / t["kernel/1"], n * sn / t["numpy"]
-    report("h", "safety filter in the kernel: filtered/unfiltered", f"filtered kernel {rf:.3g} rs/s (one thread), "
-           f"unfiltered kernel {rk:.3g} ({kernel.threads()} threads)", rk / rf, "<= 3", judge(rk / rf <= 3))
-    report("h", "  the same, both on one thread", f"unfiltered kernel on 1 thread {r1:.3g} rs/s", r1 / rf, "",
+    rf1 = n * sf / t["filtered/1"]
+    report("h", "safety filter in the kernel: filtered/unfiltered", f"filtered kernel {rf:.3g} rs/s, unfiltered kernel "
+           f"{rk:.3g} ({kernel.threads()} threads, both)", rk / rf, "<= 3", judge(rk / rf <= 3))
+    report("h", "  the same, both on one thread", f"filtered {rf1:.3g} rs/s, unfiltered {r1:.3g}", r1 / rf1, "",
+           "INFO")
+    report("h", "  filtered: default threads / one thread (speed-up)", f"{rf:.3g} vs {rf1:.3g} rs/s", rf / rf1, "",
            "INFO")
     report("h", "  numpy filtered / kernel filtered (speed-up)", f"numpy filtered {rn:.3g} rs/s", rf / rn, "", "INFO")
     # a run where the filter acts: most calls are still the kernel's, the working set's are apply's

@@ -120,9 +120,36 @@ class Kernel:
         self.clear = np.full(3, -99.0)
         self.count = np.full(3, -99, dtype=np.int64)
 
+    def _mutable(self):
+        return [a.copy() for a in (self.ci, self.cj, self.seg, self.rebuilt, self.ref, self.gap, self.clear, self.count)]
+
     def check(self, X, U, k=1):
-        ok = compiled.check(stage_state(X), np.ascontiguousarray(U, dtype=float), self.acc, self.fp, self.ci, self.cj,
-                            self.seg, self.rebuilt, self.ref, *self.obstacles, self.gap, self.clear, self.count, k)
+        """compiled.check's verdict — and the chunked check's (check_chunk per chunk, check_combine) from the same
+        arrays on 2, 3 and 7 chunks of points and 2 of whole members, asserted identical: the verdict, the
+        record and the lists it rebuilt, bit for bit."""
+        P, U = stage_state(X), np.ascontiguousarray(U, dtype=float)
+        before = self._mutable()
+        ok = compiled.check(P, U, self.acc, self.fp, self.ci, self.cj, self.seg, self.rebuilt, self.ref, *self.obstacles,
+                            self.gap, self.clear, self.count, k)
+        after = self._mutable()
+        total = self.B * self.n
+        for par, whole in ((2, False), (3, False), (2, True), (7, False)):  # 7: chunks of one robot or none
+            if whole and self.B < par:
+                continue
+            ci, cj, seg, rebuilt, ref, gap, clear, count = [a.copy() for a in before]
+            parts = np.full((par, compiled.PART_SLOTS), np.nan)
+            moved = np.full((par, self.B), np.nan)
+            deferred = np.full(len(ci), -1, dtype=np.int64)
+            for c in range(par):  # as the threaded kernel's chunks (kernel._filtered_parts)
+                lo, hi = ((self.n * (self.B * c // par), self.n * (self.B * (c + 1) // par)) if whole
+                          else (total * c // par, total * (c + 1) // par))
+                compiled.check_chunk(P, U, self.acc, self.fp, ci, cj, seg, ref, *self.obstacles, lo, hi, c, parts,
+                                     moved, deferred)
+            got = compiled.check_combine(P, U, self.acc, self.fp, ci, cj, seg, rebuilt, ref, *self.obstacles, gap,
+                                         clear, count, k, parts, moved, deferred, par)
+            assert bool(got) == bool(ok), f"the chunked check on {par} chunks says {got}, check {ok}"
+            for mine, theirs in zip((ci, cj, seg, rebuilt, ref, gap, clear, count), after):
+                np.testing.assert_array_equal(mine, theirs)
         return bool(ok)
 
     def member_list(self, b):
@@ -702,3 +729,35 @@ def test_check_agrees_with_apply_at_a_pair_just_outside_ds():
     U = np.zeros((1, 2, 2))
     U[0, 0] = 0.5 * (b_hypot + b_sqrt) * nv  # nᵀ(u₀ − u₁) midway
     ok, r, K = compare(f, X, U)  # asserts: check True ⇒ apply returns û
+
+
+def test_the_chunked_check_keeps_the_serial_loops_closest_pair_on_a_tie():
+    """Pairs (1, 2) and (2, 3) with the same Δx² + Δy² but hypots an ulp apart: the serial loop keeps the lower
+    slot, (1, 2); on 2 chunks (robots 0–1, 2–3) that pair crosses chunk 0's edge and is evaluated last, after
+    chunk 1's (2, 3) — the combine must still keep it (a combine keeping the first least value records the
+    other hypot)."""
+    x2, y2 = 0.6, 0.6
+    base = (0.0 - x2) * (0.0 - x2) + (0.0 - y2) * (0.0 - y2)  # pair (1, 2) as check computes it (Q[i] − Q[j])
+    near = math.hypot(0.0 - x2, 0.0 - y2)
+    found = None
+    for m in range(2000):  # robot 3 at 30° from robot 2, nudged until its pair ties with (1, 2) and the hypots do not
+        x3 = x2 + math.sqrt(base) * math.cos(math.pi / 6) + m * 1e-13
+        a = x2 - x3
+        y3c = y2 + math.sqrt(base - a * a)
+        for step in range(-60, 61):
+            y3 = y3c + step * np.spacing(y3c)
+            if a * a + (y2 - y3) * (y2 - y3) == base and math.hypot(a, y2 - y3) != near:
+                found = (x3, y3)
+                break
+        if found:
+            break
+    assert found, "no tie found"
+    p = np.array([[[-3.0, 0.0], [0.0, 0.0], [x2, y2], found]])
+    f = SafetyFilter(radius=DS, acceleration=ACC, gain=GAMMA, cutoff=1.5, skin=0.4)
+    X = state_from_planar(p, np.zeros_like(p))
+    f.apply(X, np.zeros((1, 4, 2)))
+    K = Kernel(f, 1, 4)
+    i, j = K.member_list(0)
+    assert list(zip(i, j)) == [(1, 2), (1, 3), (2, 3)]
+    assert K.check(X, np.zeros((1, 4, 2)))  # asserts the chunked check's record equals the serial one
+    assert K.gap[1] == near - DS  # the serial loop's: pair (1, 2)

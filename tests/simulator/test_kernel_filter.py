@@ -15,13 +15,16 @@ from cortege.control import AdaptiveGain, gain_matrix
 from cortege.safety import Circle, SafetyFilter, Wall, compiled
 from cortege.signals.noise import NoiseStream
 from cortege.signals.references import Ramp
-from cortege.simulator import TrackingLoop, filtered, integrate, kernel, simulate
+from cortege.simulator import TrackingLoop, filtered, integrate, kernel, simulate, threads
 from cortege.spacing import SpacingPolicy
 
 from ._platoons import NOISE
 from .test_kernel_adaptive import _chain, _perturbed, _rel
 
 pytestmark = pytest.mark.skipif(not kernel.AVAILABLE, reason="numba (the 'fast' extra) is not installed")
+#: 1: the filtered kernel on one thread; 2: on two (kernel.run_block_filtered_threaded), from any size
+ON_THREADS = [1, pytest.param(2, marks=pytest.mark.skipif(not kernel.AVAILABLE or kernel.threads() < 2,
+                                                          reason="needs numba with at least two threads"))]
 
 STATS = ("calls", "rebuilds", "constraints", "closed_form", "qp_solves", "sparse_solves", "iterations", "infeasible",
          "stopped", "filtered", "far_active")
@@ -33,9 +36,17 @@ def _filter(**kw):
     return SafetyFilter(**{**base, **kw})
 
 
-def _runs(loop, x0, seed=None, **kw):
+def _threads(monkeypatch, par):
+    """Filtered kernel runs on ``par`` threads whatever their size (the plan's threshold lifted), or on one."""
+    if par > 1:
+        monkeypatch.setattr(kernel, "PARALLEL_FROM", 1)
+    return par
+
+
+def _runs(loop, x0, seed=None, par=1, **kw):
     """(numpy run, its filter), (numba run, its filter, the calls apply answered, its FilteredBlocks), each
-    with a fresh copy of the loop's filter and (seed) a fresh noise stream."""
+    with a fresh copy of the loop's filter and (seed) a fresh noise stream; the numba run on ``par`` threads
+    (asserted: every step)."""
     out = []
     answered, blocks = [], []
     original = filtered.FilteredBlocks._apply
@@ -50,11 +61,13 @@ def _runs(loop, x0, seed=None, **kw):
         noise = None if seed is None else NoiseStream(NOISE, np.random.default_rng(seed), x0.shape[:2])
         filtered.FilteredBlocks._apply = spy
         try:
-            tr = simulate(dataclasses.replace(loop, safety=f), x0, noise=noise, engine=e, **kw)
+            with threads.forced(par if e == "numba" else 1):
+                tr = simulate(dataclasses.replace(loop, safety=f), x0, noise=noise, engine=e, **kw)
         finally:
             filtered.FilteredBlocks._apply = original
         out.append((tr, f))
     assert out[0][0].engine == "numpy" and out[1][0].engine == "numba"
+    assert out[1][0].threads == {par: out[1][0].n_steps}
     return out[0], out[1] + (len(answered), blocks[0] if blocks else None)
 
 
@@ -84,13 +97,16 @@ def _agree(ref, fast):
     assert sb.min_clearance == pytest.approx(sa.min_clearance, rel=1e-12, abs=1e-13)
 
 
-def test_filtered_kernel_agrees_with_numpy_call_for_call():
+@pytest.mark.parametrize("par, batch", [(1, 3), pytest.param(2, 3, marks=ON_THREADS[1].marks),
+                                         pytest.param(2, 1, marks=ON_THREADS[1].marks)])
+def test_filtered_kernel_agrees_with_numpy_call_for_call(monkeypatch, par, batch):
     """A batch of perturbed columns squeezed between a wall and a circle, with noise: the filter acts
     (the working set, closed forms and QPs on apply's side), lists are rebuilt in the kernel, and most
-    calls stay in the kernel."""
+    calls stay in the kernel.  On two threads: chunks of whole members (3), or one member's chain cut in
+    two (1: the pairs across the cut are combined after the chunks)."""
     loop = dataclasses.replace(_chain(4, spacing=0.8), safety=_filter())
-    x0 = _perturbed(loop, 3)
-    ref, fast = _runs(loop, x0, seed=11, dt=0.01, t_final=6.0)
+    x0 = _perturbed(loop, batch)
+    ref, fast = _runs(loop, x0, seed=11, dt=0.01, t_final=6.0, par=_threads(monkeypatch, par))
     _agree(ref, fast)
     s, answered, blocks = ref[1].stats, fast[2], fast[3]
     assert s.filtered > 0 and s.closed_form + s.qp_solves > 0  # the filter acted
@@ -161,11 +177,13 @@ def _every_entry_to_apply(monkeypatch):
     return answered
 
 
+@pytest.mark.parametrize("par", ON_THREADS)
 @pytest.mark.parametrize("variant", ["thesis", "cacc-link", "adaptive-lp"])
-def test_filtered_kernel_resumes_at_every_stage_row_and_block_edge(monkeypatch, variant):
+def test_filtered_kernel_resumes_at_every_stage_row_and_block_edge(monkeypatch, variant, par):
     """Blocks of 3 steps and every kernel entry handed to apply at once: the resumed stages, the state
     buffer's parity after an odd row, the delay/link lines and the step's masks across re-entries all
-    still give the numpy run, call for call."""
+    still give the numpy run, call for call — on one thread, and on two (one member's chain cut in two;
+    leader-predecessor, a recurrence along the chain, in whole members)."""
     loop = _chain(4, spacing=0.8)
     if variant == "cacc-link":
         loop = dataclasses.replace(loop, rho=np.zeros(4), spacing=SpacingPolicy("cacc", headway=0.5, comm_delay=0.15))
@@ -173,9 +191,10 @@ def test_filtered_kernel_resumes_at_every_stage_row_and_block_edge(monkeypatch, 
         loop = dataclasses.replace(loop, spacing=SpacingPolicy("leader-predecessor", c1=0.4),
                                    adaptive=AdaptiveGain("sigma", rate=5.0, sigma=0.2, initial=0.02, theta_max=0.08))
     loop = dataclasses.replace(loop, safety=_filter())
-    x0 = _perturbed(loop, 3)
+    x0 = _perturbed(loop, 3 if par == 1 or variant == "adaptive-lp" else 1)
     answered = _every_entry_to_apply(monkeypatch)
-    ref, fast = _runs(loop, x0, seed=11, dt=0.01, t_final=1.0, block=3, record_interval=0.02)
+    ref, fast = _runs(loop, x0, seed=11, dt=0.01, t_final=1.0, block=3, record_interval=0.02,
+                      par=_threads(monkeypatch, par))
     _agree(ref, fast)
     assert set(ref[0].variation) == {"u"}  # compared in _agree
     assert ref[1].stats.filtered > 0  # the filter acted
@@ -205,3 +224,19 @@ def test_a_filter_reused_for_another_robot_count(first):
     np.testing.assert_array_equal(b.counts["filter_active"], a.counts["filter_active"])
     assert int(a.counts["filter_active"].sum()) > 0
     assert fb.stats.rebuilds == fa.stats.rebuilds and fb.stats.qp_solves == fa.stats.qp_solves
+
+
+@pytest.mark.parametrize("par", ON_THREADS[1:])
+def test_threaded_filtered_cacc_pair_split_at_robot_two(monkeypatch, par):
+    """Two robots on two threads: the second chunk starts at robot 2, so its laws' pass starts at the
+    leader (whose command is robot 2's broadcast), and the one candidate pair crosses the chunks' edge —
+    combined after them.  A link delay, noise, and the pair squeezed below Dₛ + its margin: the filter
+    acts, and the run is the numpy run, call for call."""
+    loop = dataclasses.replace(_chain(2, spacing=0.75), rho=np.zeros(2),
+                               spacing=SpacingPolicy("cacc", headway=0.5, comm_delay=0.1),
+                               safety=_filter(obstacles=(), acceleration=(1.0, 1.5)))
+    x0 = _perturbed(loop, 1, seed=8)
+    x0[0, 1, 3] += 0.4  # the follower runs into its leader
+    ref, fast = _runs(loop, x0, seed=4, dt=0.01, t_final=3.0, par=_threads(monkeypatch, par))
+    _agree(ref, fast)
+    assert ref[1].stats.filtered > 0 and fast[3].kernel_calls > 0

@@ -52,6 +52,10 @@ except ImportError:  # pragma: no cover - exercised only without numba
 
 #: fp's slots
 DS, GAMMA, CUTOFF, SKIN, GROWN, A_MIN, HALF, A_SCALE, LISTS = range(9)
+#: the slots of a chunk's row of ``parts`` (:func:`check_chunk` → :func:`check_combine`)
+(PART_TOTAL, PART_VMAX2, PART_R2MIN, PART_KMIN, PART_WORST, PART_BMAX, PART_BAD, PART_CLEAR, PART_OWORST, PART_OBMAX,
+ PART_OCOUNT, PART_OBAD, PART_DSTART, PART_NDEFER) = range(14)
+PART_SLOTS = 14
 
 
 def parameters(f, cutoff: float, acc: np.ndarray, lists: bool) -> np.ndarray:
@@ -138,6 +142,185 @@ if AVAILABLE:
             count += m
         return count
 
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _lists(P, fp, ci, cj, seg, rebuilt, ref, total, vmax2, moved):
+        """:func:`check`'s tests before the barriers, from the reductions over the points — ``total`` (a
+        sum finite only when every term is), the largest speed² ``vmax2``, each member's largest
+        displacement² since its list was built ``moved[b]`` — in apply's order: finiteness, the grown
+        cutoff, then each member's skin test and its list rebuilt here.  Returns (False: apply must
+        answer the call, else True; whether a list was rebuilt)."""
+        B, n = P.shape[0], P.shape[1]
+        Ds, gamma, cut, skin = fp[DS], fp[GAMMA], fp[CUTOFF], fp[SKIN]
+        if not math.isfinite(total):
+            return False, False
+        if fp[GROWN] != 0.0:  # SafetyFilter.needed_cutoff
+            closing = 2.0 * math.sqrt(vmax2)
+            need = Ds + max(3.0 * Ds, closing * closing / (4.0 * fp[A_MIN]) + closing / gamma)
+            if need > cut:
+                return False, False
+        Q = P.reshape(B * n, P.shape[2])  # global indices b·n + i, without a division per pair
+        cap = ci.shape[0] // B
+        limit = 0.25 * skin * skin
+        any_built = False
+        for b in range(B):  # NeighbourList.needs_rebuild, per member
+            if moved[b] > limit:
+                got = build_pairs(Q, b * n, n, cut + skin, ci, cj, b * cap, cap)
+                if got < 0:
+                    return False, any_built  # apply rebuilds it; the caller makes room
+                seg[b] = got
+                rebuilt[b] += 1
+                any_built = True
+                for i in range(n):
+                    ref[b * n + i, 0], ref[b * n + i, 1] = Q[b * n + i, 0], Q[b * n + i, 1]
+        return True, any_built
+
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _reduce(P, U, ref, lo, hi, moved):
+        """The reductions :func:`_lists` reads, over points lo … hi − 1: (sum of x + y + v cos θ + v sin θ
+        + û, largest speed²); each member's largest displacement² into ``moved[b]`` (max with what it holds)."""
+        n = P.shape[1]
+        total, vmax2 = 0.0, 0.0  # a sum is finite only when every term is (apply's test; the states stay far below overflow)
+        b = lo // n
+        i = lo - b * n
+        for q in range(lo, hi):
+            total += ((P[b, i, 0] + P[b, i, 1]) + (P[b, i, 2] + P[b, i, 3])) + (U[b, i, 0] + U[b, i, 1])
+            vv = P[b, i, 2] * P[b, i, 2] + P[b, i, 3] * P[b, i, 3]
+            if vv > vmax2:
+                vmax2 = vv
+            d0 = P[b, i, 0] - ref[q, 0]
+            d1 = P[b, i, 1] - ref[q, 1]
+            moved[b] = max(moved[b], d0 * d0 + d1 * d1)
+            i += 1
+            if i == n:
+                i = 0
+                b += 1
+        return total, vmax2
+
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _prepare(P, U, fp, ci, cj, seg, rebuilt, ref):
+        """:func:`_lists` on the reductions over every point; False: apply must answer the call."""
+        if fp[LISTS] == 0.0:
+            return False
+        moved = np.zeros(P.shape[0])
+        total, vmax2 = _reduce(P, U, ref, 0, P.shape[0] * P.shape[1], moved)
+        return _lists(P, fp, ci, cj, seg, rebuilt, ref, total, vmax2, moved)[0]
+
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _pair(Q, V, acc, gi, gj, Ds, gamma, inv_g, inv_g2):
+        """Candidate pair (gi, gj): (Δx² + Δy², 0 proven to keep its condition without roots (module
+        docstring) / 1 evaluated / 2 coincident robots, b − nᵀΔu and |b| when evaluated)."""
+        d0 = Q[gi, 0] - Q[gj, 0]
+        d1 = Q[gi, 1] - Q[gj, 1]
+        r2 = d0 * d0 + d1 * d1
+        dv0, dv1 = Q[gi, 2] - Q[gj, 2], Q[gi, 3] - Q[gj, 3]
+        du0, du1 = V[gi, 0] - V[gj, 0], V[gi, 1] - V[gj, 1]
+        alpha = acc[gi] + acc[gj]
+        l1v = abs(dv0) + abs(dv1)
+        lead = gamma * l1v + (abs(du0) + abs(du1))
+        reach = Ds + max(2.0 * lead * lead * inv_g2 / alpha, l1v * inv_g)
+        if r2 >= reach * reach:
+            return r2, 0, 0.0, 0.0
+        r = math.hypot(d0, d1)  # np.hypot's value bit for bit (libm's hypot in both): near r = Dₛ an ulp matters
+        if r <= R_COINCIDENT * Ds:
+            return r2, 2, 0.0, 0.0
+        n0, n1, bb = _barrier_b(r, d0, d1, dv0, dv1, alpha, Ds, gamma)
+        return r2, 1, bb - (n0 * du0 + n1 * du1), abs(bb)
+
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _pairs(P, U, acc, fp, ci, cj, seg, c, par):
+        """The pair barriers of part c of ``par`` of every member's candidates (member b's
+        ``seg[b]·c // par`` … ``seg[b]·(c + 1) // par``): (least Δx² + Δy², its slot, max(b − nᵀΔu),
+        max|b|, 1.0 if two robots coincide else 0.0) over them; each part in the serial loop's order."""
+        B, n = P.shape[0], P.shape[1]
+        Q = P.reshape(B * n, P.shape[2])
+        V = U.reshape(B * n, 2)
+        cap = ci.shape[0] // B
+        Ds, gamma = fp[DS], fp[GAMMA]
+        r2min, kmin = math.inf, -1
+        worst, bmax = -math.inf, 0.0
+        inv_g, inv_g2 = 1.0 / gamma, 1.0 / (gamma * gamma)
+        for b in range(B):
+            for k2 in range(b * cap + seg[b] * c // par, b * cap + seg[b] * (c + 1) // par):
+                r2, code, val, ab = _pair(Q, V, acc, ci[k2], cj[k2], Ds, gamma, inv_g, inv_g2)
+                if r2 < r2min:
+                    r2min, kmin = r2, k2
+                if code == 2:
+                    return r2min, kmin, worst, bmax, 1.0
+                if code == 1:
+                    worst = max(worst, val)
+                    bmax = max(bmax, ab)
+        return r2min, kmin, worst, bmax, 0.0
+
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _obstacles(P, U, acc, fp, centers, radii, wpts, wnorm, lo, hi):
+        """The circle and wall barriers of points lo … hi − 1 (q = b·n + i): (least clearance,
+        max(b − nᵀu), max|b|, constraints, 1.0 if a robot sits on a circle's centre else 0.0)."""
+        n = P.shape[1]
+        gamma, cut, half = fp[GAMMA], fp[CUTOFF], fp[HALF]
+        clear = math.inf
+        oworst, obmax, ocount = -math.inf, 0.0, 0
+        if radii.shape[0] == 0 and wpts.shape[0] == 0:
+            return clear, oworst, obmax, ocount, 0.0
+        b = lo // n
+        i = lo - b * n
+        for q in range(lo, hi):
+            x, y, vx, vy = P[b, i, 0], P[b, i, 1], P[b, i, 2], P[b, i, 3]
+            for c in range(radii.shape[0]):
+                d0, d1 = x - centers[c, 0], y - centers[c, 1]
+                r = math.hypot(d0, d1)
+                gap = (r - radii[c]) - half
+                clear = min(clear, gap)
+                if gap < cut:
+                    sep = radii[c] + half
+                    if r <= R_COINCIDENT * sep:
+                        return clear, oworst, obmax, ocount, 1.0
+                    n0, n1, bb = _barrier_b(r, d0, d1, vx, vy, acc[q], sep, gamma)
+                    oworst = max(oworst, bb - (n0 * U[b, i, 0] + n1 * U[b, i, 1]))
+                    obmax = max(obmax, abs(bb))
+                    ocount += 1
+            for w in range(wpts.shape[0]):
+                d0, d1 = x - wpts[w, 0], y - wpts[w, 1]
+                gap = (d0 * wnorm[w, 0] + d1 * wnorm[w, 1]) - half  # wall_gaps, with the normal as packed
+                clear = min(clear, gap)
+                if gap < cut:  # wall_barrier normalises the normal
+                    ln = math.hypot(wnorm[w, 0], wnorm[w, 1])
+                    m0, m1 = wnorm[w, 0] / ln, wnorm[w, 1] / ln
+                    dd = (d0 * m0 + d1 * m1) - half
+                    root = math.sqrt(2.0 * acc[q] * abs(dd))
+                    s = -root if dd < 0.0 else root
+                    rdot = m0 * vx + m1 * vy
+                    divisor = max(abs(s), S_FLOOR * math.sqrt(2.0 * acc[q] * half) + S_FLOOR_ABS)
+                    bb = -gamma * (s + rdot) - acc[q] * rdot / divisor
+                    oworst = max(oworst, bb - (m0 * U[b, i, 0] + m1 * U[b, i, 1]))
+                    obmax = max(obmax, abs(bb))
+                    ocount += 1
+            i += 1
+            if i == n:
+                i = 0
+                b += 1
+        return clear, oworst, obmax, ocount, 0.0
+
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _finish(P, fp, ci, cj, seg, r2min, kmin, worst, bmax, clear, oworst, obmax, ocount, out_gap, out_clear,
+                out_count, k):
+        """:func:`check`'s verdict from the parts' combined values, and on True the call's record."""
+        B, n = P.shape[0], P.shape[1]
+        Q = P.reshape(B * n, P.shape[2])
+        count = 0
+        for b in range(B):
+            count += seg[b]
+        rmin = math.inf  # the closest pair's np.hypot (apply's r), bit for bit
+        if kmin >= 0:
+            rmin = math.hypot(Q[ci[kmin], 0] - Q[cj[kmin], 0], Q[ci[kmin], 1] - Q[cj[kmin], 1])
+        if count and worst > VIOLATION_RTOL * (bmax + fp[A_SCALE]):
+            return False
+        if ocount and oworst > VIOLATION_RTOL * (obmax + fp[A_SCALE]):
+            return False
+        out_gap[k] = rmin - fp[DS]
+        out_clear[k] = clear
+        out_count[k] = count + ocount
+        return True
+
     @njit(cache=True, error_model="numpy")
     def check(P, U, acc, fp, ci, cj, seg, rebuilt, ref, centers, radii, wpts, wnorm, out_gap, out_clear, out_count,
               k):
@@ -154,115 +337,127 @@ if AVAILABLE:
         A member whose robot moved more than skin/2 since its build gets its list rebuilt here
         (:func:`build_pairs` at cutoff + skin, ``NeighbourList.pairs``'s rule), ``ref`` its robots' rows
         updated and ``rebuilt[b]`` counted — after the finiteness and cutoff tests, as apply orders them."""
+        if not _prepare(P, U, fp, ci, cj, seg, rebuilt, ref):
+            return False
+        r2min, kmin, worst, bmax, bad = _pairs(P, U, acc, fp, ci, cj, seg, 0, 1)
+        if bad != 0.0:
+            return False
+        clear, oworst, obmax, ocount, bad = _obstacles(P, U, acc, fp, centers, radii, wpts, wnorm, 0,
+                                                       P.shape[0] * P.shape[1])
+        if bad != 0.0:
+            return False
+        return _finish(P, fp, ci, cj, seg, r2min, kmin, worst, bmax, clear, oworst, obmax, ocount, out_gap, out_clear,
+                       out_count, k)
+
+    @njit(cache=True, error_model="numpy")
+    def check_chunk(P, U, acc, fp, ci, cj, seg, ref, centers, radii, wpts, wnorm, lo, hi, c, parts, moved, deferred):
+        """The share of :func:`check` that points lo … hi − 1 (q = b·n + i) own, run by the thread that has just
+        computed their laws (the threaded filtered kernel; :func:`check_combine` finishes the call): into
+        ``parts[c]`` (slots ``PART_*``) the reductions over the points, the pair barriers of the candidates
+        with both robots in [lo, hi), and the points' circle and wall barriers; into ``moved[c, b]`` each
+        member's largest displacement² since its list was built; the slots of candidates (i, j) with
+        j ≥ hi into ``deferred`` from ``parts[c, PART_DSTART]`` on (only the member holding point hi − 1 has
+        them: every other member ends below hi).  The pairs use the lists as they are: a list that the
+        call must rebuild makes :func:`check_combine` evaluate every pair again."""
         B, n = P.shape[0], P.shape[1]
-        if fp[LISTS] == 0.0:
-            return False
-        Ds, gamma, cut, skin, half = fp[DS], fp[GAMMA], fp[CUTOFF], fp[SKIN], fp[HALF]
-        limit = 0.25 * skin * skin
-        vmax2 = 0.0
-        total = 0.0  # a sum is finite only when every term is (apply's test; the states stay far below overflow)
         for b in range(B):
-            for i in range(n):
-                total += ((P[b, i, 0] + P[b, i, 1]) + (P[b, i, 2] + P[b, i, 3])) + (U[b, i, 0] + U[b, i, 1])
-                vv = P[b, i, 2] * P[b, i, 2] + P[b, i, 3] * P[b, i, 3]
-                if vv > vmax2:
-                    vmax2 = vv
-        if not math.isfinite(total):
-            return False
-        if fp[GROWN] != 0.0:  # SafetyFilter.needed_cutoff
-            closing = 2.0 * math.sqrt(vmax2)
-            need = Ds + max(3.0 * Ds, closing * closing / (4.0 * fp[A_MIN]) + closing / gamma)
-            if need > cut:
-                return False
-        Q = P.reshape(B * n, P.shape[2])  # global indices b·n + i, without a division per pair
+            moved[c, b] = 0.0
+        total, vmax2 = _reduce(P, U, ref, lo, hi, moved[c])
+        Q = P.reshape(B * n, P.shape[2])
         V = U.reshape(B * n, 2)
         cap = ci.shape[0] // B
-        for b in range(B):  # NeighbourList.needs_rebuild, per member
-            moved = 0.0
-            for i in range(n):
-                q = b * n + i
-                d0 = Q[q, 0] - ref[q, 0]
-                d1 = Q[q, 1] - ref[q, 1]
-                moved = max(moved, d0 * d0 + d1 * d1)
-            if moved > limit:
-                got = build_pairs(Q, b * n, n, cut + skin, ci, cj, b * cap, cap)
-                if got < 0:
-                    return False  # apply rebuilds it; the caller makes room
-                seg[b] = got
-                rebuilt[b] += 1
-                for i in range(n):
-                    ref[b * n + i, 0], ref[b * n + i, 1] = Q[b * n + i, 0], Q[b * n + i, 1]
-        r2min, kmin = math.inf, -1
-        worst, bmax = -math.inf, 0.0
+        Ds, gamma = fp[DS], fp[GAMMA]
         inv_g, inv_g2 = 1.0 / gamma, 1.0 / (gamma * gamma)
-        count = 0
-        for b in range(B):
-            count += seg[b]
-            for k2 in range(b * cap, b * cap + seg[b]):
-                gi, gj = ci[k2], cj[k2]
-                d0 = Q[gi, 0] - Q[gj, 0]
-                d1 = Q[gi, 1] - Q[gj, 1]
-                r2 = d0 * d0 + d1 * d1
-                if r2 < r2min:
-                    r2min, kmin = r2, k2
-                dv0, dv1 = Q[gi, 2] - Q[gj, 2], Q[gi, 3] - Q[gj, 3]
-                du0, du1 = V[gi, 0] - V[gj, 0], V[gi, 1] - V[gj, 1]
-                alpha = acc[gi] + acc[gj]
-                # a proof without roots that the condition holds (module docstring)
-                l1v = abs(dv0) + abs(dv1)
-                lead = gamma * l1v + (abs(du0) + abs(du1))
-                reach = Ds + max(2.0 * lead * lead * inv_g2 / alpha, l1v * inv_g)
-                if r2 >= reach * reach:
-                    continue
-                r = math.hypot(d0, d1)  # np.hypot's value bit for bit (libm's hypot in both): near r = Dₛ an ulp matters
-                if r <= R_COINCIDENT * Ds:
+        r2min, kmin, worst, bmax, bad = math.inf, -1, -math.inf, 0.0, 0.0
+        dstart, nd = 0, 0
+        if hi > lo and fp[LISTS] != 0.0:
+            b_last = (hi - 1) // n
+            for b in range(lo // n, b_last + 1):
+                base = b * cap
+                mine = ci[base:base + seg[b]]  # sorted by (i, j): the slots of i in [lo, hi) are one range
+                k_lo = base + np.searchsorted(mine, lo)
+                k_hi = base + np.searchsorted(mine, hi)
+                if b == b_last:
+                    dstart = k_lo
+                for k2 in range(k_lo, k_hi):
+                    if cj[k2] >= hi:
+                        deferred[dstart + nd] = k2
+                        nd += 1
+                        continue
+                    r2, code, val, ab = _pair(Q, V, acc, ci[k2], cj[k2], Ds, gamma, inv_g, inv_g2)
+                    if r2 < r2min:
+                        r2min, kmin = r2, k2
+                    if code == 2:
+                        bad = 1.0
+                        break
+                    if code == 1:
+                        worst = max(worst, val)
+                        bmax = max(bmax, ab)
+                if bad != 0.0:
+                    break
+        clear, oworst, obmax, ocount, obad = _obstacles(P, U, acc, fp, centers, radii, wpts, wnorm, lo, hi)
+        row = parts[c]
+        row[PART_TOTAL], row[PART_VMAX2], row[PART_R2MIN], row[PART_KMIN] = total, vmax2, r2min, kmin
+        row[PART_WORST], row[PART_BMAX], row[PART_BAD] = worst, bmax, bad
+        row[PART_CLEAR], row[PART_OWORST], row[PART_OBMAX], row[PART_OCOUNT] = clear, oworst, obmax, ocount
+        row[PART_OBAD], row[PART_DSTART], row[PART_NDEFER] = obad, dstart, nd
+
+    @njit(cache=True, error_model="numpy")
+    def check_combine(P, U, acc, fp, ci, cj, seg, rebuilt, ref, centers, radii, wpts, wnorm, out_gap, out_clear,
+                      out_count, k, parts, moved, deferred, par):
+        """:func:`check` from the ``par`` chunks' shares (:func:`check_chunk`, chunks covering every point once):
+        the same verdict, record and rebuilt lists, bit for bit — minima and maxima are exact, the closest
+        pair is the least Δx² + Δy² at the lowest slot as the serial loop keeps it, and a rebuilt list has
+        all its pairs evaluated again — except that the finiteness test sums the chunks' partial sums (it
+        can differ only when a partial sum overflows: values near 1e308, far beyond any divergence bound)."""
+        if fp[LISTS] == 0.0:
+            return False
+        B, n = P.shape[0], P.shape[1]
+        total, vmax2 = 0.0, 0.0
+        mv = np.zeros(B)
+        for c in range(par):
+            total += parts[c, PART_TOTAL]
+            vmax2 = max(vmax2, parts[c, PART_VMAX2])
+            for b in range(B):
+                mv[b] = max(mv[b], moved[c, b])
+        ok, built = _lists(P, fp, ci, cj, seg, rebuilt, ref, total, vmax2, mv)
+        if not ok:
+            return False
+        if built:  # the chunks' pairs were the old lists'
+            r2min, kmin, worst, bmax, bad = _pairs(P, U, acc, fp, ci, cj, seg, 0, 1)
+            if bad != 0.0:
+                return False
+        else:
+            Q = P.reshape(B * n, P.shape[2])
+            V = U.reshape(B * n, 2)
+            Ds, gamma = fp[DS], fp[GAMMA]
+            inv_g, inv_g2 = 1.0 / gamma, 1.0 / (gamma * gamma)
+            r2min, kmin, worst, bmax = math.inf, -1, -math.inf, 0.0
+            for c in range(par):
+                if parts[c, PART_BAD] != 0.0:
                     return False
-                n0, n1, bb = _barrier_b(r, d0, d1, dv0, dv1, alpha, Ds, gamma)
-                worst = max(worst, bb - (n0 * du0 + n1 * du1))
-                bmax = max(bmax, abs(bb))
-        rmin = math.inf  # the closest pair's np.hypot (apply's r), bit for bit
-        if kmin >= 0:
-            rmin = math.hypot(Q[ci[kmin], 0] - Q[cj[kmin], 0], Q[ci[kmin], 1] - Q[cj[kmin], 1])
-        if count and worst > VIOLATION_RTOL * (bmax + fp[A_SCALE]):
-            return False
-        clear = math.inf
-        oworst, obmax, ocount = -math.inf, 0.0, 0
-        for b in range(B):
-            for i in range(n):
-                q = b * n + i
-                x, y, vx, vy = P[b, i, 0], P[b, i, 1], P[b, i, 2], P[b, i, 3]
-                for c in range(radii.shape[0]):
-                    d0, d1 = x - centers[c, 0], y - centers[c, 1]
-                    r = math.hypot(d0, d1)
-                    gap = (r - radii[c]) - half
-                    clear = min(clear, gap)
-                    if gap < cut:
-                        sep = radii[c] + half
-                        if r <= R_COINCIDENT * sep:
-                            return False
-                        n0, n1, bb = _barrier_b(r, d0, d1, vx, vy, acc[q], sep, gamma)
-                        oworst = max(oworst, bb - (n0 * U[b, i, 0] + n1 * U[b, i, 1]))
-                        obmax = max(obmax, abs(bb))
-                        ocount += 1
-                for w in range(wpts.shape[0]):
-                    d0, d1 = x - wpts[w, 0], y - wpts[w, 1]
-                    gap = (d0 * wnorm[w, 0] + d1 * wnorm[w, 1]) - half  # wall_gaps, with the normal as packed
-                    clear = min(clear, gap)
-                    if gap < cut:  # wall_barrier normalises the normal
-                        ln = math.hypot(wnorm[w, 0], wnorm[w, 1])
-                        m0, m1 = wnorm[w, 0] / ln, wnorm[w, 1] / ln
-                        dd = (d0 * m0 + d1 * m1) - half
-                        root = math.sqrt(2.0 * acc[q] * abs(dd))
-                        s = -root if dd < 0.0 else root
-                        rdot = m0 * vx + m1 * vy
-                        divisor = max(abs(s), S_FLOOR * math.sqrt(2.0 * acc[q] * half) + S_FLOOR_ABS)
-                        bb = -gamma * (s + rdot) - acc[q] * rdot / divisor
-                        oworst = max(oworst, bb - (m0 * U[b, i, 0] + m1 * U[b, i, 1]))
-                        obmax = max(obmax, abs(bb))
-                        ocount += 1
-        if ocount and oworst > VIOLATION_RTOL * (obmax + fp[A_SCALE]):
-            return False
-        out_gap[k] = rmin - Ds
-        out_clear[k] = clear
-        out_count[k] = count + ocount
-        return True
+                r2, k2 = parts[c, PART_R2MIN], int(parts[c, PART_KMIN])
+                if r2 < r2min or (r2 == r2min and k2 < kmin):
+                    r2min, kmin = r2, k2
+                worst, bmax = max(worst, parts[c, PART_WORST]), max(bmax, parts[c, PART_BMAX])
+            for c in range(par):  # the pairs across a chunk's upper edge
+                ds = int(parts[c, PART_DSTART])
+                for t in range(int(parts[c, PART_NDEFER])):
+                    k2 = deferred[ds + t]
+                    r2, code, val, ab = _pair(Q, V, acc, ci[k2], cj[k2], Ds, gamma, inv_g, inv_g2)
+                    if r2 < r2min or (r2 == r2min and k2 < kmin):
+                        r2min, kmin = r2, k2
+                    if code == 2:
+                        return False
+                    if code == 1:
+                        worst = max(worst, val)
+                        bmax = max(bmax, ab)
+        clear, oworst, obmax, ocount = math.inf, -math.inf, 0.0, 0
+        for c in range(par):
+            if parts[c, PART_OBAD] != 0.0:
+                return False
+            clear = min(clear, parts[c, PART_CLEAR])
+            oworst, obmax = max(oworst, parts[c, PART_OWORST]), max(obmax, parts[c, PART_OBMAX])
+            ocount += int(parts[c, PART_OCOUNT])
+        return _finish(P, fp, ci, cj, seg, r2min, kmin, worst, bmax, clear, oworst, obmax, ocount, out_gap, out_clear,
+                       out_count, k)

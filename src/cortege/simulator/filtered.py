@@ -162,25 +162,32 @@ class FilteredBlocks:
     def _args(self, cur, other, j0, X, k0, m, nst, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max,
               w_max, sat, v_min, noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf,
               record_every, rec_state, rec_out, counts, variation, prev_u, has_prev, do_book, track_var, bound, sp,
-              ff, link, ad, sf) -> tuple:
-        """:func:`.kernel.run_block_filtered`'s arguments (rows j0 … m − 1 from state ``cur``)."""
+              ff, link, ad, sf, par=1) -> tuple:
+        """:func:`.kernel.run_block_filtered`'s arguments (rows j0 … m − 1 from state ``cur``), with ``par`` > 1
+        :func:`.kernel.run_block_filtered_threaded`'s."""
         lc0 = 0 if link is None else int(link[3][0])
         return (cur, other, self.KK, self.PP, self.r1, k0, np.int64(j0), m, np.int64(nst), dt, ref, d_all, pred, K,
                 BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, taus, use_delay, dmask,
                 dbuf, int(dcount_arr[0]), dsize, dinit, nbuf, record_every, rec_state, rec_out, counts, variation,
-                prev_u, np.bool_(bool(has_prev[0]) or j0 > 0), do_book, track_var, bound, sp, ff, link, lc0, ad, sf)
+                prev_u, np.bool_(bool(has_prev[0]) or j0 > 0), do_book, track_var, bound, sp, ff, link, lc0, ad,
+                sf) + ((np.int64(par),) if par > 1 else ())
 
-    def signature(self, args: tuple) -> tuple | None:
-        """The kernel's argument types for :meth:`run_block`'s ``args`` (``kernel.is_ready``)."""
+    def compiled_as(self, args: tuple) -> tuple:
+        """(the kernel's dispatcher, its argument types) for :meth:`run_block`'s or :meth:`run_block_threaded`'s
+        ``args`` (``kernel.is_ready``, ``kernel.is_loaded``)."""
         X = args[0]
-        call = self._args(X, X, 0, *args[0:3], 4, *args[3:34], kernel.YES, args[34], args[35], *args[37:41], self._sf(1))
-        return kernel.signature(kernel.run_block_filtered, call)
+        par = int(args[37]) if len(args) == 42 else 1
+        tail = args[38:42] if par > 1 else args[37:41]
+        call = self._args(X, X, 0, *args[0:3], 4, *args[3:34], kernel.YES, args[34], args[35], *tail, self._sf(1), par)
+        fn = kernel.run_block_filtered_threaded if par > 1 else kernel.run_block_filtered
+        return fn, kernel.signature(fn, call)
 
     def _run(self, X, k0, m, nst, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
              noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf, record_every, rec_state,
-             rec_out, counts, variation, prev_u, has_prev, do_book, track_var, bound, sp, ff, link, ad):
-        """Rows 0 … m − 1 (``nst`` = 4) or the final outputs (``nst`` = 1, m = 1) from X; returns the
-        kernel's (status, row), X advanced (on OK) or at the failed step's start."""
+             rec_out, counts, variation, prev_u, has_prev, do_book, track_var, bound, sp, ff, link, ad, par=1):
+        """Rows 0 … m − 1 (``nst`` = 4; on ``par`` threads) or the final outputs (``nst`` = 1, m = 1) from X;
+        returns the kernel's (status, row), X advanced (on OK) or at the failed step's start."""
+        fn = kernel.run_block_filtered_threaded if par > 1 else kernel.run_block_filtered
         cur, other = np.ascontiguousarray(X).copy(), np.empty_like(X)
         sf = self._sf(4 * m + 1)
         self.res[:] = (-1, -1, 0)
@@ -189,9 +196,9 @@ class FilteredBlocks:
             call = self._args(cur, other, j0, X, k0, m, nst, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max,
                               a_max, w_max, sat, v_min, noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr,
                               dsize, dinit, nbuf, record_every, rec_state, rec_out, counts, variation, prev_u,
-                              has_prev, do_book, track_var, bound, sp, ff, link, ad, sf)
+                              has_prev, do_book, track_var, bound, sp, ff, link, ad, sf, par)
             t0 = time.perf_counter()
-            st, row = kernel.run_block_filtered(*call)
+            st, row = fn(*call)
             if nst == 4 and (row - j0) % 2:  # the state at the step reached (OK: the block's end)
                 cur, other = other, cur
             need = st == kernel.NEED_FILTER
@@ -206,12 +213,13 @@ class FilteredBlocks:
 
     def run_block(self, X, k0, m, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
                   noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf, record_every,
-                  rec_state, rec_out, counts, variation, prev_u, has_prev, track_var, bound, status, sp, ff, link, ad):
-        """:func:`.kernel.run_block` with the filter."""
+                  rec_state, rec_out, counts, variation, prev_u, has_prev, track_var, bound, status, sp, ff, link, ad,
+                  par=1):
+        """:func:`.kernel.run_block` with the filter (on ``par`` threads: :meth:`run_block_threaded`)."""
         st, row = self._run(X, k0, m, 4, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat,
                             v_min, noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf,
                             record_every, rec_state, rec_out, counts, variation, prev_u, has_prev, kernel.YES,
-                            track_var, bound, sp, ff, link, ad)
+                            track_var, bound, sp, ff, link, ad, par)
         if st != kernel.OK:
             status[0], status[1] = st, k0 + row
             return
@@ -221,6 +229,16 @@ class FilteredBlocks:
             link[3][0] += m
         if track_var and m > 0:
             has_prev[0] = True
+
+    def run_block_threaded(self, X, k0, m, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat,
+                           v_min, noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf,
+                           record_every, rec_state, rec_out, counts, variation, prev_u, has_prev, track_var, bound,
+                           status, par, sp, ff, link, ad):
+        """:func:`.kernel.run_block_threaded` with the filter: the same results as :meth:`run_block`, bit for bit."""
+        self.run_block(X, k0, m, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
+                       noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf, record_every,
+                       rec_state, rec_out, counts, variation, prev_u, has_prev, track_var, bound, status, sp, ff, link,
+                       ad, int(par))
 
     def final_outputs(self, X, dt, k, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
                       noise, use_noise, taus, use_delay, dmask, dbuf, dcount_arr, dsize, dinit, nbuf, rec, sp, ff,

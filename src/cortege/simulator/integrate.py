@@ -472,10 +472,8 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     start = _time.perf_counter()
     empty_noise = np.zeros((1, batch, n, 4))
     sp_code = 0 if plain else kernel.POLICY_CODES[spacing.policy]
-    variant = (sp_code, bool(ff), use_comm, ad is not None, noise is not None, use_delay, platoon)
-    # a filtered run on one thread: the filter couples a member's robots at every stage
-    plan = plan_for(1 if blocks is not None else kernel.plan_threads(batch, n, kernel.threads(), sp_code), batch * n,
-                    variant)
+    variant = (sp_code, bool(ff), use_comm, ad is not None, noise is not None, use_delay, platoon, blocks is not None)
+    plan = plan_for(kernel.plan_threads(batch, n, kernel.threads(), sp_code), batch * n, variant)
     used: dict[int, int] = {}  # this run's steps per thread count
     announced, checked = False, set()
 
@@ -483,7 +481,7 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         """(the numba dispatcher a block call runs, its argument types) for ``kernel.is_ready``/``is_loaded``."""
         if blocks is None:
             return fn, kernel.signature(fn, args)
-        return kernel.run_block_filtered, blocks.signature(args)
+        return blocks.compiled_as(args)
 
     def block_args(k0, m, ref, d, delta, times, par, x_all):
         """run_block's (or run_block_threaded's, with ``par``) arguments for steps k0 … k0+m−1."""
@@ -497,7 +495,7 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         par, m = plan.choose(block, n_steps - k0)
         fn = kernel.run_block_threaded if par > 1 else kernel.run_block
         if blocks is not None:
-            fn = blocks.run_block
+            fn = blocks.run_block_threaded if par > 1 else blocks.run_block
         times = (k0 + 0.5 * np.arange(2 * m + 1)) * dt
         ref, d, x_all = exo_arrays(times)
         if k0 == 0 and background:  # before any noise is drawn: the numpy run must see the same stream

@@ -64,6 +64,7 @@ try:  # optional extra
     from numba import njit, prange
 
     from ..safety.compiled import check as filter_check
+    from ..safety.compiled import PART_SLOTS, check_chunk, check_combine
 
     AVAILABLE = True
 except ImportError:  # pragma: no cover - exercised only without numba
@@ -73,7 +74,7 @@ except ImportError:  # pragma: no cover - exercised only without numba
 #: numba's on-disk cache of this file's functions is keyed on this file alone and keeps the machine code
 #: of the check it was compiled with: an edit of compiled.py must change this file too, or a checkout
 #: that pulls only compiled.py runs the old check (tests/simulator/test_kernel_filter.py asserts it)
-COMPILED_DIGEST = "e83cf38c4e67e067"
+COMPILED_DIGEST = "7606859e669983b7"
 
 # status codes returned by the kernel
 OK, DIVERGED, DELAY_TOO_FAR = 0, 1, 2
@@ -182,7 +183,8 @@ if AVAILABLE:
     @njit(cache=True, error_model="numpy")
     def _steps(lo, hi, k0, j0, m, nst, Xa, Xb, KK, PP, rr, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
                a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit, nbuf, dt,
-               book, do_book, track_var, has_prev, record_every, bound, sp, ff, link, lc0, halo, ad, sf=None):
+               book, do_book, track_var, has_prev, record_every, bound, sp, ff, link, lc0, halo, ad, sf=None, part=0,
+               only=0):
         """Steps k0 + j0 … k0 + j0 + m − 1 of points q = b·n + i in [lo, hi) (block rows j0 … j0 + m − 1 of the
         exogenous arrays), from state Xa, Xb the other buffer; returns (status, block row reached) — on a
         status other than OK, the state at the start of that step is in Xa if (row − j0) is even, else Xb,
@@ -211,7 +213,10 @@ if AVAILABLE:
         laws' pass, the compiled check and the robots' pass, and a call the check cannot keep at û
         returns (NEED_FILTER, row) with sf[5] = (row, stage) — the state at that step's start in Xa if
         (row − j0) is even, else Xb — and the next call (j0 = row, UF and FB holding apply's answer)
-        skips that step's earlier stages and that stage's laws' pass."""
+        skips that step's earlier stages and that stage's laws' pass.  ``part`` > 0 (the threaded filtered
+        block, :func:`run_block_filtered_threaded`; m = 1, halo 0) runs stage ``only`` alone, one pass of it on
+        points [lo, hi): 1 the laws' pass; 2 the robots' pass from û (the check kept it), 3 from apply's
+        answer (UF, FB) — and after stage 4's robots' pass the step's bookkeeping of [lo, hi)."""
         n = Xa.shape[1]
         counts, variation, prev_u, rec_state, rec_out = book[0], book[1], book[2], book[3], book[4]  # once
         if sp is None:  # the thesis's loop
@@ -250,7 +255,9 @@ if AVAILABLE:
                 rec_idx += 1
                 next_rec += record_every
             for sg in range(nst):
-                if sf is not None:
+                if part > 0 and sg != only:
+                    continue  # the threaded filtered block: one stage (and one pass) per call
+                if sf is not None and part == 0:
                     if fres[0] == jj and sg < fres[1]:
                         continue  # a resumed step: its stages before the one Python answered are done (KK kept)
                 sk = sg - 1 if sg > 0 else 0
@@ -261,8 +268,8 @@ if AVAILABLE:
                 full = sg == 0
                 push = full and use_delay
                 combine = sg == 3
-                resume = False  # a safety filter's stage answered by Python: only the second pass runs
-                if sf is not None:
+                resume = part == 3  # a safety filter's stage answered by Python: only the second pass runs
+                if sf is not None and part == 0:
                     resume = fres[0] == jj and fres[1] == sg
                 # the pass's first point (b, i): ``back`` halo points below lo and, for cacc, never robot 2
                 # (its predecessor's broadcast is the leader's law, so the pass starts at the leader)
@@ -287,7 +294,7 @@ if AVAILABLE:
                 rrow = ref[jx]  # (1, 6) one shared reference, or (n, 6) one per robot (a team)
                 team = rrow.shape[0] > 1
                 d = d_all[d_row]
-                if i > 0 and pred[i] >= 0:  # the first point's predecessor (the neighbouring range has the same values)
+                if i > 0 and pred[i] >= 0 and part <= 1:  # the first point's predecessor (the neighbouring range has the same values)
                     _stage_point(X, ak, KK, sk, PP, sg, b, i - 1)
                     if cacc:  # a follower (see the pass start above): its broadcast is its own filter state (+ d̈)
                         c0_, c1_ = _filter_point(X, ak, KK, sk, b, i - 1)
@@ -301,19 +308,19 @@ if AVAILABLE:
                 mode, s0, s1, s2, s3, g0, g1, g2, g3, hs = 0, 0, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0
                 stop = hi
                 if sf is not None:
-                    if resume:
+                    if resume or part >= 2:
                         stop = ls
-                for pss in range(1 if sf is None else 2):  # a filter's: the laws' pass, the filter, the robots' pass
+                for pss in range(1 if sf is None or part == 1 else 2):  # a filter's: the laws' pass, the filter, the robots' pass
                     if pss == 1:
-                        if sf is not None:  # the filter (one thread: lo = 0, hi = all)
+                        if sf is not None and part == 0:  # the filter (one thread: lo = 0, hi = all)
                             if not resume:
                                 if not _filter_check(sf, PP[sg]):
                                     fres[0], fres[1] = jj, sg
                                     return NEED_FILTER, jj
                             else:
                                 fres[0] = -1
-                        b, i = 0, 0
-                    for _ in range(ls, stop if pss == 0 else hi):
+                        b, i = b_lo, i_lo
+                    for _ in range(ls if pss == 0 else lo, stop if pss == 0 else hi):
                         if pss == 0:
                             x, y, v, c, s_, vx, vy = _stage_point(X, ak, KK, sk, PP, sg, b, i)
                             p = pred[i]
@@ -546,7 +553,7 @@ if AVAILABLE:
                         if i == n:
                             i = 0
                             b += 1
-            if do_book:
+            if do_book and (part == 0 or (part >= 2 and only == nst - 1)):
                 status = _book_range(lo, hi, b_lo, i_lo, X, rr, counts, variation, prev_u, rec_state, rec_out, track_var,
                                      has_prev or jj > j0, idx, bound, ad, sf, k)
                 if status != OK:
@@ -754,6 +761,96 @@ if AVAILABLE:
         return _steps(I0, B * n, k0, j0, m - j0, nst, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer, robust,
                       u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit,
                       nbuf, dt, book, do_book, track_var, has_prev, record_every, bound, sp, ff, link, lc0, I0, ad, sf)
+
+    @njit(cache=True, error_model="numpy")
+    def _filter_check_combined(sf, P, parts, moved, deferred, par):
+        """:func:`_filter_check` from the chunks' shares (:func:`cortege.safety.compiled.check_combine`)."""
+        res = sf[5]
+        ok = check_combine(P, sf[0], sf[10], sf[6], sf[7], sf[8], sf[21], sf[22], sf[9], sf[11], sf[12], sf[13], sf[14],
+                           sf[15], sf[16], sf[17], res[2], parts, moved, deferred, par)
+        if ok:
+            res[2] += 1
+        return ok
+
+    @njit(cache=True, parallel=True, error_model="numpy")
+    def _filtered_parts(par, whole, part, sg, Xa, Xb, KK, PP, r1, k0, jj, nst, pred, ref, d_all, K, BtP, rho, layer,
+                        robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0,
+                        dsize, dinit, nbuf, dt, book, do_book, track_var, has_prev, record_every, bound, sp, ff, link,
+                        lc0, ad, sf, parts, moved, deferred):
+        """One pass (``part``, :func:`_steps`) of stage ``sg`` of block row ``jj`` on ``par`` threads: contiguous
+        chunks of points, whole batch members when ``whole``; each chunk's status into book[5].  A chunk's
+        laws' pass evaluates its first point's predecessor itself (and, for cacc, a chunk starting at
+        robot 2 its leader): the same values its neighbour computes.  After its laws' pass (part 1) the
+        thread does its chunk's share of the check (:func:`cortege.safety.compiled.check_chunk`) while the
+        chunk's values are in its cache."""
+        B, n = Xa.shape[0], Xa.shape[1]
+        total = B * n
+        for c in prange(par):
+            if whole:
+                lo, hi = n * (B * c // par), n * (B * (c + 1) // par)
+            else:
+                lo, hi = total * c // par, total * (c + 1) // par
+            st, row = _steps(lo, hi, k0, jj, I1, nst, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer, robust,
+                             u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0,
+                             dsize, dinit, nbuf, dt, book, do_book, track_var, has_prev, record_every, bound, sp, ff,
+                             link, lc0, I0, ad, sf, part, sg)
+            book[5][c] = st
+            if part == 1:
+                check_chunk(PP[sg], sf[0], sf[10], sf[6], sf[7], sf[8], sf[21], sf[9], sf[11], sf[12], sf[13], sf[14],
+                            lo, hi, c, parts, moved, deferred)
+
+    @njit(cache=True, error_model="numpy")
+    def run_block_filtered_threaded(Xa, Xb, KK, PP, r1, k0, j0, m, nst, dt, ref, d_all, pred, K, BtP, rho, layer,
+                                    robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, taus, use_delay, dmask,
+                                    dbuf, dc0, dsize, dinit, nbuf, record_every, rec_state, rec_out, counts, variation,
+                                    prev_u, has_prev, do_book, track_var, bound, sp, ff, link, lc0, ad, sf, par):
+        """:func:`run_block_filtered` on ``par`` ≥ 2 threads (``nst`` = 4), the same (status, row) and the same
+        results bit for bit: each stage is the laws' pass (:func:`_filtered_parts`), the check of the
+        barrier conditions, each thread's share done in the same region on its own chunk
+        (:func:`cortege.safety.compiled.check_chunk`) and combined after it (``check_combine``), then the
+        robots' pass — two parallel regions per stage, where the unfiltered threaded step has one per
+        step — and a call the check cannot
+        keep returns NEED_FILTER as there.  Chunks of whole batch members when there are at least
+        ``par`` members, else of points (not for leader-predecessor, whose law is a recurrence along a
+        member's chain: :func:`plan_threads` gives it at most one thread per member)."""
+        B, n = Xa.shape[0], Xa.shape[1]
+        book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(par, dtype=np.int64))
+        whole = B >= par
+        fres = sf[5]
+        parts = np.empty((par, PART_SLOTS))  # the chunks' shares of each check
+        moved = np.empty((par, B))
+        deferred = np.empty(sf[7].shape[0], dtype=np.int64)
+        X, Xn = Xa, Xb
+        for jj in range(j0, m):
+            hp = has_prev or jj > j0
+            for sg in range(nst):
+                if fres[0] == jj and sg < fres[1]:
+                    continue  # a resumed step: its stages before the one Python answered are done (KK kept)
+                if fres[0] == jj and fres[1] == sg:
+                    fres[0] = -1
+                    part = 3
+                else:
+                    _filtered_parts(par, whole, I1, sg, X, Xn, KK, PP, r1, k0, jj, nst, pred, ref, d_all, K, BtP, rho,
+                                    layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask,
+                                    taus, dbuf, dc0, dsize, dinit, nbuf, dt, book, do_book, track_var, hp,
+                                    record_every, bound, sp, ff, link, lc0, ad, sf, parts, moved, deferred)
+                    if not _filter_check_combined(sf, PP[sg], parts, moved, deferred, par):
+                        fres[0], fres[1] = jj, sg
+                        return NEED_FILTER, jj
+                    part = 2
+                _filtered_parts(par, whole, np.int64(part), sg, X, Xn, KK, PP, r1, k0, jj, nst, pred, ref, d_all, K,
+                                BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay,
+                                dmask, taus, dbuf, dc0, dsize, dinit, nbuf, dt, book, do_book, track_var, hp,
+                                record_every, bound, sp, ff, link, lc0, ad, sf, parts, moved, deferred)
+            if do_book:  # a delayed read out of range outranks divergence, whichever chunk saw it
+                worst = OK
+                for c in range(par):
+                    if book[5][c] == DELAY_TOO_FAR or (book[5][c] == DIVERGED and worst == OK):
+                        worst = book[5][c]
+                if worst != OK:
+                    return worst, jj
+            X, Xn = Xn, X
+        return OK, m
 
     @njit(cache=True, error_model="numpy")
     def final_outputs(X, dt, k, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
