@@ -11,6 +11,10 @@ the same stage.  So the filter's u is on every call either û, exactly as ``appl
 or ``apply``'s own u; the run agrees with the numpy engine to round-off, and the filter's counters
 and per-call series (``call_gaps``, ``call_clearances``) are the same calls in the same order.
 
+On threads (:meth:`FilteredBlocks.run_block_threaded`, when the run's :class:`.threads.ThreadPlan`
+measures that they pay) each chunk of robots does its share of the check in the thread that computed
+its laws (:func:`cortege.safety.compiled.check_chunk`): the same run and record, bit for bit.
+
 The kernel-checked calls' ``wall_times`` are the kernel's time per filter call while it ran
 (law, check and dynamics together: an upper bound of the check's own cost).
 """

@@ -43,8 +43,11 @@ anyway) is its fifth derivative, 0 for the leader; Θ̂ and ‖w‖ are recorded
 The reference rows are (T, 1, 6), one reference for every robot, or (T, n, 6), a team of trackers
 with one each.  A centralised safety filter (``sf``, :mod:`.filtered`) splits each stage into the
 laws' pass, the compiled check of the barrier conditions (:mod:`cortege.safety.compiled`) and the
-robots' pass, on one thread; a call the check cannot keep at û returns NEED_FILTER, Python answers
-it with ``SafetyFilter.apply``, and the next call resumes at that stage.
+robots' pass; a call the check cannot keep at û returns NEED_FILTER, Python answers it with
+``SafetyFilter.apply``, and the next call resumes at that stage.  On threads
+(:func:`run_block_filtered_threaded`) each stage is two parallel regions: the laws' pass of each chunk
+with that chunk's share of the check (:func:`cortege.safety.compiled.check_chunk`), combined between the
+regions, then the robots' pass — bit for bit the one-thread run.
 
 It performs the numpy path's floating-point operations in the same order, so the two agree
 to round-off (tests/simulator/test_kernel.py asserts 1e-12 relative on every shipped
@@ -208,7 +211,7 @@ if AVAILABLE:
         γₐ, σ, 1.0 with a projection else 0.0, Θ_max) with an adaptive robust gain (Θ̂ in state
         component 4; stage 1 then also fills rr slots 17, 18 with Θ̂ and ‖w‖), else None.  The whole
         block runs in this one call (no call per step or stage: each would pass ~50 arrays, whose
-        reference counting cost ~2 µs per step).  ``sf`` (one thread, lo = 0, hi = all points): the
+        reference counting cost ~2 µs per step).  ``sf`` (with ``part`` = 0: one thread, lo = 0, hi = all points): the
         safety filter's arrays (:class:`.filtered.FilteredBlocks`), or None; with it each stage is the
         laws' pass, the compiled check and the robots' pass, and a call the check cannot keep at û
         returns (NEED_FILTER, row) with sf[5] = (row, stage) — the state at that step's start in Xa if
