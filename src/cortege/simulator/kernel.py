@@ -571,8 +571,9 @@ if AVAILABLE:
                     idx, bound, ad, sf, k):
         """Stage-1 bookkeeping of points [lo, hi) — point lo is (b_lo, i_lo) — at a step from state X:
         clip and layer counts, the total variation of u, and (``idx`` ≥ 0) record ``idx`` of X and the outputs.  Returns
-        DELAY_TOO_FAR if a delayed read fell outside the line, DIVERGED if a recorded value is
-        non-finite or beyond ``bound``, else OK."""
+        DELAY_TOO_FAR if a delayed read fell outside the line (it outranks), DIVERGED if a recorded value is
+        non-finite or beyond ``bound``, else OK; either ends the run, so the range's other points are
+        still counted and recorded."""
         n = X.shape[1]
         status = OK
         b, i = b_lo, i_lo
@@ -580,8 +581,8 @@ if AVAILABLE:
             fFM, fcount, ffirst, flast = sf[4], sf[18], sf[19], sf[20]
         for _ in range(lo, hi):
             flags = int(r1[b, i, 16])
-            if flags & 16:
-                return DELAY_TOO_FAR
+            if flags & 16:  # sticky, not a return: an exit from inside this loop cost ~70 ns per step (numba 0.68)
+                status = DELAY_TOO_FAR
             for f in range(4):
                 if flags & (1 << f):
                     counts[f, b, i] += 1
@@ -595,22 +596,22 @@ if AVAILABLE:
             if idx >= 0:
                 for c in range(X.shape[2]):
                     rec_state[idx, b, i, c] = X[b, i, c]
-                    if not (abs(X[b, i, c]) <= bound):
+                    if not (abs(X[b, i, c]) <= bound) and status == OK:
                         status = DIVERGED
                 for c in range(12):
                     rec_out[idx, b, i, c] = r1[b, i, 4 + c]
-                    if not (abs(r1[b, i, 4 + c]) <= bound):
+                    if not (abs(r1[b, i, 4 + c]) <= bound) and status == OK:
                         status = DIVERGED
                 if ad is not None:  # theta_hat, w_norm
                     for c in range(2):
                         rec_out[idx, b, i, 12 + c] = r1[b, i, 17 + c]
-                        if not (abs(r1[b, i, 17 + c]) <= bound):
+                        if not (abs(r1[b, i, 17 + c]) <= bound) and status == OK:
                             status = DIVERGED
                 if sf is not None:  # u_nominal, u_correction
                     src, dst = (17, 12) if ad is None else (19, 14)
                     for c in range(4):
                         rec_out[idx, b, i, dst + c] = r1[b, i, src + c]
-                        if not (abs(r1[b, i, src + c]) <= bound):
+                        if not (abs(r1[b, i, src + c]) <= bound) and status == OK:
                             status = DIVERGED
             if sf is not None:  # the filter's masks of the step (any stage): counts, first and last step
                 bits = fFM[b, i]
