@@ -59,6 +59,9 @@ class FilteredBlocks:
         self.obstacles = _obstacle_arrays(safety)
         self.kernel_calls = 0  # filter calls kept at û by the compiled check
         self.kernel_rebuilds = 0  # neighbour lists rebuilt in the kernel
+        #: the last block's seconds in the kernel itself (not apply's: the same on any thread count), which
+        #: the run's ThreadPlan times — a block where the filter acts would otherwise say nothing of threads
+        self.kernel_seconds = 0.0
         self._lists_key = None  # the state of the filter's lists that the kernel's arrays hold
         self._cap = 0  # room per member in the kernel's candidate arrays
 
@@ -195,6 +198,7 @@ class FilteredBlocks:
         cur, other = np.ascontiguousarray(X).copy(), np.empty_like(X)
         sf = self._sf(4 * m + 1)
         self.res[:] = (-1, -1, 0)
+        self.kernel_seconds = 0.0
         j0 = 0
         while True:
             call = self._args(cur, other, j0, X, k0, m, nst, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max,
@@ -203,10 +207,12 @@ class FilteredBlocks:
                               has_prev, do_book, track_var, bound, sp, ff, link, ad, sf, par)
             t0 = time.perf_counter()
             st, row = fn(*call)
+            took = time.perf_counter() - t0
+            self.kernel_seconds += took
             if nst == 4 and (row - j0) % 2:  # the state at the step reached (OK: the block's end)
                 cur, other = other, cur
             need = st == kernel.NEED_FILTER
-            self._flush(time.perf_counter() - t0, need)
+            self._flush(took, need)
             if not need:
                 break
             j0 = int(row)

@@ -519,7 +519,9 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
                 announced = kernel.announce_compiling()
         t0 = _time.perf_counter()
         fn(*args)
-        plan.record(par, m, _time.perf_counter() - t0, timed=timed)
+        # a filtered block: the kernel's own seconds (apply's calls cost the same on any thread count)
+        seconds = _time.perf_counter() - t0 if blocks is None else blocks.kernel_seconds
+        plan.record(par, m, seconds, timed=timed)
         used[par] = used.get(par, 0) + m
         if status[0] == kernel.DIVERGED:
             raise _diverged(status[1] * dt, f"non-finite values or a magnitude > {divergence_bound:g}")
