@@ -627,6 +627,14 @@ if AVAILABLE:
                 b += 1
         return status
 
+    @njit(cache=True, inline="always", error_model="numpy")
+    def _chunk(c, par, B, n, whole):
+        """Points [lo, hi) of chunk c of ``par`` (q = b·n + i): whole batch members when ``whole``, else an equal
+        share of the B·n points (a member's chain may be cut)."""
+        if whole:
+            return n * (B * c // par), n * (B * (c + 1) // par)
+        return B * n * c // par, B * n * (c + 1) // par
+
     @njit(cache=True, parallel=True, error_model="numpy")
     def _threaded(par, whole, Xa, Xb, KK, PP, r1, k0, j0, m, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
                   a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit, nbuf,
@@ -639,13 +647,9 @@ if AVAILABLE:
         recurrence's split).  Otherwise m = 1 and chunks of points with a halo of 3 − s points
         at stage s (:func:`_steps`)."""
         B, n = Xa.shape[0], Xa.shape[1]
-        total = B * n
         halo = I0 if whole else np.int64(3)
         for c in prange(par):
-            if whole:
-                lo, hi = n * (B * c // par), n * (B * (c + 1) // par)
-            else:
-                lo, hi = total * c // par, total * (c + 1) // par
+            lo, hi = _chunk(c, par, B, n, whole)
             st, row = _steps(lo, hi, k0, j0, m, I4, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer, robust,
                              u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0,
                              dsize, dinit, nbuf, dt, book, YES, track_var, has_prev, record_every, bound, sp, ff,
@@ -788,12 +792,8 @@ if AVAILABLE:
         thread does its chunk's share of the check (:func:`cortege.safety.compiled.check_chunk`) while the
         chunk's values are in its cache."""
         B, n = Xa.shape[0], Xa.shape[1]
-        total = B * n
         for c in prange(par):
-            if whole:
-                lo, hi = n * (B * c // par), n * (B * (c + 1) // par)
-            else:
-                lo, hi = total * c // par, total * (c + 1) // par
+            lo, hi = _chunk(c, par, B, n, whole)
             st, row = _steps(lo, hi, k0, jj, I1, nst, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer, robust,
                              u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0,
                              dsize, dinit, nbuf, dt, book, do_book, track_var, has_prev, record_every, bound, sp, ff,
