@@ -227,10 +227,9 @@ if AVAILABLE:
         return r2, 1, bb - (n0 * du0 + n1 * du1), abs(bb)
 
     @njit(cache=True, inline="always", error_model="numpy")
-    def _pairs(P, U, acc, fp, ci, cj, seg, c, par):
-        """The pair barriers of part c of ``par`` of every member's candidates (member b's
-        ``seg[b]·c // par`` … ``seg[b]·(c + 1) // par``): (least Δx² + Δy², its slot, max(b − nᵀΔu),
-        max|b|, 1.0 if two robots coincide else 0.0) over them; each part in the serial loop's order."""
+    def _pairs(P, U, acc, fp, ci, cj, seg):
+        """The pair barriers of every member's candidates, in order: (least Δx² + Δy², its slot (the first),
+        max(b − nᵀΔu), max|b|, 1.0 if two robots coincide else 0.0)."""
         B, n = P.shape[0], P.shape[1]
         Q = P.reshape(B * n, P.shape[2])
         V = U.reshape(B * n, 2)
@@ -240,7 +239,7 @@ if AVAILABLE:
         worst, bmax = -math.inf, 0.0
         inv_g, inv_g2 = 1.0 / gamma, 1.0 / (gamma * gamma)
         for b in range(B):
-            for k2 in range(b * cap + seg[b] * c // par, b * cap + seg[b] * (c + 1) // par):
+            for k2 in range(b * cap, b * cap + seg[b]):
                 r2, code, val, ab = _pair(Q, V, acc, ci[k2], cj[k2], Ds, gamma, inv_g, inv_g2)
                 if r2 < r2min:
                     r2min, kmin = r2, k2
@@ -339,7 +338,7 @@ if AVAILABLE:
         updated and ``rebuilt[b]`` counted — after the finiteness and cutoff tests, as apply orders them."""
         if not _prepare(P, U, fp, ci, cj, seg, rebuilt, ref):
             return False
-        r2min, kmin, worst, bmax, bad = _pairs(P, U, acc, fp, ci, cj, seg, 0, 1)
+        r2min, kmin, worst, bmax, bad = _pairs(P, U, acc, fp, ci, cj, seg)
         if bad != 0.0:
             return False
         clear, oworst, obmax, ocount, bad = _obstacles(P, U, acc, fp, centers, radii, wpts, wnorm, 0,
@@ -424,7 +423,7 @@ if AVAILABLE:
         if not ok:
             return False
         if built:  # the chunks' pairs were the old lists'
-            r2min, kmin, worst, bmax, bad = _pairs(P, U, acc, fp, ci, cj, seg, 0, 1)
+            r2min, kmin, worst, bmax, bad = _pairs(P, U, acc, fp, ci, cj, seg)
             if bad != 0.0:
                 return False
         else:

@@ -77,7 +77,7 @@ except ImportError:  # pragma: no cover - exercised only without numba
 #: numba's on-disk cache of this file's functions is keyed on this file alone and keeps the machine code
 #: of the check it was compiled with: an edit of compiled.py must change this file too, or a checkout
 #: that pulls only compiled.py runs the old check (tests/simulator/test_kernel_filter.py asserts it)
-COMPILED_DIGEST = "7606859e669983b7"
+COMPILED_DIGEST = "590f11e5c5a58734"
 
 # status codes returned by the kernel
 OK, DIVERGED, DELAY_TOO_FAR = 0, 1, 2
