@@ -227,6 +227,28 @@ if AVAILABLE:
         return r2, 1, bb - (n0 * du0 + n1 * du1), abs(bb)
 
     @njit(cache=True, inline="always", error_model="numpy")
+    def _slots(Q, V, acc, ci, cj, k_lo, k_hi, j_hi, Ds, gamma, inv_g, inv_g2, r2min, kmin, worst, bmax, deferred, dstart,
+               nd):
+        """The pair barriers of candidate slots k_lo … k_hi − 1, in order, folded into (least Δx² + Δy², its slot
+        (the first), max(b − nᵀΔu), max|b|): returns those, 1.0 if two robots coincide (it stops there) else
+        0.0, and ``nd``.  With ``deferred`` (not None), a slot whose j ≥ j_hi is not evaluated but noted in
+        deferred[dstart + nd], nd counting them."""
+        for k2 in range(k_lo, k_hi):
+            if deferred is not None and cj[k2] >= j_hi:
+                deferred[dstart + nd] = k2
+                nd += 1
+                continue
+            r2, code, val, ab = _pair(Q, V, acc, ci[k2], cj[k2], Ds, gamma, inv_g, inv_g2)
+            if r2 < r2min:
+                r2min, kmin = r2, k2
+            if code == 2:
+                return r2min, kmin, worst, bmax, 1.0, nd
+            if code == 1:
+                worst = max(worst, val)
+                bmax = max(bmax, ab)
+        return r2min, kmin, worst, bmax, 0.0, nd
+
+    @njit(cache=True, inline="always", error_model="numpy")
     def _pairs(P, U, acc, fp, ci, cj, seg):
         """The pair barriers of every member's candidates, in order: (least Δx² + Δy², its slot (the first),
         max(b − nᵀΔu), max|b|, 1.0 if two robots coincide else 0.0)."""
@@ -239,15 +261,10 @@ if AVAILABLE:
         worst, bmax = -math.inf, 0.0
         inv_g, inv_g2 = 1.0 / gamma, 1.0 / (gamma * gamma)
         for b in range(B):
-            for k2 in range(b * cap, b * cap + seg[b]):
-                r2, code, val, ab = _pair(Q, V, acc, ci[k2], cj[k2], Ds, gamma, inv_g, inv_g2)
-                if r2 < r2min:
-                    r2min, kmin = r2, k2
-                if code == 2:
-                    return r2min, kmin, worst, bmax, 1.0
-                if code == 1:
-                    worst = max(worst, val)
-                    bmax = max(bmax, ab)
+            r2min, kmin, worst, bmax, bad, _ = _slots(Q, V, acc, ci, cj, b * cap, b * cap + seg[b], 0, Ds, gamma, inv_g,
+                                                      inv_g2, r2min, kmin, worst, bmax, None, 0, 0)
+            if bad != 0.0:
+                return r2min, kmin, worst, bmax, 1.0
         return r2min, kmin, worst, bmax, 0.0
 
     @njit(cache=True, inline="always", error_model="numpy")
@@ -378,20 +395,8 @@ if AVAILABLE:
                 k_hi = base + np.searchsorted(mine, hi)
                 if b == b_last:
                     dstart = k_lo
-                for k2 in range(k_lo, k_hi):
-                    if cj[k2] >= hi:
-                        deferred[dstart + nd] = k2
-                        nd += 1
-                        continue
-                    r2, code, val, ab = _pair(Q, V, acc, ci[k2], cj[k2], Ds, gamma, inv_g, inv_g2)
-                    if r2 < r2min:
-                        r2min, kmin = r2, k2
-                    if code == 2:
-                        bad = 1.0
-                        break
-                    if code == 1:
-                        worst = max(worst, val)
-                        bmax = max(bmax, ab)
+                r2min, kmin, worst, bmax, bad, nd = _slots(Q, V, acc, ci, cj, k_lo, k_hi, hi, Ds, gamma, inv_g, inv_g2,
+                                                           r2min, kmin, worst, bmax, deferred, dstart, nd)
                 if bad != 0.0:
                     break
         clear, oworst, obmax, ocount, obad = _obstacles(P, U, acc, fp, centers, radii, wpts, wnorm, lo, hi)

@@ -179,6 +179,11 @@ class FilteredBlocks:
                 prev_u, np.bool_(bool(has_prev[0]) or j0 > 0), do_book, track_var, bound, sp, ff, link, lc0, ad,
                 sf) + ((np.int64(par),) if par > 1 else ())
 
+    @staticmethod
+    def _kernel(par: int):
+        """The kernel function a block on ``par`` threads calls."""
+        return kernel.run_block_filtered_threaded if par > 1 else kernel.run_block_filtered
+
     def compiled_as(self, args: tuple) -> tuple:
         """(the kernel's dispatcher, its argument types) for :meth:`run_block`'s or :meth:`run_block_threaded`'s
         ``args`` (``kernel.is_ready``, ``kernel.is_loaded``)."""
@@ -186,7 +191,7 @@ class FilteredBlocks:
         par = int(args[37]) if len(args) == 42 else 1
         tail = args[38:42] if par > 1 else args[37:41]
         call = self._args(X, X, 0, *args[0:3], 4, *args[3:34], kernel.YES, args[34], args[35], *tail, self._sf(1), par)
-        fn = kernel.run_block_filtered_threaded if par > 1 else kernel.run_block_filtered
+        fn = self._kernel(par)
         return fn, kernel.signature(fn, call)
 
     def _run(self, X, k0, m, nst, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min,
@@ -194,7 +199,7 @@ class FilteredBlocks:
              rec_out, counts, variation, prev_u, has_prev, do_book, track_var, bound, sp, ff, link, ad, par=1):
         """Rows 0 … m − 1 (``nst`` = 4; on ``par`` threads) or the final outputs (``nst`` = 1, m = 1) from X;
         returns the kernel's (status, row), X advanced (on OK) or at the failed step's start."""
-        fn = kernel.run_block_filtered_threaded if par > 1 else kernel.run_block_filtered
+        fn = self._kernel(par)
         cur, other = np.ascontiguousarray(X).copy(), np.empty_like(X)
         sf = self._sf(4 * m + 1)
         self.res[:] = (-1, -1, 0)

@@ -77,7 +77,7 @@ except ImportError:  # pragma: no cover - exercised only without numba
 #: numba's on-disk cache of this file's functions is keyed on this file alone and keeps the machine code
 #: of the check it was compiled with: an edit of compiled.py must change this file too, or a checkout
 #: that pulls only compiled.py runs the old check (tests/simulator/test_kernel_filter.py asserts it)
-COMPILED_DIGEST = "590f11e5c5a58734"
+COMPILED_DIGEST = "f196622fe14be65d"
 
 # status codes returned by the kernel
 OK, DIVERGED, DELAY_TOO_FAR = 0, 1, 2
@@ -628,6 +628,16 @@ if AVAILABLE:
         return status
 
     @njit(cache=True, inline="always", error_model="numpy")
+    def _step_status(statuses, par):
+        """One step's status from its ``par`` chunks': a delayed read out of range outranks divergence, whichever
+        chunk saw it."""
+        worst = OK
+        for c in range(par):
+            if statuses[c] == DELAY_TOO_FAR or (statuses[c] == DIVERGED and worst == OK):
+                worst = statuses[c]
+        return worst
+
+    @njit(cache=True, inline="always", error_model="numpy")
     def _chunk(c, par, B, n, whole):
         """Points [lo, hi) of chunk c of ``par`` (q = b·n + i): whole batch members when ``whole``, else an equal
         share of the B·n points (a member's chain may be cut)."""
@@ -744,9 +754,7 @@ if AVAILABLE:
                 _threaded(par, NO, Xa, Xb, KK, PP, r1, k0, j, I1, pred, ref, d_all, K, BtP, rho, layer, robust,
                           u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize,
                           dinit, nbuf, dt, book, track_var, hp, record_every, bound, sp, ff, link, lc0, ad, rows)
-                for c in range(par):  # a delayed read out of range outranks divergence, whichever chunk saw it
-                    if book[5][c] == DELAY_TOO_FAR or (book[5][c] == DIVERGED and worst == OK):
-                        worst = book[5][c]
+                worst = _step_status(book[5], par)
                 if worst != OK:
                     row = j
                     break
@@ -846,11 +854,8 @@ if AVAILABLE:
                                 BtP, rho, layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay,
                                 dmask, taus, dbuf, dc0, dsize, dinit, nbuf, dt, book, do_book, track_var, hp,
                                 record_every, bound, sp, ff, link, lc0, ad, sf, parts, moved, deferred)
-            if do_book:  # a delayed read out of range outranks divergence, whichever chunk saw it
-                worst = OK
-                for c in range(par):
-                    if book[5][c] == DELAY_TOO_FAR or (book[5][c] == DIVERGED and worst == OK):
-                        worst = book[5][c]
+            if do_book:
+                worst = _step_status(book[5], par)
                 if worst != OK:
                     return worst, jj
             X, Xn = Xn, X
