@@ -68,6 +68,7 @@ try:  # optional extra
 
     from ..safety.compiled import check as filter_check
     from ..safety.compiled import PART_SLOTS, check_chunk, check_combine
+    from .fpenv import flush_subnormals, restore
 
     AVAILABLE = True
 except ImportError:  # pragma: no cover - exercised only without numba
@@ -659,6 +660,7 @@ if AVAILABLE:
         B, n = Xa.shape[0], Xa.shape[1]
         halo = I0 if whole else np.int64(3)
         for c in prange(par):
+            fp = flush_subnormals()  # each thread's own MXCSR
             lo, hi = _chunk(c, par, B, n, whole)
             st, row = _steps(lo, hi, k0, j0, m, I4, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer, robust,
                              u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0,
@@ -666,6 +668,7 @@ if AVAILABLE:
                              link, lc0, halo, ad)
             book[5][c] = st
             rows[c] = row
+            restore(fp)
 
     @njit(cache=True, inline="always", error_model="numpy")
     def _copy(dst, src):
@@ -707,7 +710,8 @@ if AVAILABLE:
                   record_every, rec_state, rec_out, counts, variation, prev_u, has_prev, track_var, bound, status,
                   sp, ff, link, ad):
         """Advance X by m RK4 steps (steps k0 … k0+m−1) on one thread, the whole block in one
-        :func:`_steps` call; see the module docstring."""
+        :func:`_steps` call; see the module docstring.  Subnormals are flushed to zero (:mod:`.fpenv`)."""
+        fp = flush_subnormals()
         B, n = X.shape[0], X.shape[1]
         KK, PP, Xa, Xb, r1 = _buffers(X, sp, ad)
         book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(1, dtype=np.int64))
@@ -719,6 +723,7 @@ if AVAILABLE:
                             bound, sp, ff, link, lc0, I0, ad)
         _copy(X, Xa if row % 2 == 0 else Xb)
         _finish(worst, row, k0, m, status, use_delay, dcount_arr, dc0, link, lc0, track_var, has_prev)
+        restore(fp)
 
     @njit(cache=True, error_model="numpy")
     def run_block_threaded(X, k0, m, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat,
@@ -732,6 +737,7 @@ if AVAILABLE:
         parallel code.  After a failure with whole members per thread, the members of the threads
         that did not fail have run on to the block's end: ``X`` and the records are not one instant's
         (the caller raises; the status and step are the earliest failure's)."""
+        fp = flush_subnormals()
         B, n = X.shape[0], X.shape[1]
         KK, PP, Xa, Xb, r1 = _buffers(X, sp, ad)
         book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(par, dtype=np.int64))
@@ -761,6 +767,7 @@ if AVAILABLE:
                 Xa, Xb = Xb, Xa
             _copy(X, Xa)
         _finish(worst, row, k0, m, status, use_delay, dcount_arr, dc0, link, lc0, track_var, has_prev)
+        restore(fp)
 
     @njit(cache=True, error_model="numpy")
     def run_block_filtered(Xa, Xb, KK, PP, r1, k0, j0, m, nst, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max,
@@ -772,11 +779,15 @@ if AVAILABLE:
         a call: a call stops with NEED_FILTER at a stage whose filter call Python answers, and the
         next call resumes there); ``nst`` = 1: the final outputs.  Returns :func:`_steps`'s
         (status, row)."""
+        fp = flush_subnormals()
         B, n = Xa.shape[0], Xa.shape[1]
         book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(1, dtype=np.int64))
-        return _steps(I0, B * n, k0, j0, m - j0, nst, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer, robust,
-                      u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit,
-                      nbuf, dt, book, do_book, track_var, has_prev, record_every, bound, sp, ff, link, lc0, I0, ad, sf)
+        st, row = _steps(I0, B * n, k0, j0, m - j0, nst, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer,
+                         robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0,
+                         dsize, dinit, nbuf, dt, book, do_book, track_var, has_prev, record_every, bound, sp, ff, link,
+                         lc0, I0, ad, sf)
+        restore(fp)
+        return st, row
 
     @njit(cache=True, error_model="numpy")
     def _filter_check_combined(sf, P, parts, moved, deferred, par):
@@ -801,6 +812,7 @@ if AVAILABLE:
         chunk's values are in its cache."""
         B, n = Xa.shape[0], Xa.shape[1]
         for c in prange(par):
+            fp = flush_subnormals()  # each thread's own MXCSR
             lo, hi = _chunk(c, par, B, n, whole)
             st, row = _steps(lo, hi, k0, jj, I1, nst, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer, robust,
                              u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0,
@@ -810,6 +822,7 @@ if AVAILABLE:
             if part == 1:
                 check_chunk(PP[sg], sf[0], sf[10], sf[6], sf[7], sf[8], sf[21], sf[9], sf[11], sf[12], sf[13], sf[14],
                             lo, hi, c, parts, moved, deferred)
+            restore(fp)
 
     @njit(cache=True, error_model="numpy")
     def run_block_filtered_threaded(Xa, Xb, KK, PP, r1, k0, j0, m, nst, dt, ref, d_all, pred, K, BtP, rho, layer,
@@ -825,6 +838,7 @@ if AVAILABLE:
         keep returns NEED_FILTER as there.  Chunks of whole batch members when there are at least
         ``par`` members, else of points (not for leader-predecessor, whose law is a recurrence along a
         member's chain: :func:`plan_threads` gives it at most one thread per member)."""
+        fp = flush_subnormals()  # this thread's (check_combine); each chunk's in _filtered_parts
         B, n = Xa.shape[0], Xa.shape[1]
         book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(par, dtype=np.int64))
         whole = B >= par
@@ -848,6 +862,7 @@ if AVAILABLE:
                                     record_every, bound, sp, ff, link, lc0, ad, sf, parts, moved, deferred)
                     if not _filter_check_combined(sf, PP[sg], parts, moved, deferred, par):
                         fres[0], fres[1] = jj, sg
+                        restore(fp)
                         return NEED_FILTER, jj
                     part = 2
                 _filtered_parts(par, whole, np.int64(part), sg, X, Xn, KK, PP, r1, k0, jj, nst, pred, ref, d_all, K,
@@ -857,8 +872,10 @@ if AVAILABLE:
             if do_book:
                 worst = _step_status(book[5], par)
                 if worst != OK:
+                    restore(fp)
                     return worst, jj
             X, Xn = Xn, X
+        restore(fp)
         return OK, m
 
     @njit(cache=True, error_model="numpy")
@@ -867,6 +884,7 @@ if AVAILABLE:
                       link, ad):
         """Outputs at the final instant (the last record), with the delay lines pushed first:
         stage 1 of the step that would follow, for every point (the same :func:`_steps` code)."""
+        fp = flush_subnormals()
         B, n = X.shape[0], X.shape[1]
         code = 0 if sp is None else sp[0]
         KK = np.empty((4, B, n, X.shape[2]))
@@ -882,6 +900,7 @@ if AVAILABLE:
             dcount_arr[0] = dc0 + 1
         if link is not None:
             link[3][0] = lc0 + 1
+        restore(fp)
 
 
 def threads_for(points: int, n_threads: int) -> int:
