@@ -114,9 +114,17 @@ def test_kernel_reports_divergence_like_numpy():
 
     loop = TrackingLoop(Ramp((0.4, 0.4)), np.hstack((1.0 * np.eye(2), 0.5 * np.eye(2))))  # unstable gain
     x0 = np.array([[[0.1, 0.0, 0.7, 0.5]]])
-    for engine in ("numpy", "numba"):
-        with pytest.raises(SimulationDiverged, match="diverged"):
-            simulate(loop, x0, dt=0.05, t_final=200.0, divergence_bound=1e3, engine=engine)
+    # every step recorded (the kernel flags the step inside a block), and only the two ends (its final check)
+    for every, t_final, at in ((0.05, 200.0, None), (10.0, 10.0, "t = 10 s")):
+        said = {}
+        for engine in ("numpy", "numba"):
+            with pytest.raises(SimulationDiverged, match="diverged") as err:
+                simulate(loop, x0, dt=0.05, t_final=t_final, record_interval=every, divergence_bound=1e3,
+                         engine=engine)
+            said[engine] = str(err.value)
+        assert said["numpy"] == said["numba"]  # the same instant, and the same magnitude to three digits
+        assert "> 1000)" in said["numpy"] or "non-finite" in said["numpy"]
+        assert at is None or at in said["numpy"]
 
 
 def test_kernel_parallel_path_agrees_with_numpy_on_a_long_chain():

@@ -147,8 +147,8 @@ def test_a_batch_diverging_on_threads_reports_the_earliest_member_like_numpy():
     for engine in ("numpy", "numba"):
         with pytest.raises(SimulationDiverged) as err, threads.forced(2):
             simulate(loop, x0, dt=0.01, t_final=4.0, record_interval=0.01, engine=engine, divergence_bound=60.0)
-        messages[engine] = str(err.value).split(" (")[0]
-    assert messages["numpy"] == messages["numba"]
+        messages[engine] = str(err.value)
+    assert messages["numpy"] == messages["numba"]  # the instant and the magnitude found there
     t = float(messages["numpy"].split("t = ")[1].split(" s")[0])
     assert 0.2 < t < 1.0, messages  # after 0.27 s at 40 m/s (decelerating), before member 1 at 25 m/s
 

@@ -253,10 +253,9 @@ def _simulate_numpy(loop, x0, dt, n_steps, record_every, divergence_bound, block
         state_rec[i] = X
         for k in out_rec:
             out_rec[k][i] = out[k]
-        worst = max(float(np.max(np.abs(X))), max(float(np.max(np.abs(out[k]))) for k in out_rec))
-        if not math.isfinite(worst) or worst > divergence_bound:
-            what = "non-finite values" if not math.isfinite(worst) else f"a magnitude {worst:.3g} > {divergence_bound:g}"
-            raise _diverged(t, what)
+        failure = _divergence(t, [X] + [out[k] for k in out_rec], divergence_bound)
+        if failure is not None:
+            raise failure
 
     start = _time.perf_counter()
     X = x0.copy()
@@ -366,6 +365,19 @@ def _diverged(t: float, what: str) -> SimulationDiverged:
         f"simulation diverged at t = {t:g} s ({what}); check the gain's certificate, "
         "reduce dt, or raise `divergence_bound` if the motion is meant to be this large."
     )
+
+
+def _divergence(t: float, arrays, bound: float) -> SimulationDiverged | None:
+    """The error for a recorded instant ``t`` whose values (``arrays``: the state and the recorded outputs)
+    hold a non-finite value or a magnitude beyond ``bound``, else None — the one rule of both engines, so
+    that both say the same (the kernel flags the step; the values are in its records)."""
+    worst = 0.0
+    for a in arrays:
+        m = float(np.max(np.abs(a))) if np.size(a) else 0.0
+        if not math.isfinite(m):  # np.max propagates a NaN (Python's max would not, in one order)
+            return _diverged(t, "non-finite values")
+        worst = max(worst, m)
+    return _diverged(t, f"a magnitude {worst:.3g} > {bound:g}") if worst > bound else None
 
 
 def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar,
@@ -523,8 +535,10 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         seconds = _time.perf_counter() - t0 if blocks is None else blocks.kernel_seconds
         plan.record(par, m, seconds, timed=timed)
         used[par] = used.get(par, 0) + m
-        if status[0] == kernel.DIVERGED:
-            raise _diverged(status[1] * dt, f"non-finite values or a magnitude > {divergence_bound:g}")
+        if status[0] == kernel.DIVERGED:  # at a recorded step (the kernel checks those): its values say what
+            idx = int(status[1]) // record_every
+            raise (_divergence(status[1] * dt, [state_rec[idx], rec_out[idx]], divergence_bound)
+                   or _diverged(status[1] * dt, f"non-finite values or a magnitude > {divergence_bound:g}"))
         if status[0] == kernel.DELAY_TOO_FAR:
             raise ValueError(TOO_FAR)
         bar.update(m)
@@ -545,9 +559,9 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
         rec_out[-1, ..., 12:14] = rec[..., 17:19]
     if blocks is not None:  # u_nominal, u_correction
         rec_out[-1, ..., n_base:] = rec[..., blocks.base:blocks.base + 4]
-    worst = max(float(np.max(np.abs(X))), float(np.max(np.abs(rec_out[-1]))))
-    if not math.isfinite(worst) or worst > divergence_bound:
-        raise _diverged(n_steps * dt, "non-finite values" if not math.isfinite(worst) else f"a magnitude {worst:.3g}")
+    failure = _divergence(n_steps * dt, [X, rec_out[-1]], divergence_bound)
+    if failure is not None:
+        raise failure
     wall = _time.perf_counter() - start
     slices = {"e": slice(0, 4), "u": slice(4, 6), "u_fb": slice(6, 8), "u_robust": slice(8, 10), "inputs": slice(10, 12),
               "theta_hat": slice(12, 13), "w_norm": slice(13, 14), "u_nominal": slice(n_base, n_base + 2),
