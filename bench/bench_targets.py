@@ -225,17 +225,23 @@ def target_a(args) -> None:
         pargs = plain_loop.args_for(loop, x0)
         kernel_thunk(loop, x0, 8)()
         plain_thunk(pargs, 8)()
+        rargs = pargs + plain_loop.robust_args(loop)  # the same law as the kernel's: + the robust term
+        plain_thunk(rargs, 8)()
         sk = calibrate(lambda s: kernel_thunk(loop, x0, s)(), args.call)
         s1 = calibrate(lambda s: kernel_thunk(loop, x0, s, threads=1)(), args.call)
         sp = calibrate(lambda s: plain_thunk(pargs, s)(), args.call)
+        sr = calibrate(lambda s: plain_thunk(rargs, s)(), args.call)
         t = interleave({"kernel": kernel_thunk(loop, x0, sk), "kernel1": kernel_thunk(loop, x0, s1, threads=1),
-                        "plain": plain_thunk(pargs, sp)}, args.repeats)
-        rk, r1, rp = n * sk / t["kernel"], n * s1 / t["kernel1"], n * sp / t["plain"]
+                        "plain": plain_thunk(pargs, sp), "robust": plain_thunk(rargs, sr)}, args.repeats)
+        rk, r1, rp, rr = n * sk / t["kernel"], n * s1 / t["kernel1"], n * sp / t["plain"], n * sr / t["robust"]
         goal = 0.5 if n < 100 else 1.0
         report("a", f"kernel/plain robot-steps/s, N = {n}",
                f"kernel {rk:.3g} rs/s ({1e9 / rk:.0f} ns/rs), plain {rp:.3g} rs/s ({1e9 / rp:.0f} ns/rs); "
                f"kernel on 1 thread {r1:.3g} rs/s (1-thread kernel/plain {r1 / rp:.2f})",
                rk / rp, f">= {goal:g}", judge(rk / rp >= goal))
+        report("a", f"  1-thread kernel / plain loop with the robust term, N = {n}",
+               f"the plain loop with the kernel's law (shared gain, no recording or counts) {rr:.3g} rs/s "
+               f"({1e9 / rr:.0f} ns/rs)", r1 / rr, "", "INFO")
 
 
 # --------------------------------------------------------------------------- b. fixed cost per step, end to end
@@ -545,8 +551,10 @@ def target_h(args) -> None:
         if k.startswith("constant") or k.endswith("/1"):
             continue
         r1 = rate[k + "/1"]
+        why = ("; a member's chain is a recurrence: one member runs on one thread (kernel.plan_threads)"
+               if k.startswith("leader-predecessor") else "")
         report("h", f"{k} vs constant spacing (kernel)", f"{r:.3g} rs/s vs {const:.3g} ({kernel.threads()} threads); "
-               f"on 1 thread {r1:.3g} vs {const1:.3g} (ratio {const1 / r1:.2f})", const / r, "<= 1.5",
+               f"on 1 thread {r1:.3g} vs {const1:.3g} (ratio {const1 / r1:.2f}){why}", const / r, "<= 1.5",
                judge(const / r <= 1.5))
     bare, x0 = platoon(n)
     safety = SafetyFilter(radius=0.3, acceleration=1.0)
@@ -566,16 +574,27 @@ def target_h(args) -> None:
     sn = max(4, sf // 30)
     kernel_thunk(bare, x0, 8)()
     sk = calibrate(lambda s: kernel_thunk(bare, x0, s)(), args.call)
+    def on_two(thunk):  # both thread counts' kernels at two threads, whatever the plan would choose
+        from cortege.simulator import threads
+
+        def go():
+            with threads.forced(2):
+                return thunk()
+        return go
+
     t = interleave({"filtered": filt(sf), "filtered/1": filt(sf, threads=1), "kernel": kernel_thunk(bare, x0, sk),
-                    "kernel/1": kernel_thunk(bare, x0, sk, threads=1), "numpy": filt(sn, "numpy")}, args.repeats)
+                    "kernel/1": kernel_thunk(bare, x0, sk, threads=1), "numpy": filt(sn, "numpy"),
+                    "filtered/2": on_two(filt(sf)), "kernel/2": on_two(kernel_thunk(bare, x0, sk))}, args.repeats)
     rf, rk, r1, rn = n * sf / t["filtered"], n * sk / t["kernel"], n * sk / t["kernel/1"], n * sn / t["numpy"]
-    rf1 = n * sf / t["filtered/1"]
+    rf1, rf2, rk2 = n * sf / t["filtered/1"], n * sf / t["filtered/2"], n * sk / t["kernel/2"]
     report("h", "safety filter in the kernel: filtered/unfiltered", f"filtered kernel {rf:.3g} rs/s, unfiltered kernel "
            f"{rk:.3g} ({kernel.threads()} threads, both)", rk / rf, "<= 3", judge(rk / rf <= 3))
     report("h", "  the same, both on one thread", f"filtered {rf1:.3g} rs/s, unfiltered {r1:.3g}", r1 / rf1, "",
            "INFO")
     report("h", "  filtered: default threads / one thread (speed-up)", f"{rf:.3g} vs {rf1:.3g} rs/s", rf / rf1, "",
            "INFO")
+    report("h", "  the same, both forced to two threads", f"filtered {rf2:.3g} rs/s, unfiltered {rk2:.3g} (the thread "
+           "plan's probes left out)", rk2 / rf2, "", "INFO")
     report("h", "  numpy filtered / kernel filtered (speed-up)", f"numpy filtered {rn:.3g} rs/s", rf / rn, "", "INFO")
     # a run where the filter acts: most calls are still the kernel's, the working set's are apply's
     from cortege.scenario import load_scenario

@@ -32,14 +32,22 @@ sys.path.insert(0, str(Path(__file__).parent))
 from bench_simulation import DT, platoon  # noqa: E402
 
 from cortege.simulator import simulate  # noqa: E402
+from cortege.simulator.fpenv import flush_subnormals, restore  # noqa: E402
 
 
 @njit(cache=True, error_model="numpy")
-def run(X, steps, dt, K, d, ref_p0, ref_v, t0=0.0, v_min=1e-3):
+def run(X, steps, dt, K, d, ref_p0, ref_v, t0=0.0, v_min=1e-3, BtP=None, rho=0.0, layer=1.0):
     """Advance ``X`` (n, 4) = (x, y, θ, v) in place by ``steps`` RK4 steps of ``dt`` from time t0.
 
     K (2, 4) shared gain; d (n − 1, 2) the followers' offsets to their predecessors; the leader's
-    reference p_r(t) = ref_p0 + ref_v t.  Returns X."""
+    reference p_r(t) = ref_p0 + ref_v t.  With ``BtP`` (2, 4) the followers' law has the robust
+    term of (3.8) with a boundary layer, shared by every follower: u = K e − ρ w / max(‖w‖, layer),
+    w = BᵀP e (the leader's ρ is 0) — not the floor of target (a), the same law as the kernel's for
+    an information row; without it (the default) that code is not compiled.  Subnormals are flushed to
+    zero during the call, as in the kernel (cortege.simulator.fpenv): with the robust term the
+    column's lateral errors reach the subnormal range at 10³ robots (98 against 50 ns per robot-step
+    unflushed).  Returns X."""
+    fp = flush_subnormals()
     n = X.shape[0]
     S = X.copy()  # the stage state
     A = np.empty_like(X)  # k1 + 2 k2 + 2 k3 + k4
@@ -74,6 +82,12 @@ def run(X, steps, dt, K, d, ref_p0, ref_v, t0=0.0, v_min=1e-3):
                 px, py, pvx, pvy = x, y, vx, vy  # S[i] is overwritten below: keep what robot i + 1 needs
                 u0 = k00 * e0 + k01 * e1 + k02 * e2 + k03 * e3
                 u1 = k10 * e0 + k11 * e1 + k12 * e2 + k13 * e3
+                if BtP is not None and i > 0:
+                    w0 = BtP[0, 0] * e0 + BtP[0, 1] * e1 + BtP[0, 2] * e2 + BtP[0, 3] * e3
+                    w1 = BtP[1, 0] * e0 + BtP[1, 1] * e1 + BtP[1, 2] * e2 + BtP[1, 3] * e3
+                    coef = -(rho / max(math.sqrt(w0 * w0 + w1 * w1), layer))
+                    u0 = u0 + coef * w0
+                    u1 = u1 + coef * w1
                 a = c * u0 + sn * u1
                 veff = min(v, -v_min) if v < 0.0 else max(v, v_min)
                 om = (c * u1 - sn * u0) / veff
@@ -96,6 +110,7 @@ def run(X, steps, dt, K, d, ref_p0, ref_v, t0=0.0, v_min=1e-3):
                     for j in range(4):
                         X[i, j] += w6 * A[i, j]
                         S[i, j] = X[i, j]
+    restore(fp)
     return X
 
 
@@ -107,17 +122,24 @@ def args_for(loop, x0: np.ndarray):
         np.asarray(ref.start, dtype=float), np.asarray(ref.velocity, dtype=float)
 
 
-def check(n: int = 5, steps: int = 200, rtol: float = 1e-9, seed: int = 0) -> float:
-    """Run ``run`` and cortege's numpy engine (the platoon with ρ = 0 for every robot) from the same
-    start — the benchmark column perturbed (seeded) so that every term of the law is exercised —
-    for ``steps`` steps; assert the final states agree to ``rtol`` relative; return the largest
-    relative difference."""
+def robust_args(loop) -> tuple:
+    """``run``'s trailing arguments (t0, v_min, BtP, ρ, layer) for the robust term of bench_simulation.platoon's
+    followers (robot 1's: every follower has the same)."""
+    return 0.0, float(loop.v_min), np.ascontiguousarray(loop.BtP[1]), float(loop.rho[1]), float(loop.layer[1])
+
+
+def check(n: int = 5, steps: int = 200, rtol: float = 1e-9, seed: int = 0, robust: bool = False) -> float:
+    """Run ``run`` and cortege's numpy engine (the platoon with ρ = 0 for every robot, or with ``robust``
+    the benchmark's ρ and the robust term) from the same start — the benchmark column perturbed (seeded)
+    so that every term of the law is exercised — for ``steps`` steps; assert the final states agree
+    to ``rtol`` relative; return the largest relative difference."""
     loop, x0 = platoon(n)
-    loop = dataclasses.replace(loop, rho=np.zeros(n))
+    if not robust:
+        loop = dataclasses.replace(loop, rho=np.zeros(n))
     rng = np.random.default_rng(seed)
     x0 = x0 + rng.normal(0.0, [0.05, 0.05, 0.2, 0.05], x0.shape)
     X, K, d, p0, v = args_for(loop, x0)
-    mine = run(X, steps, DT, K, d, p0, v)
+    mine = run(X, steps, DT, K, d, p0, v, *(robust_args(loop) if robust else ()))
     ref = simulate(loop, x0, dt=DT, t_final=steps * DT, record_interval=steps * DT, engine="numpy").state[-1, 0]
     err = float(np.max(np.abs(mine - ref)) / np.max(np.abs(ref)))
     assert err <= rtol, f"plain loop and numpy engine differ: {err:.3g} relative > {rtol:g}"
@@ -126,4 +148,5 @@ def check(n: int = 5, steps: int = 200, rtol: float = 1e-9, seed: int = 0) -> fl
 
 if __name__ == "__main__":
     for n in (2, 5, 50):
-        print(f"N = {n}: plain loop vs numpy engine, 200 steps: max relative difference {check(n):.2e}")
+        print(f"N = {n}: plain loop vs numpy engine, 200 steps: max relative difference {check(n):.2e}; "
+              f"with the robust term {check(n, robust=True):.2e}")
