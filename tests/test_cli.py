@@ -239,3 +239,30 @@ def test_run_warns_of_an_earlier_runs_files_left_in_its_folder(tmp_path):
     assert stale.read_bytes() == b"\x89PNG old"
     again = CliRunner().invoke(main, ["run", "example-2.1a", "--out", str(tmp_path / "fresh"), "--no-figures"])
     assert again.exit_code == 0 and "also holds files" not in again.output
+
+
+def test_an_interrupted_sweep_exits_130_with_one_line(monkeypatch, tmp_path):
+    """The CLI catches the sweep's Ctrl-C (cortege.errors.SweepInterrupted) without importing cortege.sweep
+    first; the message is the sweep's, on one line."""
+    import cortege.sweep as sw
+    from cortege.errors import SweepInterrupted
+
+    def interrupted(*args, **kwargs):
+        raise SweepInterrupted("sweep interrupted: 2 of 4 points saved in x; re-run to resume")
+
+    monkeypatch.setattr(sw, "run_sweep", interrupted)
+    spec = sorted((ROOT / "scenarios" / "sweeps").glob("*.toml"))[0]
+    res = CliRunner().invoke(main, ["sweep", str(spec), "--out", str(tmp_path / "out")])
+    assert res.exit_code == 130
+    assert res.output.strip() == "cortege: sweep interrupted: 2 of 4 points saved in x; re-run to resume"
+    assert sw.SweepInterrupted is SweepInterrupted  # the sweep raises the class the CLI catches
+
+
+def test_a_design_command_does_not_import_the_sweep_or_the_simulator():
+    """`cortege design string` needs neither matplotlib nor xarray nor the kernel (2 s of imports)."""
+    code = ("import sys; from cortege.cli import main\n"
+            "try:\n    main(['design', 'string', '--policy', 'constant', '--gain=-4,-4.5'])\n"
+            "except SystemExit:\n    pass\n"
+            "print('IMPORTED', sorted(m for m in ('cortege.sweep', 'matplotlib', 'xarray') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert "IMPORTED []" in out, out

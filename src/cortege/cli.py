@@ -25,7 +25,7 @@ class _Group(click.Group):
     """Turns cortege's own errors into one line on stderr."""
 
     def invoke(self, ctx):
-        from .sweep import SweepInterrupted
+        from .errors import SweepInterrupted
 
         try:
             return super().invoke(ctx)

@@ -28,3 +28,9 @@ class SolverFailure(CortegeError, RuntimeError):
 
 class SimulationDiverged(CortegeError, RuntimeError):
     """A simulation produced non-finite values or left the divergence bound."""
+
+
+class SweepInterrupted(CortegeError):
+    """Ctrl-C during a sweep: the finished points are on disk; re-running resumes.  (Here, not in
+    :mod:`cortege.sweep`, so that the CLI can catch it without importing the sweep's dependencies —
+    2 s of matplotlib, xarray and the kernel — for every command.)"""

@@ -48,6 +48,7 @@ import xarray as xr
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from . import plots
+from . import errors
 from .errors import CortegeError, InfeasibleDesign, ScenarioError, SolverFailure
 from ._toml import dumps as toml_dumps
 from .io import dumps, valid_units, write_atomic, write_dataset
@@ -326,8 +327,7 @@ def worker_threads(workers: int) -> int:
     return max(1, cores() // max(1, workers))
 
 
-class SweepInterrupted(CortegeError):
-    """Ctrl-C during a sweep: the finished points are on disk; re-running resumes."""
+SweepInterrupted = errors.SweepInterrupted  # where the CLI catches it (cortege.errors)
 
 
 @dataclass(frozen=True)
