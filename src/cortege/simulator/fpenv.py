@@ -14,23 +14,33 @@ a parallel region, runs between the two, so the caller's numpy and the numba wor
 kernel call keep IEEE gradual underflow.  The kernel and the numpy engine therefore differ where a
 value would be subnormal: the kernel's is 0, an absolute difference below 2.3e-308.
 
+Where the flush sits: around the compiled work that computes (each ``_steps`` call, the driver's
+combined filter check, each thread's share of a parallel region), after the allocations and never
+around the launch of a parallel region — worker threads created by a region's launch inherit the
+creating thread's MXCSR (POSIX), and would keep the flush for the rest of the process.  A kernel that
+raises inside the window (a MemoryError in the filter check's allocations) would leave the caller's
+thread flushed: :func:`cortege.simulator.integrate.simulate` restores the MXCSR it started with when
+the kernel path raises.
+
 Only x86-64 (and 32-bit x86) have MXCSR; elsewhere both functions do nothing and the kernel keeps
 gradual underflow (:data:`FLUSHES` says which).  The two LLVM intrinsics (``llvm.x86.sse.stmxcsr``,
-``llvm.x86.sse.ldmxcsr``) are compiled into the caller, so the functions are cached with it.
+``llvm.x86.sse.ldmxcsr``) are compiled into the caller, so the functions are cached with it — and
+numba keys that cache on the caller's file: an edit of this file must change ``kernel.FPENV_DIGEST``
+(a test asserts it).
 """
 
 from __future__ import annotations
 
-import platform
-
 import numpy as np
+from llvmlite import binding as _llvm
 from numba import njit, types
 from numba.extending import intrinsic
 
 #: MXCSR's flush-to-zero (bit 15) and denormals-are-zero (bit 6)
 FTZ_DAZ = np.uint32(0x8040)
-#: whether this machine's kernel flushes subnormals (x86 only)
-FLUSHES = platform.machine().lower() in {"x86_64", "amd64", "x86", "i386", "i686"}
+#: whether this machine's kernel flushes subnormals: numba compiles for x86 (the target LLVM builds for, not
+#: the OS's name for the machine — x64 Python emulated on an ARM machine compiles x86 code)
+FLUSHES = _llvm.get_process_triple().split("-")[0] in {"x86_64", "i386", "i486", "i586", "i686"}
 
 
 def _mxcsr_call(builder, name, slot):
@@ -76,8 +86,8 @@ if FLUSHES:
 
     @njit(cache=True, inline="always")
     def restore(old):
-        """Put back the MXCSR :func:`flush_subnormals` returned."""
-        _set_mxcsr(old)
+        """Put back the MXCSR :func:`flush_subnormals` (or :func:`mxcsr`) returned."""
+        _set_mxcsr(np.uint32(old))
 
     @njit(cache=True)
     def mxcsr():

@@ -221,9 +221,16 @@ def simulate(
     bar = progress_reporter(n_steps, "simulate", unit="step", show=show)
     try:
         if engine != "numpy" and kernel.supports(loop):
+            from . import fpenv
+
             background = engine == "auto" and BACKGROUND_COMPILE.get() and warmup.enabled()
-            tr = _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar,
-                                  background)
+            fp = fpenv.mxcsr()
+            try:
+                tr = _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar,
+                                      background)
+            except BaseException:  # a kernel that raised inside its flush (fpenv) left this thread flushed
+                fpenv.restore(fp)
+                raise
             if tr is not None:
                 return tr
             # the kernel compiles in a background process for later runs; this one runs numpy
@@ -377,7 +384,12 @@ def _divergence(t: float, arrays, bound: float) -> SimulationDiverged | None:
         if not math.isfinite(m):  # np.max propagates a NaN (Python's max would not, in one order)
             return _diverged(t, "non-finite values")
         worst = max(worst, m)
-    return _diverged(t, f"a magnitude {worst:.3g} > {bound:g}") if worst > bound else None
+    if not worst > bound:
+        return None
+    shown = f"{worst:.3g}"
+    if float(shown) <= bound:  # rounded onto or below the bound: enough digits to show it is beyond
+        shown = repr(worst)
+    return _diverged(t, f"a magnitude {shown} > {bound:g}")
 
 
 def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar,

@@ -79,6 +79,8 @@ except ImportError:  # pragma: no cover - exercised only without numba
 #: of the check it was compiled with: an edit of compiled.py must change this file too, or a checkout
 #: that pulls only compiled.py runs the old check (tests/simulator/test_kernel_filter.py asserts it)
 COMPILED_DIGEST = "f196622fe14be65d"
+#: likewise of cortege/simulator/fpenv.py, whose MXCSR intrinsics are inlined into the kernel's functions
+FPENV_DIGEST = "01b920158f2bc4cc"
 
 # status codes returned by the kernel
 OK, DIVERGED, DELAY_TOO_FAR = 0, 1, 2
@@ -711,19 +713,19 @@ if AVAILABLE:
                   sp, ff, link, ad):
         """Advance X by m RK4 steps (steps k0 … k0+m−1) on one thread, the whole block in one
         :func:`_steps` call; see the module docstring.  Subnormals are flushed to zero (:mod:`.fpenv`)."""
-        fp = flush_subnormals()
         B, n = X.shape[0], X.shape[1]
         KK, PP, Xa, Xb, r1 = _buffers(X, sp, ad)
         book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(1, dtype=np.int64))
         dc0 = dcount_arr[0]
         lc0 = 0 if link is None else link[3][0]
+        fp = flush_subnormals()  # after the allocations: nothing below raises
         worst, row = _steps(I0, B * n, k0, I0, m, I4, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer,
                             robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus,
                             dbuf, dc0, dsize, dinit, nbuf, dt, book, YES, track_var, has_prev[0], record_every,
                             bound, sp, ff, link, lc0, I0, ad)
+        restore(fp)
         _copy(X, Xa if row % 2 == 0 else Xb)
         _finish(worst, row, k0, m, status, use_delay, dcount_arr, dc0, link, lc0, track_var, has_prev)
-        restore(fp)
 
     @njit(cache=True, error_model="numpy")
     def run_block_threaded(X, k0, m, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max, a_max, w_max, sat,
@@ -737,7 +739,6 @@ if AVAILABLE:
         parallel code.  After a failure with whole members per thread, the members of the threads
         that did not fail have run on to the block's end: ``X`` and the records are not one instant's
         (the caller raises; the status and step are the earliest failure's)."""
-        fp = flush_subnormals()
         B, n = X.shape[0], X.shape[1]
         KK, PP, Xa, Xb, r1 = _buffers(X, sp, ad)
         book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(par, dtype=np.int64))
@@ -767,7 +768,6 @@ if AVAILABLE:
                 Xa, Xb = Xb, Xa
             _copy(X, Xa)
         _finish(worst, row, k0, m, status, use_delay, dcount_arr, dc0, link, lc0, track_var, has_prev)
-        restore(fp)
 
     @njit(cache=True, error_model="numpy")
     def run_block_filtered(Xa, Xb, KK, PP, r1, k0, j0, m, nst, dt, ref, d_all, pred, K, BtP, rho, layer, robust, u_max,
@@ -779,9 +779,9 @@ if AVAILABLE:
         a call: a call stops with NEED_FILTER at a stage whose filter call Python answers, and the
         next call resumes there); ``nst`` = 1: the final outputs.  Returns :func:`_steps`'s
         (status, row)."""
-        fp = flush_subnormals()
         B, n = Xa.shape[0], Xa.shape[1]
         book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(1, dtype=np.int64))
+        fp = flush_subnormals()
         st, row = _steps(I0, B * n, k0, j0, m - j0, nst, Xa, Xb, KK, PP, r1, pred, ref, d_all, K, BtP, rho, layer,
                          robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0,
                          dsize, dinit, nbuf, dt, book, do_book, track_var, has_prev, record_every, bound, sp, ff, link,
@@ -838,7 +838,6 @@ if AVAILABLE:
         keep returns NEED_FILTER as there.  Chunks of whole batch members when there are at least
         ``par`` members, else of points (not for leader-predecessor, whose law is a recurrence along a
         member's chain: :func:`plan_threads` gives it at most one thread per member)."""
-        fp = flush_subnormals()  # this thread's (check_combine); each chunk's in _filtered_parts
         B, n = Xa.shape[0], Xa.shape[1]
         book = (counts, variation, prev_u, rec_state, rec_out, np.zeros(par, dtype=np.int64))
         whole = B >= par
@@ -860,9 +859,11 @@ if AVAILABLE:
                                     layer, robust, u_max, a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask,
                                     taus, dbuf, dc0, dsize, dinit, nbuf, dt, book, do_book, track_var, hp,
                                     record_every, bound, sp, ff, link, lc0, ad, sf, parts, moved, deferred)
-                    if not _filter_check_combined(sf, PP[sg], parts, moved, deferred, par):
+                    fp = flush_subnormals()  # the driver's FP work: the combined check
+                    ok = _filter_check_combined(sf, PP[sg], parts, moved, deferred, par)
+                    restore(fp)
+                    if not ok:
                         fres[0], fres[1] = jj, sg
-                        restore(fp)
                         return NEED_FILTER, jj
                     part = 2
                 _filtered_parts(par, whole, np.int64(part), sg, X, Xn, KK, PP, r1, k0, jj, nst, pred, ref, d_all, K,
@@ -872,10 +873,8 @@ if AVAILABLE:
             if do_book:
                 worst = _step_status(book[5], par)
                 if worst != OK:
-                    restore(fp)
                     return worst, jj
             X, Xn = Xn, X
-        restore(fp)
         return OK, m
 
     @njit(cache=True, error_model="numpy")
@@ -884,7 +883,6 @@ if AVAILABLE:
                       link, ad):
         """Outputs at the final instant (the last record), with the delay lines pushed first:
         stage 1 of the step that would follow, for every point (the same :func:`_steps` code)."""
-        fp = flush_subnormals()
         B, n = X.shape[0], X.shape[1]
         code = 0 if sp is None else sp[0]
         KK = np.empty((4, B, n, X.shape[2]))
@@ -893,14 +891,15 @@ if AVAILABLE:
                 np.zeros((1, 1, 1, X.shape[2])), np.zeros((1, 1, 1, 1)), np.zeros(1, dtype=np.int64))
         dc0 = dcount_arr[0]
         lc0 = 0 if link is None else link[3][0]
+        fp = flush_subnormals()
         _steps(I0, B * n, k, I0, I1, I1, X, X, KK, PP, rec, pred, ref, d_all, K, BtP, rho, layer, robust, u_max,
                a_max, w_max, sat, v_min, noise, use_noise, use_delay, dmask, taus, dbuf, dc0, dsize, dinit, nbuf, dt,
                book, NO, NO, NO, I1, np.float64(1.0), sp, ff, link, lc0, I0, ad)
+        restore(fp)
         if use_delay:
             dcount_arr[0] = dc0 + 1
         if link is not None:
             link[3][0] = lc0 + 1
-        restore(fp)
 
 
 def threads_for(points: int, n_threads: int) -> int:
