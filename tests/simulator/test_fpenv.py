@@ -62,10 +62,7 @@ def _run(loop, x0, engine):
 
 
 def test_the_subnormal_error_is_ieee_in_numpy_and_zero_in_the_kernel():
-    from cortege.simulator import fpenv
-
-    if not fpenv.FLUSHES:
-        pytest.skip("no MXCSR on this machine: the kernel keeps gradual underflow")
+    _flushes()
     loop, x0 = _case()
     ref, fast = _run(loop, x0, "numpy"), _run(loop, x0, "numba")
     assert fast.engine == "numba"
@@ -221,8 +218,8 @@ def test_a_filtered_run_with_subnormals_is_the_same_on_one_and_two_threads(monke
 
 
 def test_a_kernel_that_raises_inside_its_flush_leaves_the_caller_unflushed(monkeypatch):
-    """A MemoryError inside the kernel (the filter check allocates) never reaches its restore: simulate restores
-    the MXCSR it started with."""
+    """A MemoryError inside the kernel (the filter check allocates) never reaches its restore: fpenv.guarded,
+    through which the simulator calls the kernel, puts back the MXCSR the thread had before the call."""
     _flushes()
     from numba import njit
 

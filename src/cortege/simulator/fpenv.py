@@ -19,8 +19,8 @@ combined filter check, each thread's share of a parallel region), after the allo
 around the launch of a parallel region — worker threads created by a region's launch inherit the
 creating thread's MXCSR (POSIX), and would keep the flush for the rest of the process.  A kernel that
 raises inside the window (a MemoryError in the filter check's allocations) would leave the caller's
-thread flushed: :func:`cortege.simulator.integrate.simulate` restores the MXCSR it started with when
-the kernel path raises.
+thread flushed: the simulator calls the kernel through :func:`guarded`, which puts the caller's MXCSR
+back when a call raises.
 
 Only x86-64 (and 32-bit x86) have MXCSR; elsewhere both functions do nothing and the kernel keeps
 gradual underflow (:data:`FLUSHES` says which).  The two LLVM intrinsics (``llvm.x86.sse.stmxcsr``,
@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 from llvmlite import binding as _llvm
+from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
@@ -44,8 +45,6 @@ FLUSHES = _llvm.get_process_triple().split("-")[0] in {"x86_64", "i386", "i486",
 
 
 def _mxcsr_call(builder, name, slot):
-    from llvmlite import ir
-
     fnty = ir.FunctionType(ir.VoidType(), [ir.IntType(8).as_pointer()])
     fn = builder.module.declare_intrinsic(name, fnty=fnty)
     builder.call(fn, [builder.bitcast(slot, ir.IntType(8).as_pointer())])
@@ -55,8 +54,6 @@ def _mxcsr_call(builder, name, slot):
 def _get_mxcsr(typingctx):
     """The calling thread's MXCSR (``stmxcsr``)."""
     def codegen(context, builder, sig, args):
-        from llvmlite import ir
-
         slot = builder.alloca(ir.IntType(32))
         _mxcsr_call(builder, "llvm.x86.sse.stmxcsr", slot)
         return builder.load(slot)
@@ -67,8 +64,6 @@ def _get_mxcsr(typingctx):
 def _set_mxcsr(typingctx, value):
     """Load ``value`` into the calling thread's MXCSR (``ldmxcsr``)."""
     def codegen(context, builder, sig, args):
-        from llvmlite import ir
-
         slot = builder.alloca(ir.IntType(32))
         builder.store(args[0], slot)
         _mxcsr_call(builder, "llvm.x86.sse.ldmxcsr", slot)
@@ -91,7 +86,7 @@ if FLUSHES:
 
     @njit(cache=True)
     def mxcsr():
-        """The calling thread's MXCSR (for the tests)."""
+        """The calling thread's MXCSR (:func:`guarded`, the tests)."""
         return _get_mxcsr()
 else:  # pragma: no cover - no MXCSR: the kernel keeps gradual underflow
     @njit(cache=True, inline="always")
@@ -105,3 +100,14 @@ else:  # pragma: no cover - no MXCSR: the kernel keeps gradual underflow
     @njit(cache=True)
     def mxcsr():
         return np.uint32(0)
+
+
+def guarded(fn, *args):
+    """``fn(*args)`` for a compiled kernel entry that flushes (above): if it raises inside its flush (a
+    MemoryError in an allocation there), the calling thread's MXCSR is put back before the error goes on."""
+    old = mxcsr()
+    try:
+        return fn(*args)
+    except BaseException:
+        restore(old)
+        raise

@@ -221,16 +221,9 @@ def simulate(
     bar = progress_reporter(n_steps, "simulate", unit="step", show=show)
     try:
         if engine != "numpy" and kernel.supports(loop):
-            from . import fpenv
-
             background = engine == "auto" and BACKGROUND_COMPILE.get() and warmup.enabled()
-            fp = fpenv.mxcsr()
-            try:
-                tr = _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar,
-                                      background)
-            except BaseException:  # a kernel that raised inside its flush (fpenv) left this thread flushed
-                fpenv.restore(fp)
-                raise
+            tr = _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, block, noise, delay, bar,
+                                  background)
             if tr is not None:
                 return tr
             # the kernel compiles in a background process for later runs; this one runs numpy
@@ -397,7 +390,7 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     """:func:`simulate` through the fused numba kernel (same inputs, same Trajectory).  With
     ``background``, None — having started nothing but the background compilation — when the kernel
     is not compiled yet and the numpy engine is expected to be done sooner (the caller runs it)."""
-    from . import kernel
+    from . import fpenv, kernel
     from .loops import PlatoonLoop
 
     platoon = isinstance(loop, PlatoonLoop)
@@ -542,7 +535,7 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
             if not announced and not kernel.is_ready(dispatcher, sig):
                 announced = kernel.announce_compiling()
         t0 = _time.perf_counter()
-        fn(*args)
+        fpenv.guarded(fn, *args)  # a kernel raising inside its flush leaves this thread unflushed
         # a filtered block: the kernel's own seconds (apply's calls cost the same on any thread count)
         seconds = _time.perf_counter() - t0 if blocks is None else blocks.kernel_seconds
         plan.record(par, m, seconds, timed=timed)
@@ -559,9 +552,9 @@ def _simulate_kernel(loop, x0, dt, n_steps, record_every, divergence_bound, bloc
     ref, d, x_all = exo_arrays(t_end)
     last = np.ascontiguousarray(noise.block(n_steps, 1)) if noise is not None else empty_noise
     rec = np.empty((batch, n, (17 if ad is None else 19) + (0 if blocks is None else 4)))
-    (kernel if blocks is None else blocks).final_outputs(
-        X, dt, n_steps, ref, d, pred, K, BtP, rho, layer, platoon, lim[0], lim[1], lim[2], sat.active,
-        float(loop.v_min), last, noise is not None, tau_arrays(t_end), use_delay, dmask, dbuf, dcount, dsize, dinit,
+    fpenv.guarded(
+        (kernel if blocks is None else blocks).final_outputs, X, dt, n_steps, ref, d, pred, K, BtP, rho, layer,
+        platoon, lim[0], lim[1], lim[2], sat.active, float(loop.v_min), last, noise is not None, tau_arrays(t_end), use_delay, dmask, dbuf, dcount, dsize, dinit,
         nbuf, rec, *policy(x_all))
     if int(rec[..., 16].astype(np.int64).max()) & 16:
         raise ValueError(TOO_FAR)

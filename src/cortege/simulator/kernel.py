@@ -80,7 +80,7 @@ except ImportError:  # pragma: no cover - exercised only without numba
 #: that pulls only compiled.py runs the old check (tests/simulator/test_kernel_filter.py asserts it)
 COMPILED_DIGEST = "f196622fe14be65d"
 #: likewise of cortege/simulator/fpenv.py, whose MXCSR intrinsics are inlined into the kernel's functions
-FPENV_DIGEST = "01b920158f2bc4cc"
+FPENV_DIGEST = "e5ec80971c4f6347"
 
 # status codes returned by the kernel
 OK, DIVERGED, DELAY_TOO_FAR = 0, 1, 2
